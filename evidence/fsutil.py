@@ -1,0 +1,112 @@
+"""File-system helpers: atomic writes, hashing, safe relative paths."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+from .errors import UserError
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
+    """sha256 hex digest of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def sha256_bytes(data: bytes) -> str:
+    """sha256 hex digest of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success.
+
+    A crash or exception leaves any previous ``path`` untouched and no partial file.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temp file + rename)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def dumps_json(data: Any) -> str:
+    """Canonical, human-readable JSON: sorted keys, 2-space indent, no NaN, trailing newline."""
+    return json.dumps(data, indent=2, sort_keys=True, allow_nan=False, ensure_ascii=False) + "\n"
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """Write ``data`` as canonical JSON atomically; NaN/Infinity are refused."""
+    write_text_atomic(path, dumps_json(data))
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not allowed (write null and explain in the summary)")
+
+
+def load_json(path: str | Path) -> Any:
+    """Read strict JSON (NaN / Infinity rejected); raises UserError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise UserError(f"{path}: cannot read: {e.strerror or e}") from None
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
+    except ValueError as e:
+        raise UserError(f"{path}: invalid JSON: {e}") from None
+
+
+def safe_join(root: str | Path, rel: str) -> Path:
+    """``root / rel``, refusing absolute paths and anything that escapes ``root``."""
+    root_r = Path(root).resolve()
+    if os.path.isabs(rel):
+        raise UserError(f"path {rel!r} is absolute; expected a path relative to {root}")
+    target = (root_r / rel).resolve()
+    if target != root_r and root_r not in target.parents:
+        raise UserError(f"path {rel!r} escapes {root}")
+    return target
+
+
+def replace_dir(src: Path, dst: Path) -> None:
+    """Move directory ``src`` onto ``dst`` (removing an old ``dst``) as atomically as POSIX allows."""
+    if dst.exists():
+        old = dst.with_name(f".{dst.name}.old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(dst, old)
+        os.replace(src, dst)
+        shutil.rmtree(old)
+    else:
+        os.replace(src, dst)
