@@ -55,7 +55,9 @@ def registered_sections() -> dict[str, type]:
 
 def _import_runner_sections() -> None:
     # Runner modules register their sections on import.
-    from . import runners  # noqa: F401
+    from .runners import registry
+
+    registry()
 
 
 # ----------------------------------------------------------------------------- core sections
@@ -234,6 +236,14 @@ def _kind(v: Any) -> str:
     if isinstance(v, dict):
         return "a mapping"
     return type(v).__name__
+
+
+def parse_section(cls: type, data: Any, path: str) -> Any:
+    """Validate ``data`` into dataclass ``cls``; errors (ConfigError) name keys under ``path``."""
+    try:
+        return _build_dataclass(cls, data, path)
+    except _Invalid as e:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(e.messages)) from None
 
 
 def _build_dataclass(cls: type, data: Any, path: str):

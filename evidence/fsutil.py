@@ -13,6 +13,9 @@ from typing import Any, Iterator
 
 from .errors import UserError
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
 
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     """sha256 hex digest of a file's bytes."""
@@ -38,6 +41,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp's 0600 would make results unreadable to others
     tmp_path = Path(tmp)
     try:
         yield tmp_path
@@ -97,6 +101,14 @@ def safe_join(root: str | Path, rel: str) -> Path:
     if target != root_r and root_r not in target.parents:
         raise UserError(f"path {rel!r} escapes {root}")
     return target
+
+
+def make_temp_dir(parent: Path, prefix: str) -> Path:
+    """A fresh temporary directory under ``parent`` with normal (umask) permissions."""
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    os.chmod(tmp, 0o777 & ~_UMASK)
+    return tmp
 
 
 def replace_dir(src: Path, dst: Path) -> None:

@@ -73,6 +73,10 @@ class Runner(abc.ABC):
         """External files (label -> path) whose sha256 enter the cache key and provenance."""
         return {}
 
+    def config_sections(self, config: "Config") -> tuple[str, ...]:
+        """Config sections whose values enter the cache key (default: the runner's own)."""
+        return (self.name,) if self.name in config.sections else ()
+
     @abc.abstractmethod
     def run(self, ctx: "StageContext") -> None:
         """Do the analysis: write artifacts to ``ctx.out_dir`` and emit items."""

@@ -1,0 +1,133 @@
+"""Evidence items: construction and validation against the shipped JSON Schema."""
+
+from __future__ import annotations
+
+import json
+import math
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import jsonschema
+
+from ..errors import BundleError
+from ..fsutil import safe_join, sha256_file
+
+SCHEMA_VERSION = 1
+
+
+@lru_cache(maxsize=None)
+def load_schema(name: str) -> dict:
+    """The JSON Schema ``name`` (``item`` or ``manifest``) shipped in the package."""
+    text = resources.files("evidence.bundle").joinpath(f"schema/{name}.schema.json").read_text("utf-8")
+    return json.loads(text)
+
+
+@lru_cache(maxsize=None)
+def _validator(name: str) -> jsonschema.protocols.Validator:
+    schema = load_schema(name)
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)
+    return cls(schema)
+
+
+def _field_path(err: jsonschema.ValidationError) -> str:
+    out = ""
+    for p in err.absolute_path:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out or "(top level)"
+
+
+def _explain(err: jsonschema.ValidationError) -> str:
+    if err.validator == "required":
+        missing = [r for r in err.validator_value if r not in (err.instance or {})]
+        return f"missing required field {', '.join(map(repr, missing))}"
+    if err.validator == "type":
+        return f"expected {err.validator_value}, got {json.dumps(err.instance)[:60]}"
+    if err.validator == "pattern":
+        return f"{json.dumps(err.instance)[:80]} does not match the expected form {err.validator_value}"
+    return err.message
+
+
+def schema_errors(data: Any, schema: str) -> list[str]:
+    """Every violation of schema ``schema`` as ``field: what was expected`` strings."""
+    errs = sorted(_validator(schema).iter_errors(data), key=lambda e: list(map(str, e.absolute_path)))
+    out = []
+    for e in errs:
+        # "required" at the top reports the container path; name the missing field instead
+        out.append(f"{_field_path(e)}: {_explain(e)}")
+    return out
+
+
+def _nonfinite_paths(obj: Any, path: str = "") -> list[str]:
+    found: list[str] = []
+    if isinstance(obj, float) and not math.isfinite(obj):
+        found.append(path or "(top level)")
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            found += _nonfinite_paths(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            found += _nonfinite_paths(v, f"{path}[{i}]")
+    return found
+
+
+def validate_item(item: Any, source: str = "item", objectives: Iterable[str] | None = None,
+                  claims: Iterable[str] | None = None) -> None:
+    """Raise :class:`BundleError` listing every problem of ``item``.
+
+    ``source`` names the file in messages. When ``objectives`` / ``claims`` (known ids)
+    are given, references to unknown ids are errors too.
+    """
+    problems = [f"{p}: NaN/Infinity is not allowed (write null and explain in the summary)"
+                for p in _nonfinite_paths(item)]
+    problems += schema_errors(item, "item")
+    if isinstance(item, dict):
+        for j, fig in enumerate(item.get("figures") or []):
+            path = fig.get("path") if isinstance(fig, dict) else None
+            if isinstance(path, str) and ".." in path.split("/"):
+                problems.append(f"figures[{j}].path: {path!r} escapes the bundle ('..' is not allowed)")
+        if objectives is not None:
+            known = set(objectives)
+            for i, o in enumerate(item.get("objectives") or []):
+                if isinstance(o, str) and o not in known:
+                    problems.append(f"objectives[{i}]: unknown objective id {o!r} (not in the objective catalogue)")
+        if claims is not None:
+            known_c = set(claims)
+            for i, c in enumerate(item.get("claims") or []):
+                if isinstance(c, str) and c not in known_c:
+                    problems.append(f"claims[{i}]: unknown claim id {c!r} (not in claims file)")
+    if problems:
+        raise BundleError(f"{source}: invalid evidence item:\n  " + "\n  ".join(problems))
+
+
+def figure_entry(root: Path, rel_path: str, caption: str) -> dict:
+    """Figure entry (path, caption, sha256) for file ``root / rel_path``."""
+    path = safe_join(root, rel_path)
+    if not path.is_file():
+        raise BundleError(f"figure {rel_path!r} was not written under {root}")
+    return {"path": rel_path, "caption": caption, "sha256": sha256_file(path)}
+
+
+def build_item(*, id: str, runner: str, title: str, summary: str, objectives: Sequence[str],
+               claims: Sequence[str], metrics: Mapping[str, dict], tables: Sequence[dict],
+               figures: Sequence[dict], provenance: dict, text: str | None = None) -> dict:
+    """Assemble an item dict in the bundle format and validate its schema."""
+    item: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "id": id,
+        "runner": runner,
+        "title": title,
+        "summary": summary,
+        "objectives": list(objectives),
+        "claims": list(claims),
+        "metrics": {k: dict(v) for k, v in metrics.items()},
+        "tables": list(tables),
+        "figures": list(figures),
+        "provenance": provenance,
+    }
+    if text:
+        item["text"] = text
+    validate_item(item, source=f"item {id!r} from runner {runner!r}")
+    return item

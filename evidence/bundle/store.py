@@ -1,0 +1,258 @@
+"""Evidence bundles on disk: assemble, read (validated), verify, update, pack.
+
+Layout (see EVIDENCE_FORMAT.md)::
+
+    BUNDLE/manifest.json          index of every other file with its sha256
+    BUNDLE/items/<id>.json        one evidence item per file
+    BUNDLE/figures/...            figures referenced by items
+    BUNDLE/trace/catalogue.yaml   the objective catalogue the items were traced to
+    BUNDLE/trace/claims.yaml      the claims (assurance argument, default gate checks)
+    BUNDLE/dossier.html|pdf       written by ``evidence render``
+    BUNDLE/junit.xml              written by ``evidence gate``
+
+Carrying the trace files inside the bundle makes a bundle self-contained: render, gate
+and diff on another machine use exactly the argument it was produced against.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import os
+import shutil
+import tarfile
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Iterable, Mapping
+
+from ..errors import BundleError, UserError
+from ..fsutil import load_json, make_temp_dir, safe_join, sha256_bytes, sha256_file, write_json_atomic, write_text_atomic
+from ..trace import Trace, trace_from_texts
+from .items import SCHEMA_VERSION, schema_errors, validate_item
+
+MANIFEST = "manifest.json"
+TRACE_CATALOGUE = "trace/catalogue.yaml"
+TRACE_CLAIMS = "trace/claims.yaml"
+
+
+@dataclass
+class Bundle:
+    """A bundle read from disk and validated."""
+
+    root: Path
+    manifest: dict
+    items: dict[str, dict]  #: id -> item, in id order
+    trace: Trace
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def metrics(self) -> dict[str, dict]:
+        """item id -> metric name -> metric entry."""
+        return {i: it.get("metrics", {}) for i, it in self.items.items()}
+
+
+def now_iso() -> str:
+    """UTC now, ISO-8601 with seconds."""
+    return datetime.now(timezone.utc).replace(microsecond=0).isoformat()
+
+
+def item_filename(item_id: str) -> str:
+    return f"items/{item_id}.json"
+
+
+def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, Path], trace: Trace,
+                 config_sha256: str, seed: int | None, force: bool = False,
+                 extra: Mapping[str, object] | None = None) -> Path:
+    """Assemble a bundle at ``dest`` from validated ``items``.
+
+    ``figure_roots`` maps each item id to the directory its ``figures/...`` paths are
+    relative to (a stage's artifact dir). Written to a temporary sibling directory and
+    renamed into place, so a crash never leaves a half bundle; refuses to replace an
+    existing bundle unless ``force``.
+    """
+    dest = Path(dest)
+    if dest.exists() and any(dest.iterdir()) and not force:
+        raise UserError(f"{dest}: a bundle already exists here; pass --force to replace it")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = make_temp_dir(dest.parent, f".{dest.name}.")
+    try:
+        objective_ids, claim_ids = set(trace.objectives), set(trace.claims)
+        seen: set[str] = set()
+        for item in sorted(items, key=lambda it: it["id"]):
+            iid = item["id"]
+            if iid in seen:
+                raise BundleError(f"two evidence items share the id {iid!r}")
+            seen.add(iid)
+            validate_item(item, source=f"item {iid!r}", objectives=objective_ids, claims=claim_ids)
+            for fig in item["figures"]:
+                src = safe_join(figure_roots[iid], fig["path"])
+                if sha256_file(src) != fig["sha256"]:
+                    raise BundleError(f"item {iid!r}: figure {fig['path']} changed after it was recorded")
+                target = tmp / fig["path"]
+                if target.exists() and sha256_file(target) != fig["sha256"]:
+                    raise BundleError(f"item {iid!r}: figure path {fig['path']} is used by another item "
+                                      f"with different content")
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(src, target)
+            write_json_atomic(tmp / item_filename(iid), item)
+        write_text_atomic(tmp / TRACE_CATALOGUE, trace.catalogue_text)
+        write_text_atomic(tmp / TRACE_CLAIMS, trace.claims_text)
+        files = _hash_tree(tmp)
+        manifest = {
+            "schema_version": SCHEMA_VERSION,
+            "bundle_id": "ev-" + sha256_bytes("".join(f"{k}={v}\n" for k, v in sorted(files.items())).encode())[:16],
+            "created": now_iso(),
+            "config_sha256": config_sha256,
+            "seed": seed,
+            "files": files,
+        }
+        if extra:
+            manifest.update(extra)
+        write_json_atomic(tmp / MANIFEST, manifest)
+        if dest.exists():
+            shutil.rmtree(dest)
+        os.replace(tmp, dest)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return dest
+
+
+def _hash_tree(root: Path) -> dict[str, str]:
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and p.name != MANIFEST and not p.name.startswith("."):
+            out[p.relative_to(root).as_posix()] = sha256_file(p)
+    return out
+
+
+def read_manifest(root: Path) -> dict:
+    """Load and schema-validate ``root/manifest.json``."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise BundleError(f"{root}: not an evidence bundle (no {MANIFEST})")
+    try:
+        data = load_json(path)
+    except UserError as e:
+        raise BundleError(str(e)) from None
+    problems = schema_errors(data, "manifest")
+    if problems:
+        raise BundleError(f"{path}: invalid manifest:\n  " + "\n  ".join(problems))
+    for rel in data["files"]:
+        try:
+            safe_join(root, rel)
+        except UserError as e:
+            raise BundleError(f"{path}: files: {e}") from None
+    return data
+
+
+def read_bundle(root: str | Path) -> Bundle:
+    """Read and validate a whole bundle (manifest, trace, every item, figure references).
+
+    Errors name the file and the field. Hash mismatches are not checked here
+    (``verify_bundle`` does that); a figure that is missing or outside the bundle is.
+    """
+    root = Path(root)
+    manifest = read_manifest(root)
+    trace = read_bundle_trace(root)
+    items: dict[str, dict] = {}
+    item_dir = root / "items"
+    paths = sorted(item_dir.glob("*.json")) if item_dir.is_dir() else []
+    for path in paths:
+        rel = path.relative_to(root).as_posix()
+        try:
+            item = load_json(path)
+        except UserError as e:
+            raise BundleError(str(e)) from None
+        validate_item(item, source=rel, objectives=trace.objectives, claims=trace.claims)
+        if path.stem != item["id"]:
+            raise BundleError(f"{rel}: id: file name says {path.stem!r} but the item id is {item['id']!r}")
+        for j, fig in enumerate(item["figures"]):
+            try:
+                fpath = safe_join(root, fig["path"])
+            except UserError as e:
+                raise BundleError(f"{rel}: figures[{j}].path: {e}") from None
+            if not fpath.is_file():
+                raise BundleError(f"{rel}: figures[{j}].path: {fig['path']} is missing from the bundle")
+        items[item["id"]] = item
+    return Bundle(root=root, manifest=manifest, items=items, trace=trace)
+
+
+def read_bundle_trace(root: Path) -> Trace:
+    """The trace stored in the bundle (falls back to the built-in one for bare bundles)."""
+    cat, cl = Path(root) / TRACE_CATALOGUE, Path(root) / TRACE_CLAIMS
+    if cat.is_file() and cl.is_file():
+        return trace_from_texts(cat.read_text("utf-8"), cl.read_text("utf-8"),
+                                f"{root}/{TRACE_CATALOGUE}", f"{root}/{TRACE_CLAIMS}")
+    from ..trace import load_trace
+
+    return load_trace()
+
+
+def verify_bundle(root: str | Path) -> list[str]:
+    """Every problem of the bundle's files against its manifest: missing, extra, changed.
+
+    Returns an empty list when the bundle is intact.
+    """
+    root = Path(root)
+    manifest = read_manifest(root)
+    listed: dict[str, str] = manifest["files"]
+    present = _hash_tree(root)
+    problems = []
+    for rel in sorted(set(listed) | set(present)):
+        if rel not in present:
+            problems.append(f"missing: {rel}")
+        elif rel not in listed:
+            problems.append(f"extra: {rel} (not in the manifest)")
+        elif present[rel] != listed[rel]:
+            problems.append(f"changed: {rel} (sha256 {present[rel][:12]}..., manifest says {listed[rel][:12]}...)")
+    return problems
+
+
+def add_to_manifest(root: Path, rel_paths: Iterable[str]) -> None:
+    """Record (or re-record) the sha256 of files written into the bundle after assembly."""
+    root = Path(root)
+    manifest = read_manifest(root)
+    for rel in rel_paths:
+        manifest["files"][rel] = sha256_file(safe_join(root, rel))
+    manifest["files"] = dict(sorted(manifest["files"].items()))
+    write_json_atomic(root / MANIFEST, manifest)
+
+
+def pack_bundle(root: str | Path, out: str | Path, force: bool = False) -> Path:
+    """Write a deterministic ``.tar.gz`` of the bundle (same bundle, same bytes).
+
+    Only the manifest and the files it lists are packed, under a top folder named by
+    the bundle id; timestamps, owners and permissions are normalised. The bundle must
+    verify first, so a pack never carries a tampered file.
+    """
+    root, out = Path(root), Path(out)
+    problems = verify_bundle(root)
+    if problems:
+        raise BundleError(f"{root}: bundle does not verify, refusing to pack:\n  " + "\n  ".join(problems))
+    if out.exists() and not force:
+        raise UserError(f"{out}: exists; pass --force to overwrite")
+    manifest = read_manifest(root)
+    top = manifest["bundle_id"]
+    buf = io.BytesIO()
+    with gzip.GzipFile(filename="", mode="wb", fileobj=buf, mtime=0, compresslevel=9) as gz:
+        with tarfile.open(fileobj=gz, mode="w", format=tarfile.PAX_FORMAT) as tar:
+            names = [MANIFEST, *sorted(manifest["files"])]
+            dirs = sorted({str(Path(n).parent) for n in names if "/" in n} |
+                          {str(p) for n in names for p in Path(n).parents if str(p) != "."})
+            for d in [""] + dirs:
+                ti = tarfile.TarInfo(f"{top}/{d}".rstrip("/"))
+                ti.type, ti.mode, ti.mtime = tarfile.DIRTYPE, 0o755, 0
+                tar.addfile(ti)
+            for name in names:
+                data = (root / name).read_bytes()
+                ti = tarfile.TarInfo(f"{top}/{name}")
+                ti.size, ti.mode, ti.mtime = len(data), 0o644, 0
+                ti.uid = ti.gid = 0
+                ti.uname = ti.gname = ""
+                tar.addfile(ti, io.BytesIO(data))
+    from ..fsutil import write_bytes_atomic
+
+    write_bytes_atomic(out, buf.getvalue())
+    return out

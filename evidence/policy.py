@@ -1,0 +1,182 @@
+"""Gate checks: parsing policies and evaluating them against a bundle's metrics.
+
+A check compares the metric ``<item-id>.<metric>`` with a threshold::
+
+    - metric: ksvd.fit.variance_explained
+      ">=": 0.90
+      severity: warning     # default: error
+
+Pure logic: no file writes here (see :mod:`evidence.gate` for the CLI side).
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from .errors import PolicyError
+
+COMPARATORS = {
+    ">=": operator.ge,
+    ">": operator.gt,
+    "<=": operator.le,
+    "<": operator.lt,
+    "==": operator.eq,
+}
+SEVERITIES = ("error", "warning")
+_CHECK_KEYS = {"metric", "severity", "source", "name", *COMPARATORS}
+
+
+@dataclass(frozen=True)
+class Check:
+    """One threshold on one metric."""
+
+    metric: str  #: ``<item-id>.<metric-name>``
+    op: str  #: one of COMPARATORS
+    threshold: float
+    severity: str = "error"
+    source: str = ""  #: where the threshold comes from (paper, requirement, ...)
+    claim: str | None = None  #: claim that declared it (default policy)
+    origin: str = ""  #: file:line of the declaration
+
+    @property
+    def item_id(self) -> str:
+        return self.metric.rsplit(".", 1)[0]
+
+    @property
+    def metric_name(self) -> str:
+        return self.metric.rsplit(".", 1)[1]
+
+    @property
+    def name(self) -> str:
+        return f"{self.metric} {self.op} {_fmt(self.threshold)}"
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """Outcome of one check: ``status`` is pass, fail (threshold missed) or missing."""
+
+    check: Check
+    value: float | None
+    status: str
+    message: str
+
+    @property
+    def failed(self) -> bool:
+        return self.status != "pass"
+
+    @property
+    def blocking(self) -> bool:
+        """True when this result fails the gate (a failed error-severity check)."""
+        return self.failed and self.check.severity == "error"
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, float):
+        return f"{x:.6g}"
+    return str(x)
+
+
+def parse_checks(entries: Any, where: str, claim: str | None = None,
+                 lines: list[int] | None = None) -> list[Check]:
+    """Validate a list of check mappings; ``where`` names the file (and field) in errors.
+
+    ``lines`` gives the 1-based source line of each entry, for messages.
+    """
+    if entries is None:
+        return []
+    if not isinstance(entries, list):
+        raise PolicyError(f"{where}: expected a list of checks, got {type(entries).__name__}")
+    out = []
+    for i, e in enumerate(entries):
+        at = f"{where}[{i}]" + (f" (line {lines[i]})" if lines and i < len(lines) else "")
+        if not isinstance(e, dict):
+            raise PolicyError(f"{at}: expected a mapping with 'metric' and a comparator, got {e!r}")
+        unknown = set(map(str, e)) - _CHECK_KEYS
+        if unknown:
+            raise PolicyError(f"{at}: unknown key(s) {sorted(unknown)}; expected 'metric', one of "
+                              f"{list(COMPARATORS)}, 'severity', 'source'")
+        metric_ = e.get("metric")
+        if not isinstance(metric_, str) or "." not in metric_ or metric_.startswith(".") or metric_.endswith("."):
+            raise PolicyError(f"{at}.metric: expected '<item-id>.<metric>', got {metric_!r}")
+        ops = [k for k in e if k in COMPARATORS]
+        if len(ops) != 1:
+            raise PolicyError(f"{at}: expected exactly one comparator of {list(COMPARATORS)}, got {len(ops)}")
+        thr = e[ops[0]]
+        if isinstance(thr, bool) or not isinstance(thr, (int, float)) or not math.isfinite(thr):
+            raise PolicyError(f"{at}.{ops[0]}: expected a finite number, got {thr!r}")
+        sev = e.get("severity", "error")
+        if sev not in SEVERITIES:
+            raise PolicyError(f"{at}.severity: expected 'error' or 'warning', got {sev!r}")
+        out.append(Check(metric=metric_, op=ops[0], threshold=float(thr), severity=sev,
+                         source=str(e.get("source", "")), claim=claim,
+                         origin=f"{where}[{i}]" + (f" line {lines[i]}" if lines and i < len(lines) else "")))
+    return out
+
+
+def load_policy(path: str | Path) -> list[Check]:
+    """Read a gate policy YAML file (``checks:`` list); errors name the file and line."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise PolicyError(f"{path}: cannot read policy: {e.strerror or e}") from None
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise PolicyError(f"{path}: not valid YAML: {e}") from None
+    if not isinstance(data, dict) or "checks" not in data:
+        raise PolicyError(f"{path}: expected a mapping with a 'checks' list")
+    extra = set(data) - {"checks"}
+    if extra:
+        raise PolicyError(f"{path}: unknown top-level key(s) {sorted(map(str, extra))}; expected 'checks'")
+    return parse_checks(data["checks"], f"{path}: checks", lines=_entry_lines(root, "checks"))
+
+
+def _entry_lines(root: Any, key: str) -> list[int]:
+    if not isinstance(root, yaml.MappingNode):
+        return []
+    for k, v in root.value:
+        if getattr(k, "value", None) == key and isinstance(v, yaml.SequenceNode):
+            return [n.start_mark.line + 1 for n in v.value]
+    return []
+
+
+def evaluate(checks: Iterable[Check], metrics: Mapping[str, Mapping[str, Any]]) -> list[CheckResult]:
+    """Evaluate ``checks`` against ``metrics`` (item id -> metric name -> metric entry).
+
+    A missing item or metric, or a null value, is status ``missing`` and counts as failed.
+    """
+    results = []
+    for c in checks:
+        item = metrics.get(c.item_id)
+        thr = _fmt(c.threshold)
+        if item is None:
+            results.append(CheckResult(c, None, "missing",
+                                       f"{c.metric}: evidence item {c.item_id!r} is not in the bundle "
+                                       f"(threshold {c.op} {thr})"))
+            continue
+        entry = item.get(c.metric_name)
+        if entry is None:
+            results.append(CheckResult(c, None, "missing",
+                                       f"{c.metric}: item {c.item_id!r} has no metric {c.metric_name!r} "
+                                       f"(threshold {c.op} {thr})"))
+            continue
+        value = entry.get("value")
+        if value is None:
+            results.append(CheckResult(c, None, "missing",
+                                       f"{c.metric}: value is null (not computed; see the item summary); "
+                                       f"threshold {c.op} {thr}"))
+            continue
+        ok = COMPARATORS[c.op](value, c.threshold)
+        unit = entry.get("unit") or ""
+        unit = f" {unit}" if unit else ""
+        msg = f"{c.metric} = {_fmt(value)}{unit}, required {c.op} {thr}{unit}: {'pass' if ok else 'FAIL'}"
+        results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg))
+    return results

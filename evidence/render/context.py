@@ -1,0 +1,154 @@
+"""The dossier's view model: everything the templates show, computed from a bundle.
+
+Templates only lay this out; every decision (verdicts, gaps, ordering, numbering)
+is made here, where it can be tested without parsing HTML.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..bundle.store import Bundle
+from ..fsutil import safe_join
+from ..policy import CheckResult
+from ..verdicts import claim_verdicts, overall_verdict
+
+
+@dataclass
+class FigureView:
+    path: str
+    caption: str
+    src: str  #: data URI (HTML) or bundle-relative URL (PDF)
+    number: int
+
+
+def fmt_value(v: Any) -> str:
+    """Numbers for humans: integers plain, floats to 4 significant digits."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return f"{v:,}".replace(",", " ") if abs(v) >= 10000 else str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        if v == 0:
+            return "0"
+        if abs(v) >= 1e5 or abs(v) < 1e-3:
+            return f"{v:.3e}"
+        return f"{v:.4g}"
+    return str(v)
+
+
+_MIME = {".svg": "image/svg+xml", ".png": "image/png"}
+
+
+def figure_src(root: Path, rel: str, embed: bool) -> str:
+    """``rel`` as a data URI (``embed``) or as the relative URL the PDF fetcher resolves."""
+    if not embed:
+        return rel
+    path = safe_join(root, rel)
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f"data:{_MIME.get(path.suffix.lower(), 'application/octet-stream')};base64,{data}"
+
+
+def build_context(bundle: Bundle, embed: bool, checks=None) -> dict:
+    """The template context for ``bundle``; ``embed`` inlines figures as data URIs."""
+    trace = bundle.trace
+    verdicts, results = claim_verdicts(trace, bundle.metrics, checks)
+    by_metric: dict[str, list[CheckResult]] = {}
+    for r in results:
+        by_metric.setdefault(r.check.metric, []).append(r)
+
+    numbers = {iid: n for n, iid in enumerate(sorted(bundle.items), start=1)}
+    fig_no = 0
+    item_views: dict[str, dict] = {}
+    for iid in sorted(bundle.items):
+        it = bundle.items[iid]
+        figs = []
+        for f in it["figures"]:
+            fig_no += 1
+            figs.append(FigureView(f["path"], f["caption"], figure_src(bundle.root, f["path"], embed), fig_no))
+        metrics = []
+        for name, m in it["metrics"].items():
+            checks_here = by_metric.get(f"{iid}.{name}", [])
+            metrics.append({
+                "name": name, "value": fmt_value(m.get("value")), "unit": m.get("unit", ""),
+                "direction": {True: "higher is better", False: "lower is better"}.get(m.get("higher_is_better"), ""),
+                "description": m.get("description", ""),
+                "checks": [{"threshold": f"{r.check.op} {fmt_value(r.check.threshold)}",
+                            "status": r.status, "severity": r.check.severity} for r in checks_here],
+            })
+        item_views[iid] = {
+            "id": iid, "anchor": "item-" + iid.replace(".", "-"), "number": numbers[iid],
+            "title": it["title"], "summary": it["summary"], "runner": it["runner"],
+            "objectives": it["objectives"], "claims": it["claims"], "metrics": metrics,
+            "tables": [{"title": t["title"], "columns": t["columns"], "note": t.get("note", ""),
+                        "rows": [[fmt_value(c) for c in row] for row in t["rows"]]} for t in it["tables"]],
+            "figures": figs, "text": it.get("text", ""), "provenance": it["provenance"],
+        }
+
+    claim_sections = []
+    cited: set[str] = set()
+    for v in verdicts:
+        cited.update(v.claim.evidence)
+        claim_sections.append({
+            "id": v.claim.id, "anchor": "claim-" + v.claim.id.lower(), "title": v.claim.title,
+            "statement": v.claim.statement, "verdict": v.verdict, "reasons": v.reasons,
+            "objectives": [trace.objectives[o] for o in v.claim.objectives],
+            "checks": [{"name": r.check.name, "message": r.message, "status": r.status,
+                        "severity": r.check.severity, "source": r.check.source} for r in v.results],
+            "evidence_items": [item_views[i] for i in v.present],
+            "missing": v.missing,
+        })
+    # items no claim cites still appear, so nothing in the bundle is hidden from a reviewer
+    uncited = [item_views[i] for i in sorted(bundle.items) if i not in cited]
+
+    # traceability: objective -> items (from the items' own objective tags)
+    obj_items: dict[str, list[str]] = {o: [] for o in trace.objectives}
+    for iid, it in bundle.items.items():
+        for o in it["objectives"]:
+            obj_items.setdefault(o, []).append(iid)
+    phases = trace.phases or sorted({o.phase for o in trace.objectives.values()})
+    matrix_rows = []
+    for phase in phases:
+        for o in trace.objectives.values():
+            if o.phase == phase:
+                matrix_rows.append({"objective": o, "cells": [iid in obj_items[o.id] for iid in sorted(bundle.items)],
+                                    "n": len(obj_items[o.id])})
+    gaps = [r["objective"] for r in matrix_rows if r["n"] == 0]
+
+    prov = bundle.items.get("provenance.environment", {})
+    return {
+        "title": _project(bundle, "title", "Certification evidence dossier"),
+        "system": _project(bundle, "system", ""),
+        "model": _project(bundle, "model", ""),
+        "dataset": _project(bundle, "dataset", ""),
+        "bundle_id": bundle.manifest["bundle_id"],
+        "created": bundle.manifest["created"],
+        "seed": bundle.manifest.get("seed"),
+        "config_sha256": bundle.manifest.get("config_sha256", ""),
+        "overall": overall_verdict(verdicts),
+        "goal": trace.goal,
+        "catalogue": trace.catalogue_info,
+        "claims": claim_sections,
+        "uncited": uncited,
+        "items": [item_views[i] for i in sorted(bundle.items)],
+        "matrix_rows": matrix_rows,
+        "gaps": gaps,
+        "n_objectives": len(trace.objectives),
+        "files": sorted(bundle.manifest["files"].items()),
+        "software": (prov.get("provenance") or {}).get("software", {}),
+        "config_text": bundle.items.get("provenance.config", {}).get("text", ""),
+        "counts": {k: sum(1 for v in verdicts if v.verdict == k)
+                   for k in ("pass", "fail", "warning", "not evidenced")},
+    }
+
+
+def _project(bundle: Bundle, key: str, default: str) -> str:
+    return str((bundle.manifest.get("project") or {}).get(key) or default)

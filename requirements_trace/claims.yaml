@@ -1,0 +1,111 @@
+# The project's assurance argument: one top goal, supported by claims. Each claim names
+# the objectives it supports (ids from the objective catalogue), the evidence items that
+# support it (item ids, stable across runs and seeds) and its default gate checks
+# (same shape as a gate policy). Thresholds are the source paper's figures where it
+# has them; `source` says where each one comes from.
+goal:
+  id: G-1
+  statement: >-
+    The runway keypoint network is fit for use as the perception constituent of a
+    vision-based landing aid inside its ODD: it is accurate, its internal representation
+    is understood, it relies on runway content rather than rendering style, and inputs
+    outside its scope are detected at run time.
+
+claims:
+  - id: CLM-DATA
+    title: Data are representative, correctly labelled and independently split
+    statement: >-
+      The data cover the ODD in four visual domains, labels are consistent with the
+      runway geometry, and no airport or approach scenario is shared between the
+      training and test splits.
+    objectives: [DM-01, DM-02-SL, DM-04, DM-06, DA-03]
+    evidence: [data.composition, data.split_independence, data.labels, data.crops, data.samples]
+    checks:
+      - metric: data.split_independence.airports_shared_train_test
+        "<=": 0
+        source: DM-06 (independent splits)
+      - metric: data.split_independence.scenarios_shared_train_test
+        "<=": 0
+        source: DM-06 (independent splits)
+
+  - id: CLM-KP
+    title: Keypoint accuracy
+    statement: >-
+      The model locates the four runway corners accurately on unseen airports, far
+      better than a constant (mean-keypoint) predictor.
+    objectives: [LM-01, LM-02, LM-05, LM-09, LM-15]
+    evidence: [training.accuracy, training.curve, training.per_domain, training.model, training.config]
+    checks:
+      - metric: training.accuracy.median_ratio_to_baseline
+        "<=": 0.30
+        source: project requirement (test median at most 30% of the mean-predictor error)
+
+  - id: CLM-DICT
+    title: The sparse dictionary faithfully represents the embeddings
+    statement: >-
+      A K-SVD dictionary with k non-zeros per code explains most of the variance of
+      held-out CLS and patch embeddings, so that analyses on its atoms speak for the model.
+    objectives: [EXP-01, EXP-02, EXP-03, HF-01]
+    evidence: [ksvd.fit]
+    checks:
+      - metric: ksvd.fit.variance_explained
+        ">=": 0.90
+        source: paper (VE > 0.90)
+
+  - id: CLM-CS
+    title: Atoms separate into content and style
+    statement: >-
+      Atoms split by their cross-domain coefficient of variation into contentful
+      (domain-invariant) and stylistic (domain-specific) atoms, and the split is stable.
+    objectives: [EXP-03, HF-01, LM-12]
+    evidence: [content_style.split, gallery.atoms]
+    checks: []
+
+  - id: CLM-REL
+    title: The keypoint head relies on content atoms
+    statement: >-
+      Most of the head's reliance score falls on contentful atoms, so predictions are
+      driven by runway content rather than by the visual domain.
+    objectives: [EXP-03, HF-01, LM-12, LM-13]
+    evidence: [reliance.split]
+    checks:
+      - metric: reliance.split.content_share
+        ">=": 0.75
+        source: paper (content share 0.82 +- 0.05)
+
+  - id: CLM-OOMS
+    title: Out-of-model-scope inputs are detected at run time
+    statement: >-
+      A sparse, sign-constrained monitor over atom activations separates in-scope
+      (runway in view) from out-of-scope crops with high AUROC using few atoms.
+    objectives: [EXP-05, EXP-06, EXP-07, HF-03, HF-05, DA-02, IMP-08]
+    evidence: [ooms.frontier, ooms.comparison]
+    checks:
+      - metric: ooms.frontier.auroc_at_lambda_ref
+        ">=": 0.95
+        source: paper (AUROC 0.96 +- 0.01 at lambda = 300)
+
+  - id: CLM-SEED
+    title: Evidence is stable across retraining seeds
+    statement: >-
+      Accuracy, dictionary quality, content share and monitor AUROC vary little when
+      the model is retrained with other seeds.
+    objectives: [LM-11, LM-07-SL, IMP-09]
+    evidence: [seeds.stability]
+    checks:
+      - metric: seeds.stability.content_share_std
+        "<=": 0.05
+        severity: warning
+        source: paper (std 0.05 over 5 seeds)
+
+  - id: CLM-CM
+    title: Evidence is configuration-managed and reproducible
+    statement: >-
+      Every number in this dossier is tied to a hashed configuration, hashed inputs,
+      recorded seeds and software versions, so it can be regenerated.
+    objectives: [CM-01, QA-01, LM-07-SL]
+    evidence: [provenance.environment, provenance.config]
+    checks:
+      - metric: provenance.environment.unhashed_inputs
+        "<=": 0
+        source: project requirement (every declared input hashed)

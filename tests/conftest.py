@@ -1,0 +1,50 @@
+"""Shared fixtures: hand-built evidence items and bundles (no pipeline needed)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import pytest
+
+from evidence.bundle.items import build_item, figure_entry
+from evidence.bundle.store import write_bundle
+from evidence.trace import load_trace
+
+PROV = {"seed": 0, "config_sha256": "0" * 64, "inputs": {}, "code_version": "test",
+        "software": {"python": "3"}, "started": "2026-01-01T00:00:00+00:00",
+        "finished": "2026-01-01T00:00:01+00:00"}
+
+SVG = ('<svg xmlns="http://www.w3.org/2000/svg" width="120" height="60">'
+       '<rect width="120" height="60" fill="#ccddee"/><text x="10" y="35">{label}</text></svg>')
+
+
+def make_item(item_id: str, metrics: dict | None = None, title: str | None = None, claims=("CLM-CM",),
+              objectives=("CM-01",), figures=(), tables=(), summary="A summary.") -> dict:
+    """A valid item; metrics given as name -> value."""
+    return build_item(
+        id=item_id, runner=item_id.split(".")[0], title=title or f"Item {item_id}", summary=summary,
+        objectives=list(objectives), claims=list(claims),
+        metrics={k: {"value": v, "unit": ""} for k, v in (metrics or {}).items()},
+        tables=list(tables), figures=list(figures), provenance=dict(PROV))
+
+
+def bundle_from(tmp_path, items, figure_dir=None, name="bundle"):
+    """Write ``items`` as a bundle under tmp_path / name; figures relative to figure_dir."""
+    trace = load_trace()
+    root = figure_dir or tmp_path
+    return write_bundle(tmp_path / name, items, {it["id"]: root for it in items}, trace, "0" * 64, 0)
+
+
+def svg_figure(stage_dir, name: str, label: str, caption: str = "A figure") -> dict:
+    """Write an SVG under stage_dir/figures and return its figure entry."""
+    path = stage_dir / "figures" / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(SVG.format(label=label))
+    return figure_entry(stage_dir, f"figures/{name}", caption)
+
+
+@pytest.fixture
+def trace():
+    return load_trace()
