@@ -46,7 +46,7 @@ claims:
       A K-SVD dictionary with k non-zeros per code explains most of the variance of
       held-out CLS and patch embeddings, so that analyses on its atoms speak for the model.
     objectives: [EXP-01, EXP-02, EXP-03, HF-01]
-    evidence: [ksvd.fit]
+    evidence: [ksvd.fit, embeddings.pool]
     checks:
       - metric: ksvd.fit.variance_explained
         ">=": 0.90
