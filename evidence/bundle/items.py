@@ -112,7 +112,8 @@ def figure_entry(root: Path, rel_path: str, caption: str) -> dict:
 
 def build_item(*, id: str, runner: str, title: str, summary: str, objectives: Sequence[str],
                claims: Sequence[str], metrics: Mapping[str, dict], tables: Sequence[dict],
-               figures: Sequence[dict], provenance: dict, text: str | None = None) -> dict:
+               figures: Sequence[dict], provenance: dict, text: str | None = None,
+               method: str | None = None) -> dict:
     """Assemble an item dict in the bundle format and validate its schema."""
     item: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
@@ -129,5 +130,7 @@ def build_item(*, id: str, runner: str, title: str, summary: str, objectives: Se
     }
     if text:
         item["text"] = text
+    if method:
+        item["method"] = method
     validate_item(item, source=f"item {id!r} from runner {runner!r}")
     return item

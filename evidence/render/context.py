@@ -90,7 +90,8 @@ def build_context(bundle: Bundle, embed: bool, checks=None) -> dict:
             "objectives": it["objectives"], "claims": it["claims"], "metrics": metrics,
             "tables": [{"title": t["title"], "columns": t["columns"], "note": t.get("note", ""),
                         "rows": [[fmt_value(c) for c in row] for row in t["rows"]]} for t in it["tables"]],
-            "figures": figs, "text": it.get("text", ""), "provenance": it["provenance"],
+            "figures": figs, "text": it.get("text", ""), "method": it.get("method", ""),
+            "provenance": it["provenance"],
         }
 
     claim_sections = []

@@ -195,13 +195,18 @@ class StageContext:
     def emit(self, *, id: str, title: str, summary: str, objectives: Sequence[str],
              claims: Sequence[str] = (), metrics: Mapping[str, dict] | None = None,
              tables: Sequence[dict] = (), figures: Sequence[dict] = (), text: str | None = None,
-             inputs: Mapping[str, str] | None = None, started: str | None = None) -> dict:
-        """Build, validate and record one evidence item (written when the stage commits)."""
+             method: str | None = None, inputs: Mapping[str, str] | None = None,
+             started: str | None = None) -> dict:
+        """Build, validate and record one evidence item (written when the stage commits).
+
+        ``method``: the method choices behind the numbers (shown as the item's method
+        note in the dossier); ``text``: preformatted text (e.g. a config listing).
+        """
         from ..bundle.items import build_item
 
         item = build_item(
             id=id, runner=self.runner, title=title, summary=summary, objectives=objectives,
-            claims=claims, metrics=metrics or {}, tables=tables, figures=figures, text=text,
+            claims=claims, metrics=metrics or {}, tables=tables, figures=figures, text=text, method=method,
             provenance=dict(self.provenance_base, inputs={**self.input_hashes, **(inputs or {})},
                             started=started or self.provenance_base.get("started", "")),
         )
