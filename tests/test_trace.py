@@ -62,7 +62,7 @@ def test_user_catalogue_file(tmp_path):
 
 def test_claim_verdicts():
     t = load_trace()
-    metrics = {"ksvd.fit": {"variance_explained": {"value": 0.95}},
+    metrics = {"ksvd.fit": {"variance_explained": {"value": 0.95}}, "embeddings.pool": {},
                "reliance.split": {"content_share": {"value": 0.5}},
                "seeds.stability": {"content_share_std": {"value": 0.2}},
                "ooms.frontier": {}}
@@ -72,3 +72,6 @@ def test_claim_verdicts():
     assert verdicts["CLM-SEED"] == WARNING  # warning-severity threshold missed
     assert verdicts["CLM-OOMS"] == NOT_EVIDENCED  # item present, metric absent
     assert verdicts["CLM-KP"] == NOT_EVIDENCED  # no item at all
+    del metrics["embeddings.pool"]
+    verdicts = {v.claim.id: v.verdict for v in claim_verdicts(t, metrics)[0]}
+    assert verdicts["CLM-DICT"] == WARNING  # checks pass, but a cited item is missing

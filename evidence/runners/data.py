@@ -1,0 +1,478 @@
+"""``data`` stage: build or validate the dataset and report its composition, labels and crops.
+
+``data.source: synth`` generates the procedural dataset into the stage directory
+(``dataset/``); ``lard`` validates a LARD v1 / LARDv2 dataset at ``data.path``
+(every row; image headers, or full decodes with ``verify: decode``) and hashes
+its CSVs (and, with ``hash_images``, every image) into the cache key.
+
+Artifacts: ``dataset.json`` (dataset root - relative to the stage directory
+for synth -, CSV hashes, crop settings, domains, summary) which downstream stages
+read through :func:`evidence.data.dataset.load_stage_dataset` /
+:func:`evidence.data.dataset.stage_crop_dataset`; ``crop_stats.json``.
+
+Items: ``data.composition`` (DM-01, DA-03), ``data.split_independence`` (DM-06),
+``data.labels`` (DM-02-SL), ``data.crops`` (DM-04), ``data.samples`` (DM-02-SL,
+DM-04), all supporting ``CLM-DATA``.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from ..config import config_section
+from ..data.dataset import STAGE_FILE, RunwayCropDataset, load_stage_dataset, stage_crop_dataset  # noqa: F401
+from ..data.lard import DOMAINS, EXTRA_DOMAINS, SPLITS, LardDataset, Sample, find_csvs, load_lard
+from ..errors import UserError
+from ..fsutil import sha256_file, write_json_atomic
+from .base import Runner, metric, register, table
+
+__all__ = ["DataConfig", "DataRunner", "load_stage_dataset", "stage_crop_dataset"]
+
+CLAIMS = ["CLM-DATA"]
+
+
+@config_section("data")
+@dataclass
+class DataConfig:
+    """Dataset source and the BOGO / inverse-BOGO crop settings (METHOD.md sec. 1)."""
+
+    source: Literal["synth", "lard"] = "synth"
+    path: str = field(default="", metadata={"help": "LARD dataset directory or metadata CSV (source: lard)"})
+    split: str = field(default="all", metadata={"help": "split of a CSV whose name carries none (LARD v1)"})
+    type_map: dict[str, str] = field(default_factory=dict,
+                                     metadata={"help": "extra LARD `type` -> domain entries"})
+    verify: Literal["header", "decode"] = "header"
+    hash_images: bool = field(default=False, metadata={"help": "hash every image into the cache key (lard)"})
+    images_per_domain: int = field(default=24, metadata={"min": 3, "help": "synth: images per domain, all splits"})
+    synth_size: list[int] = field(default_factory=lambda: [512, 512],
+                                  metadata={"min": 16, "help": "synth: image [width, height] px"})
+    split_fractions: list[float] = field(default_factory=lambda: [0.7, 0.15, 0.15],
+                                         metadata={"min": 0, "help": "synth: train/val/test shares"})
+    synth_seed: int = field(default=0, metadata={"min": 0, "help": "synth: generator seed (fixed across "
+                                                                    "retraining seeds)"})
+    crop_size: int = field(default=224, metadata={"min": 8, "help": "crop side S in px (= model.img_size)"})
+    patch: int = field(default=14, metadata={"min": 1, "help": "ViT patch side; the cue is patch//2 square"})
+    margin: float = field(default=8.0, metadata={"min": 0, "help": "BOGO margin around the runway, output px"})
+    strict: bool = field(default=False, metadata={"help": "inverse crops avoid the whole runway polygon"})
+    crop_seed: int = field(default=0, metadata={"min": 0, "help": "seed of the crop placements"})
+    domains: list[str] = field(default_factory=lambda: list(DOMAINS),
+                               metadata={"help": "domains used, in index order"})
+    samples_per_domain: int = field(default=4, metadata={"min": 1, "max": 16,
+                                                         "help": "crops per domain in the sample figure"})
+
+    def validate(self) -> list[str]:
+        out = []
+        if len(self.synth_size) != 2:
+            out.append(f"synth_size: expected [width, height], got {len(self.synth_size)} numbers")
+        if len(self.split_fractions) != 3 or abs(sum(self.split_fractions) - 1.0) > 1e-6:
+            out.append(f"split_fractions: expected 3 shares summing to 1, got {self.split_fractions}")
+        if self.crop_size - 1 - 2 * self.margin <= 0:
+            out.append(f"margin: {self.margin} px leaves no room in a {self.crop_size} px crop")
+        if self.crop_size % self.patch:
+            out.append(f"crop_size: {self.crop_size} is not a multiple of patch {self.patch}")
+        known = set(DOMAINS) | set(EXTRA_DOMAINS) | set(self.type_map.values())
+        for i, d in enumerate(self.domains):
+            if d not in known:
+                out.append(f"domains[{i}]: unknown domain {d!r} (expected one of {', '.join(sorted(known))})")
+        if not self.domains or len(set(self.domains)) != len(self.domains):
+            out.append("domains: expected a non-empty list without repeats")
+        if self.source == "lard" and not self.path:
+            out.append("path: required when source is 'lard'")
+        for t, d in self.type_map.items():
+            if not t or not d:
+                out.append(f"type_map: empty type or domain in {t!r}: {d!r}")
+        return out
+
+
+def _throttled(log, every_s: float = 5.0):
+    """A progress callback passing on the first, the final and at most one line per ``every_s``."""
+    import time
+
+    last = [None]
+
+    def cb(msg: str) -> None:
+        now = time.monotonic()
+        if last[0] is None or now - last[0] >= every_s or msg.startswith("done"):
+            last[0] = now
+            log(msg)
+
+    return cb
+
+
+def _lard_root(path: Path) -> tuple[Path, str | None]:
+    """(dataset root, CSV name relative to it or None when the path is a directory)."""
+    return (path, None) if path.is_dir() else (path.parent, path.name)
+
+
+def _csv_name(root: Path, p: Path) -> str:
+    return str(Path(p).resolve().relative_to(Path(root).resolve()))
+
+
+@register
+class DataRunner(Runner):
+    name = "data"
+    version = "1"
+    description = "dataset composition, split independence, label sanity, crop statistics, samples"
+
+    def input_files(self, config):
+        cfg = config.section("data")
+        if cfg.source != "lard":
+            return {}
+        path = config.resolve_path(cfg.path)
+        root, _ = _lard_root(path)
+        out = {f"csv:{_csv_name(root, p)}": p for p, _ in find_csvs(path, cfg.split)}
+        if cfg.hash_images:
+            ds = load_lard(path, default_split=cfg.split, verify="none", type_map=cfg.type_map,
+                           on_error="collect")
+            for s in ds.samples:
+                if isinstance(s.image, Path):
+                    out[f"image:{_csv_name(root, s.image)}"] = s.image
+        return out
+
+    # ------------------------------------------------------------------ run
+
+    def run(self, ctx):
+        cfg: DataConfig = ctx.section
+        if cfg.source == "synth":
+            from ..data.synth import generate_dataset
+
+            root = ctx.out_dir / "dataset"
+            ctx.log(f"generating {cfg.images_per_domain} images per domain at "
+                    f"{cfg.synth_size[0]}x{cfg.synth_size[1]} (seed {cfg.synth_seed})")
+            # the stage directory is fresh scratch owned by this stage: replacing is safe
+            generate_dataset(root, cfg.images_per_domain, cfg.synth_seed, size=tuple(cfg.synth_size),
+                             split_fractions=tuple(cfg.split_fractions), force=True,
+                             progress=_throttled(ctx.log))
+            ds = load_lard(root, verify="header")
+            rel_root, root_str, csv_path = True, "dataset", None
+        else:
+            path = ctx.config.resolve_path(cfg.path)
+            root, csv_path = _lard_root(path)
+            ctx.log(f"validating {path}")
+            ds = load_lard(path, default_split=cfg.split, verify=cfg.verify, type_map=cfg.type_map)
+            rel_root, root_str = False, str(root.resolve())
+        from ..data.check import dataset_summary
+
+        summary = dataset_summary(ds)
+        csv_sha = {_csv_name(root, p): sha256_file(p) for p in ds.csv_files}
+        chosen = [s for s in ds.samples if s.domain in cfg.domains]
+        crop = {"size": cfg.crop_size, "patch": cfg.patch, "margin": cfg.margin, "strict": cfg.strict,
+                "seed": cfg.crop_seed}
+        write_json_atomic(ctx.out_dir / STAGE_FILE, {
+            "schema_version": 1, "source": cfg.source, "root": root_str, "root_relative": rel_root,
+            "csv_path": csv_path, "default_split": cfg.split, "type_map": dict(cfg.type_map),
+            "domains": list(cfg.domains), "crop": crop, "csv_sha256": csv_sha, "summary": summary,
+            "n_images_used": len(chosen),
+        })
+        if not chosen:
+            raise UserError(f"data: no image of the configured domains ({', '.join(cfg.domains)}) in the "
+                            f"dataset (it has: {', '.join(ds.domains) or 'none'})")
+        self._composition(ctx, cfg, ds, summary, chosen)
+        self._split_independence(ctx, chosen)
+        self._labels(ctx, cfg, chosen)
+        stats = self._crops(ctx, cfg, chosen)
+        write_json_atomic(ctx.out_dir / "crop_stats.json", stats)
+        self._samples(ctx, cfg, ds)
+
+    # ------------------------------------------------------------------ items
+
+    def _composition(self, ctx, cfg: DataConfig, ds: LardDataset, summary: dict, chosen: list[Sample]):
+        rows = [[r["domain"], r["split"], r["images"], r["runways"], r["L"], r["R"], r["C"], r["none"],
+                 r["parallel_images"]] for r in summary["by_domain_split"] if r["domain"] in cfg.domains]
+        per_cell = defaultdict(int)
+        for s in chosen:
+            per_cell[(s.domain, s.split)] += 1
+        splits = [sp for sp in SPLITS if any(s.split == sp for s in chosen)] or sorted({s.split for s in chosen})
+        empty = [f"{d}/{sp}" for d in cfg.domains for sp in splits if per_cell[(d, sp)] == 0]
+        excluded = len(ds.samples) - len(chosen)
+        odd_rows = [[d, p, v[0], v[1], v[2]] for d, params in summary["odd_ranges"].items()
+                    if d in cfg.domains for p, v in params.items()]
+        cat_rows = [[c, k, v] for c, vals in summary["odd_counts"].items() for k, v in vals.items()]
+        src = ("procedural generator (LARDv2 format, seed %d, %d images per domain)"
+               % (cfg.synth_seed, cfg.images_per_domain)) if cfg.source == "synth" else f"LARD dataset {cfg.path}"
+        n_rw = sum(len(s.runways) for s in chosen)
+        ctx.emit(
+            id="data.composition",
+            title="Dataset composition per domain and split",
+            summary=(f"Source: {src}. {len(chosen)} images with {n_rw} runway rows in "
+                     f"{len(cfg.domains)} domains ({', '.join(cfg.domains)}) and splits {', '.join(splits)}. "
+                     + (f"Empty domain/split cells: {', '.join(empty)}. " if empty else
+                        "Every domain has images in every split. ")
+                     + (f"{excluded} images of other domains ({', '.join(d for d in ds.domains if d not in cfg.domains)}) "
+                        "are not used. " if excluded else "")
+                     + "The L/R/C columns count the cue of the target runway; ODD parameters are given as "
+                       "recorded in the CSV (LARD units: distances in NM, height in ft, angles in degrees)."),
+            objectives=["DM-01", "DA-03"], claims=CLAIMS,
+            metrics={
+                "n_images": metric(len(chosen), "images"),
+                "n_runways": metric(n_rw, "rows"),
+                "n_domains": metric(len({s.domain for s in chosen}), "domains"),
+                "empty_domain_split_cells": metric(len(empty), "cells", higher_is_better=False),
+                "min_images_per_domain_split": metric(
+                    min((per_cell[(d, sp)] for d in cfg.domains for sp in splits), default=0), "images",
+                    higher_is_better=True),
+                "images_excluded_other_domains": metric(excluded, "images"),
+            },
+            tables=[
+                table("Images and runways per domain and split",
+                      ["domain", "split", "images", "runways", "L", "R", "C", "none", "parallel"], rows,
+                      note="runways: CSV rows (one per visible runway); L/R/C/none: target-runway cue; "
+                           "parallel: images with more than one runway row."),
+                table("Image sizes", ["size (WxH)", "images"], list(summary["image_sizes"].items())),
+                table("ODD parameter coverage per domain", ["domain", "parameter", "min", "max", "images"],
+                      odd_rows, note="over the target rows; LARD units (NM, ft, degrees)."),
+                table("ODD categories", ["column", "value", "images"], cat_rows),
+            ],
+        )
+
+    def _split_independence(self, ctx, chosen: list[Sample]):
+        by = defaultdict(lambda: {"airport": set(), "scenario": set(), "image": set()})
+        missing = defaultdict(int)  # empty cells are unknown, not a shared value
+        for s in chosen:
+            for kind, v in (("airport", s.airport), ("scenario", s.scenario)):
+                if v:
+                    by[s.split][kind].add(v)
+                else:
+                    missing[kind] += 1
+            by[s.split]["image"].add(str(s.image) if isinstance(s.image, Path) else s.sample_id)
+        pairs = [("train", "test"), ("train", "val"), ("val", "test")]
+        metrics, rows = {}, []
+        applicable = "train" in by and "test" in by
+        for a, b in pairs:
+            for kind in ("airport", "scenario", "image"):
+                if a in by and b in by:
+                    shared = sorted(by[a][kind] & by[b][kind])
+                    val = len(shared)
+                    rows.append([f"{a}/{b}", kind + "s", val, ", ".join(shared[:20]) + (" ..." if val > 20 else "")])
+                else:
+                    val = None
+                metrics[f"{kind}s_shared_{a}_{b}"] = metric(
+                    val, kind + "s", higher_is_better=False,
+                    description=f"{kind}s present in both {a} and {b}" + ("" if val is not None else
+                                                                           " (split missing)"))
+        if applicable:
+            bad = [m for m in ("airports_shared_train_test", "scenarios_shared_train_test",
+                               "images_shared_train_test") if metrics[m]["value"]]
+            verdict = ("PASS: no airport, scenario or image is shared between train and test."
+                       if not bad else f"FAIL: {', '.join(bad)} non-zero.")
+        else:
+            verdict = ("NOT APPLICABLE: the dataset has no train and test splits "
+                       f"(splits present: {', '.join(sorted(by))}); the shared counts are null.")
+        counts = [[sp, len(by[sp]["airport"]), len(by[sp]["scenario"]), len(by[sp]["image"])]
+                  for sp in [x for x in SPLITS if x in by] + sorted(set(by) - set(SPLITS))]
+        ctx.emit(
+            id="data.split_independence",
+            title="Split independence: airports and approach scenarios",
+            summary=(verdict + " Independence is checked on the airport (ICAO code), the approach scenario "
+                     "(one scenario = one approach) and the image file; the val split is compared too."
+                     + (f" Images with no airport / scenario recorded (not compared): {missing['airport']} / "
+                        f"{missing['scenario']}." if missing else "")),
+            objectives=["DM-06"], claims=CLAIMS, metrics=metrics,
+            tables=[table("Shared between splits", ["splits", "kind", "shared", "examples"], rows),
+                    table("Distinct values per split", ["split", "airports", "scenarios", "images"], counts)],
+        )
+
+    def _labels(self, ctx, cfg: DataConfig, chosen: list[Sample]):
+        from ..data.check import label_flags
+
+        cells: dict[tuple[str, str], dict[str, int]] = {}
+        examples = []
+        for s in chosen:
+            c = cells.setdefault((s.domain, s.split), defaultdict(int))
+            for k, rw in enumerate(s.runways):
+                f = label_flags(rw.corners, s.width, s.height)
+                n_in = int(f["inside"].sum())
+                c["runways"] += 1
+                c["targets"] += k == 0
+                c["all_inside"] += n_in == 4
+                c["partly_outside"] += 0 < n_in < 4
+                c["all_outside"] += n_in == 0
+                c["target_not_inside"] += (k == 0 and n_in < 4)
+                c["degenerate"] += f["degenerate"]
+                c["self_intersecting"] += f["self_intersecting"]
+                c["threshold_above_far"] += f["threshold_above_far"]
+                if (f["degenerate"] or f["self_intersecting"] or f["threshold_above_far"]) and len(examples) < 20:
+                    what = [n for n in ("degenerate", "self_intersecting", "threshold_above_far") if f[n]]
+                    examples.append([rw.row_id, rw.designator, ", ".join(what)])
+        keys = ["runways", "all_inside", "partly_outside", "all_outside", "target_not_inside", "degenerate",
+                "self_intersecting", "threshold_above_far"]
+        rows = [[d, sp] + [int(c[k]) for k in keys] for (d, sp), c in sorted(
+            cells.items(), key=lambda kv: (cfg.domains.index(kv[0][0]), SPLITS.index(kv[0][1])
+                                           if kv[0][1] in SPLITS else 9, kv[0][1]))]
+        tot = {k: sum(int(c[k]) for c in cells.values()) for k in keys + ["targets"]}
+        invalid = tot["degenerate"] + tot["self_intersecting"]
+        frac_t = 1.0 - tot["target_not_inside"] / max(tot["targets"], 1)
+        ctx.emit(
+            id="data.labels",
+            title="Label sanity: corners inside the image and runway geometry",
+            summary=(f"{tot['runways']} runway labels checked. {tot['all_inside']} have all four corners inside "
+                     f"the image, {tot['partly_outside']} some outside, {tot['all_outside']} all outside "
+                     f"(LARDv2 allows corners outside the image; those keypoints are invisible in every crop). "
+                     f"Target runways fully inside: {frac_t:.1%}. Invalid geometry (area < 1 px^2 or crossing "
+                     f"sides, i.e. corners out of order): {invalid}. Threshold edge above the far edge "
+                     f"(suspect ordering for a forward camera): {tot['threshold_above_far']}."),
+            objectives=["DM-02-SL"], claims=CLAIMS,
+            metrics={
+                "n_runways": metric(tot["runways"], "rows"),
+                "frac_target_all_corners_inside": metric(frac_t, "", higher_is_better=True),
+                "runways_partly_outside": metric(tot["partly_outside"], "rows"),
+                "runways_all_outside": metric(tot["all_outside"], "rows", higher_is_better=False),
+                "invalid_geometry": metric(invalid, "rows", higher_is_better=False,
+                                           description="degenerate or self-intersecting corner quadrilaterals"),
+                "threshold_above_far": metric(tot["threshold_above_far"], "rows", higher_is_better=False),
+            },
+            tables=[table("Label checks per domain and split", ["domain", "split"] + keys, rows,
+                          note="inside = within [0, W) x [0, H); corners in geometric order TR, TL, BL, BR."),
+                    table("Flagged labels (first 20)", ["row", "runway", "flags"], examples)],
+        )
+
+    def _crops(self, ctx, cfg: DataConfig, chosen: list[Sample]) -> dict:
+        from ..data.crops import crop_possible
+
+        cells: dict[tuple[str, str], dict[str, list]] = {}
+        for s in chosen:
+            c = cells.setdefault((s.domain, s.split), {"scale": [], "bogo_skip": [], "inv_skip": [],
+                                                       "inv_skip_other": [], "n_inv": []})
+            corners, wh = s.target.corners, (s.width, s.height)
+            geom, ok_b = crop_possible(corners, wh, cfg.crop_size, cfg.margin, "bogo")
+            _, ok_i = crop_possible(corners, wh, cfg.crop_size, cfg.margin, "inverse", cfg.strict)
+            _, ok_o = crop_possible(corners, wh, cfg.crop_size, cfg.margin, "inverse", not cfg.strict)
+            if geom is not None:
+                c["scale"].append(geom.scale)
+            c["bogo_skip"].append(not ok_b)
+            c["inv_skip"].append(not ok_i)
+            c["inv_skip_other"].append(not ok_o)
+        order = sorted(cells, key=lambda k: (cfg.domains.index(k[0]), SPLITS.index(k[1]) if k[1] in SPLITS else 9, k[1]))
+        rows, stats = [], {"cells": [], "settings": {"size": cfg.crop_size, "margin": cfg.margin,
+                                                      "strict": cfg.strict, "patch": cfg.patch}}
+        all_scale, tot = [], defaultdict(int)
+        for k in order:
+            c = cells[k]
+            sc = np.asarray(c["scale"], dtype=np.float64)
+            all_scale += c["scale"]
+            n = len(c["bogo_skip"])
+            rec = {"domain": k[0], "split": k[1], "images": n,
+                   "scale_min": float(sc.min()) if sc.size else None,
+                   "scale_median": float(np.median(sc)) if sc.size else None,
+                   "scale_max": float(sc.max()) if sc.size else None,
+                   "frac_downscaled": float((sc < 1).mean()) if sc.size else None,
+                   "bogo_skipped": int(sum(c["bogo_skip"])), "inverse_skipped": int(sum(c["inv_skip"])),
+                   "inverse_skipped_other_mode": int(sum(c["inv_skip_other"]))}
+            stats["cells"].append(rec)
+            for key in ("images", "bogo_skipped", "inverse_skipped", "inverse_skipped_other_mode"):
+                tot[key] += rec[key]
+            rows.append([rec[x] for x in ("domain", "split", "images", "scale_min", "scale_median", "scale_max",
+                                          "frac_downscaled", "bogo_skipped", "inverse_skipped",
+                                          "inverse_skipped_other_mode")])
+        sc = np.asarray(all_scale, dtype=np.float64)
+        mode_name = "strict" if cfg.strict else "corner-only"
+        other = "corner-only" if cfg.strict else "strict"
+        stats["totals"] = dict(tot)
+        ctx.emit(
+            id="data.crops",
+            title="Crop pre-processing: downscale factors and skipped inverse crops",
+            summary=(f"BOGO crops of {cfg.crop_size} px with a {cfg.margin:g} px margin: the image is downscaled "
+                     f"(area interpolation) only when the runway box does not fit; "
+                     f"{(sc < 1).mean():.1%} of the images are, median factor {np.median(sc):.3g} "
+                     f"(min {sc.min():.3g}). BOGO impossible (runway box outside the image): "
+                     f"{tot['bogo_skipped']}. Inverse-BOGO ({mode_name}) impossible, rows skipped: "
+                     f"{tot['inverse_skipped']} of {tot['images']}; with the {other} rule it would be "
+                     f"{tot['inverse_skipped_other_mode']}. Positions are drawn uniformly from the exact "
+                     f"valid set (seeded per seed, epoch and row)." if sc.size else
+                     "No runway box meets its image: no crop is possible."),
+            objectives=["DM-04"], claims=CLAIMS,
+            metrics={
+                "median_downscale": metric(np.median(sc) if sc.size else None, "x"),
+                "min_downscale": metric(sc.min() if sc.size else None, "x"),
+                "frac_downscaled": metric((sc < 1).mean() if sc.size else None, ""),
+                "bogo_skipped": metric(tot["bogo_skipped"], "rows", higher_is_better=False),
+                "inverse_skipped": metric(tot["inverse_skipped"], "rows", higher_is_better=False),
+                "inverse_skipped_frac": metric(tot["inverse_skipped"] / max(tot["images"], 1), "",
+                                               higher_is_better=False),
+            },
+            tables=[table("Crop statistics per domain and split",
+                          ["domain", "split", "images", "scale min", "scale median", "scale max",
+                           "downscaled", "BOGO skipped", f"inverse skipped ({mode_name})",
+                           f"inverse skipped ({other})"], rows,
+                          note="scale: downscale factor f applied to the whole image before cropping (1 = none).")],
+        )
+        return stats
+
+    def _samples(self, ctx, cfg: DataConfig, ds: LardDataset):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        # test images first (what the model is judged on), then val and train to fill the grid
+        order = {"test": 0, "val": 1, "train": 2}
+        samples = sorted((s for s in ds.samples if s.domain in cfg.domains),
+                         key=lambda s: order.get(s.split, 3))
+        used_splits = [sp for sp in ("test", "val", "train") if any(x.split == sp for x in samples)]
+        kw = dict(size=cfg.crop_size, patch=cfg.patch, margin=cfg.margin, strict=cfg.strict, seed=cfg.crop_seed,
+                  domains=cfg.domains)
+        bogo = RunwayCropDataset(samples, "all", mode="bogo", **kw)
+        inv = RunwayCropDataset(samples, "all", mode="inverse", **kw)
+        figures, shown = [], 0
+        colors = {"TR": "#ff7f0e", "TL": "#ffdd00", "BL": "#00e5ff", "BR": "#ff00ff"}
+        for d in cfg.domains:
+            rows = []
+            for name, crops in (("BOGO", bogo), ("inverse", inv)):
+                idx = [i for i, s in enumerate(crops.samples) if s.domain == d][:cfg.samples_per_domain]
+                rows.append((name, crops, idx))
+            n = max(len(r[2]) for r in rows)
+            if n == 0:
+                continue
+            fig, axes = plt.subplots(2, n, figsize=(2.3 * n, 5.0), squeeze=False)
+            for r, (name, crops, idx) in enumerate(rows):
+                for j in range(n):
+                    ax = axes[r][j]
+                    ax.set_axis_off()
+                    if j >= len(idx):
+                        continue
+                    img, plan = crops.crop_uint8(idx[j])
+                    s = crops.samples[idx[j]]
+                    from ..data.crops import crop_keypoints
+
+                    kp, vis = crop_keypoints(s.target.corners, plan)
+                    S = cfg.crop_size
+                    ax.imshow(img, interpolation="nearest", extent=(0, S, S, 0))
+                    pts = kp.astype(np.float64) * S
+                    ax.plot(np.r_[pts[:, 0], pts[0, 0]], np.r_[pts[:, 1], pts[0, 1]], "-", color="#00ff00",
+                            lw=0.8, alpha=0.8)
+                    for (x, y), nm, v in zip(pts, ("TR", "TL", "BL", "BR"), vis):
+                        if v:
+                            ax.plot(x, y, "o", ms=3.5, color=colors[nm], mec="black", mew=0.5)
+                            ax.annotate(nm, (x, y), xytext=(3, -3), textcoords="offset points", fontsize=6,
+                                        color=colors[nm])
+                    ax.set_xlim(0, S)
+                    ax.set_ylim(S, 0)
+                    cue = s.cue or "-"
+                    ax.set_title(f"{name} {s.target.designator} cue {cue}\n{s.sample_id}"
+                                 f"\nx{plan.geometry.scale:.2f}", fontsize=6)
+                    shown += 1
+            fig.suptitle(f"{d}: BOGO (top) and inverse-BOGO (bottom) crops", fontsize=9)
+            fig.tight_layout()
+            figures.append(ctx.save_figure(
+                fig, f"data_samples_{d}.png",
+                f"{d}: labelled {cfg.crop_size} px crops (test split first; the row id names the CSV). Top: BOGO crops with the four "
+                f"corners (TR orange, TL yellow, BL cyan, BR magenta; green outline); bottom: inverse-BOGO "
+                f"crops (no corner inside). The cue block is the {cfg.patch // 2} px square at the top-left "
+                f"(red L, blue R, green C, none without suffix); titles give runway, cue, row id and the "
+                f"downscale factor."))
+        ctx.emit(
+            id="data.samples",
+            title="Sample crops per domain with labels and cue",
+            summary=(f"{shown} crops ({', '.join(used_splits)} splits, test first) drawn with the model-input pre-processing "
+                     f"(downscale, crop, cue), corners overlaid, {len(figures)} domain(s). A reviewer can check "
+                     "visually that labels sit on the runway corners, that inverse crops exclude the corners "
+                     "and that the cue colour matches the designator suffix."),
+            objectives=["DM-02-SL", "DM-04"], claims=CLAIMS,
+            metrics={"n_crops_shown": metric(shown, "crops")},
+            figures=figures,
+        )
