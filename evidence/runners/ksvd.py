@@ -1,0 +1,286 @@
+"""``ksvd`` runner: fit the sparse dictionary on the embedding pool and assess its fidelity.
+
+Reads ``pool.npz`` of the ``embeddings`` stage (``Z`` float32 [n, d], ``is_cls`` bool [n],
+``image`` int64 [n], ``domain`` int64 [n], ``domains`` str [S]). A seeded fraction of the
+*images* (all of an image's tokens together, so no image is in both parts) is held out;
+the batched K-SVD of :mod:`evidence.sparse` is fitted on the rest.
+
+Artifacts: ``dictionary.npy`` (d x K float32, unit columns), ``fit_history.json``
+(per-batch VE, re-seeding, parameters, timings), ``holdout_images.npy`` (held-out image
+ids). Evidence item ``ksvd.fit``: held-out variance explained against the paper's 0.90,
+VE of CLS and patch tokens separately, dead and re-seeded atoms, and figures of the
+per-batch VE curve, the atom-usage histogram and the reconstruction-error
+distribution of CLS vs patch tokens.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from ..config import config_section
+from ..errors import UserError
+from ..fsutil import atomic_path, write_json_atomic
+from .base import Runner, metric, register, table
+
+
+@config_section("ksvd")
+@dataclass
+class KSVDConfig:
+    n_atoms: int = field(default=512, metadata={"min": 1, "help": "dictionary size K (atoms)"})
+    nnz: int = field(default=8, metadata={"min": 1, "help": "non-zeros per code k"})
+    batch_size: int = field(default=8192, metadata={"min": 1, "help": "samples per K-SVD minibatch"})
+    epochs: int = field(default=3, metadata={"min": 1, "help": "passes over the pool"})
+    coder: Literal["mp", "omp"] = field(default="mp",
+                                        metadata={"help": "sparse coder: matching pursuit or OMP"})
+    holdout_fraction: float = field(default=0.1, metadata={"gt": 0, "lt": 1,
+                                                           "help": "fraction of pool images held out for VE"})
+    ve_threshold: float = field(default=0.90, metadata={"gt": 0, "max": 1,
+                                                        "help": "held-out VE the paper requires"})
+
+    def validate(self) -> list[str]:
+        if self.nnz > self.n_atoms:
+            return [f"nnz: expected at most n_atoms={self.n_atoms}, got {self.nnz}"]
+        return []
+
+
+_POOL_KEYS = ("Z", "is_cls", "image", "domain", "domains")
+
+
+def load_pool(path) -> dict[str, np.ndarray]:
+    """Read and check ``pool.npz``; raises UserError naming the file and the array."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except FileNotFoundError:
+        raise UserError(f"{path}: dictionary pool not found (did the embeddings stage run?)") from None
+    except (OSError, ValueError) as e:
+        raise UserError(f"{path}: cannot read as .npz: {e}") from None
+    missing = [k for k in _POOL_KEYS if k not in data]
+    if missing:
+        raise UserError(f"{path}: missing array(s) {', '.join(missing)}; expected {', '.join(_POOL_KEYS)}")
+    Z = data["Z"]
+    if Z.ndim != 2 or Z.dtype.kind != "f" or Z.shape[0] == 0:
+        raise UserError(f"{path}: Z: expected a non-empty float array [n, d], got {Z.dtype} {Z.shape}")
+    n = Z.shape[0]
+    for k in ("is_cls", "image", "domain"):
+        if data[k].shape != (n,):
+            raise UserError(f"{path}: {k}: expected shape [{n}] (one per row of Z), got {data[k].shape}")
+    if data["is_cls"].dtype != bool:
+        raise UserError(f"{path}: is_cls: expected a bool array, got {data['is_cls'].dtype}")
+    for k in ("image", "domain"):
+        if data[k].dtype.kind not in "iu":
+            raise UserError(f"{path}: {k}: expected integer ids, got {data[k].dtype}")
+    S = len(data["domains"])
+    if n and (data["domain"].min() < 0 or data["domain"].max() >= S):
+        raise UserError(f"{path}: domain: expected indices in [0, {S}) into 'domains', got range "
+                        f"[{int(data['domain'].min())}, {int(data['domain'].max())}]")
+    bad = ~np.isfinite(Z)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise UserError(f"{path}: Z: {int(bad.sum())} non-finite value(s), first at row {r}, column {c}")
+    data["Z"] = np.ascontiguousarray(Z, dtype=np.float32)
+    return data
+
+
+def holdout_split(image: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """Boolean mask [n] of tokens whose image is held out (seeded, at least one image each side)."""
+    images = np.unique(image)
+    if images.size < 2:
+        raise UserError(f"ksvd.holdout_fraction: the pool has {images.size} image(s); at least 2 are needed "
+                        f"to hold some out")
+    rng = np.random.default_rng([int(seed), 0x4B535644])  # stream independent of the fit's seed
+    n_hold = int(np.clip(round(fraction * images.size), 1, images.size - 1))
+    held = rng.choice(images, size=n_hold, replace=False)
+    return np.isin(image, held)
+
+
+@register
+class KSVDRunner(Runner):
+    name = "ksvd"
+    version = "1"
+    requires = ("embeddings",)
+    description = "batched K-SVD dictionary on the embedding pool; held-out variance explained"
+
+    def run(self, ctx) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from ..sparse import KSVD, SparseInputError, residual_sq_norms, variance_explained
+
+        cfg: KSVDConfig = ctx.section
+        pool_path = ctx.upstream("embeddings") / "pool.npz"
+        pool = load_pool(pool_path)
+        Z, is_cls, image = pool["Z"], pool["is_cls"], pool["image"]
+        held = holdout_split(image, cfg.holdout_fraction, ctx.seed)
+        Ztr, Zho = Z[~held], Z[held]
+        ctx.log(f"pool {Z.shape[0]} tokens x {Z.shape[1]}; fit on {Ztr.shape[0]}, hold out {Zho.shape[0]} "
+                f"({int(np.unique(image[held]).size)} images)")
+        model = KSVD(n_atoms=cfg.n_atoms, nnz=cfg.nnz, batch_size=cfg.batch_size, epochs=cfg.epochs,
+                     coder=cfg.coder, seed=ctx.seed, record_after=True)
+        try:
+            model.fit(Ztr)
+        except SparseInputError as e:
+            raise UserError(f"{pool_path}: {e}") from None
+        D = model.dictionary_
+        ctx.log(f"fit {len(model.history_)} batches in {model.fit_seconds_:.1f}s; "
+                f"last batch VE {model.history_[-1]['ve']:.4f}")
+
+        # codes of every pool token (train + held out): usage and per-token errors
+        idx, val = model.transform(Z)
+        K = D.shape[1]
+        usage = np.bincount(idx[val != 0], minlength=K)
+        usage_ho = np.bincount(idx[held][val[held] != 0], minlength=K)
+        err = residual_sq_norms(Z, D, (idx, val))
+        zz = np.einsum("ij,ij->i", Z, Z, dtype=np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rel_err = np.where(zz > 0, err / zz, 0.0)
+
+        def ve_of(mask) -> float | None:
+            if mask.sum() < 2:
+                return None
+            try:
+                return variance_explained(Z[mask], D, (idx[mask], val[mask]))
+            except SparseInputError:  # zero variance: VE undefined
+                return None
+
+        ve_ho = ve_of(held)
+        ve_cls = ve_of(held & is_cls)
+        ve_patch = ve_of(held & ~is_cls)
+        ve_tr = ve_of(~held)
+        n_dead = int((usage == 0).sum())
+        n_reseeded_atoms = int((model.reseed_counts_ > 0).sum())
+
+        with atomic_path(ctx.out_dir / "dictionary.npy") as tmp:
+            with open(tmp, "wb") as f:
+                np.save(f, D.astype(np.float32))
+        with atomic_path(ctx.out_dir / "holdout_images.npy") as tmp:
+            with open(tmp, "wb") as f:
+                np.save(f, np.unique(image[held]).astype(np.int64))
+        history = {
+            "params": model.get_params(), "n_features": int(D.shape[0]),
+            "n_train_tokens": int(Ztr.shape[0]), "n_heldout_tokens": int(Zho.shape[0]),
+            "fit_seconds": model.fit_seconds_, "n_random_init": model.n_random_init_,
+            "reseed_counts": model.reseed_counts_.tolist(), "usage_pool": usage.tolist(),
+            "heldout_ve": ve_ho, "heldout_ve_cls": ve_cls, "heldout_ve_patch": ve_patch, "train_ve": ve_tr,
+            "batches": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}
+                        for h in model.history_],
+        }
+        write_json_atomic(ctx.out_dir / "fit_history.json", history)
+
+        figs = [
+            ctx.save_figure(_fig_ve_curve(model.history_, ve_ho, cfg.ve_threshold), "ksvd_ve_curve.svg",
+                            "Variance explained per K-SVD minibatch: before the batch's update (the current "
+                            "dictionary on unseen-this-epoch data) and after it; dashed: the paper's threshold, "
+                            "dotted: held-out VE of the final dictionary."),
+            ctx.save_figure(_fig_usage(usage, n_dead), "ksvd_atom_usage.svg",
+                            "Atom usage: number of pool tokens whose code uses each atom (non-zero coefficient), "
+                            "histogram over atoms."),
+            ctx.save_figure(_fig_errors(rel_err, is_cls, held), "ksvd_recon_error.svg",
+                            "Relative reconstruction error ||z - Dx||^2 / ||z||^2 of held-out tokens, "
+                            "CLS vs patch tokens."),
+        ]
+        q = [0.5, 0.9, 0.99]
+        err_rows = []
+        for name, m in (("CLS", held & is_cls), ("patch", held & ~is_cls)):
+            e = rel_err[m]
+            quant = [float(np.quantile(e, p)) for p in q] if e.size else [None] * len(q)
+            err_rows.append([name, int(m.sum()), *quant, float(e.mean()) if e.size else None])
+        th = cfg.ve_threshold
+        meets = ve_ho is not None and ve_ho >= th
+        ve_rows = [[name, int(m.sum()), v, th, None if v is None else bool(v >= th)]
+                   for name, m, v in (("held-out, all", held, ve_ho), ("held-out, CLS", held & is_cls, ve_cls),
+                                      ("held-out, patch", held & ~is_cls, ve_patch), ("training", ~held, ve_tr))]
+        fmt = (lambda v: "undefined" if v is None else f"{v:.3f}")
+        summary = (
+            f"A K-SVD dictionary of K = {K} atoms with k = {cfg.nnz} non-zeros per code ({cfg.coder.upper()} "
+            f"coding, {cfg.epochs} epochs of minibatches of {cfg.batch_size}) was fitted on {Ztr.shape[0]} pool "
+            f"tokens of dimension {D.shape[0]}. On {Zho.shape[0]} tokens of held-out images it explains "
+            f"{fmt(ve_ho)} of the variance (CLS {fmt(ve_cls)}, patch {fmt(ve_patch)}), "
+            f"{'meeting' if meets else 'NOT meeting'} the paper's threshold of {th:.2f}. "
+            f"{n_dead} atom(s) are unused on the pool; {n_reseeded_atoms} atom(s) were re-seeded during the fit "
+            f"({model.n_reseeded_} re-seeding events).")
+        if model.n_random_init_:
+            summary += (f" The pool had fewer distinct tokens than atoms: {model.n_random_init_} atoms "
+                        f"started as random unit vectors.")
+        ctx.emit(
+            id="ksvd.fit",
+            title="Sparse dictionary (K-SVD): fit quality",
+            summary=summary,
+            objectives=["EXP-01", "EXP-02", "EXP-03", "HF-01"],
+            claims=["CLM-DICT"],
+            metrics={
+                "variance_explained": metric(ve_ho, "", higher_is_better=True,
+                                             description="held-out VE = 1 - ||Z - DX||^2 / ||Z - mean Z||^2"),
+                "ve_cls": metric(ve_cls, "", higher_is_better=True, description="held-out VE, CLS tokens"),
+                "ve_patch": metric(ve_patch, "", higher_is_better=True, description="held-out VE, patch tokens"),
+                "ve_train": metric(ve_tr, "", higher_is_better=True, description="VE on the fitted tokens"),
+                "n_dead_atoms": metric(n_dead, "atoms", higher_is_better=False,
+                                       description="atoms no pool token uses"),
+                "n_dead_atoms_heldout": metric(int((usage_ho == 0).sum()), "atoms", higher_is_better=False),
+                "n_reseeded_atoms": metric(n_reseeded_atoms, "atoms",
+                                           description="distinct atoms re-seeded at least once during the fit"),
+                "n_reseed_events": metric(model.n_reseeded_, ""),
+                "n_atoms": metric(K, "atoms"), "nnz": metric(int(cfg.nnz), ""),
+                "n_train_tokens": metric(int(Ztr.shape[0]), "tokens"),
+                "n_heldout_tokens": metric(int(Zho.shape[0]), "tokens"),
+                "final_batch_ve": metric(model.history_[-1]["ve"], "", higher_is_better=True),
+            },
+            tables=[
+                table("Variance explained", ["tokens", "n", "VE", "threshold", "meets"], ve_rows,
+                      note="VE of a subset is measured around that subset's own mean."),
+                table("Relative reconstruction error of held-out tokens",
+                      ["tokens", "n", "median", "q90", "q99", "mean"], err_rows),
+            ],
+            figures=figs,
+        )
+
+
+def _fig_ve_curve(history, ve_ho, threshold):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    x = np.arange(1, len(history) + 1)
+    ax.plot(x, [h["ve"] for h in history], marker=".", label="batch VE before update")
+    ax.plot(x, [h["ve_after"] for h in history], marker=".", alpha=0.6, label="batch VE after update")
+    ax.axhline(threshold, color="k", ls="--", lw=1, label=f"threshold {threshold:.2f}")
+    if ve_ho is not None:
+        ax.axhline(ve_ho, color="C2", ls=":", lw=1.5, label=f"held-out VE {ve_ho:.3f}")
+    epochs = [i + 1 for i in range(1, len(history)) if history[i]["epoch"] != history[i - 1]["epoch"]]
+    for e in epochs:
+        ax.axvline(e - 0.5, color="0.8", lw=0.8)
+    ax.set_xlabel("minibatch")
+    ax.set_ylabel("variance explained")
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def _fig_usage(usage, n_dead):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    bins = min(50, max(5, int(np.sqrt(usage.size))))
+    ax.hist(usage, bins=bins, color="C0")
+    ax.set_xlabel("tokens using the atom")
+    ax.set_ylabel("atoms")
+    ax.set_title(f"{usage.size} atoms, {n_dead} unused", fontsize=9)
+    return fig
+
+
+def _fig_errors(rel_err, is_cls, held):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    data = [(rel_err[held & is_cls], "CLS"), (rel_err[held & ~is_cls], "patch")]
+    hi = max([float(np.quantile(e, 0.995)) for e, _ in data if e.size] + [1e-6])
+    bins = np.linspace(0, hi, 40)
+    for e, name in data:
+        if e.size:
+            ax.hist(np.clip(e, 0, hi), bins=bins, alpha=0.55, density=True, label=f"{name} (n={e.size})")
+    ax.set_xlabel("relative reconstruction error")
+    ax.set_ylabel("density")
+    ax.legend(fontsize=8)
+    return fig

@@ -1,0 +1,390 @@
+"""Sparse coding against a fixed dictionary: matching pursuit, batch OMP, helpers.
+
+Conventions (shared by the whole :mod:`evidence.sparse` package):
+
+* samples are rows: ``Z`` is ``[n, d]``; the dictionary ``D`` is ``[d, K]`` with
+  unit-norm columns (atoms); the reconstruction of row ``i`` is ``D @ x_i``;
+* a sparse code is the pair ``(indices [n, k] int64, values [n, k] float)``: row ``i``
+  is ``sum_t values[i, t] * D[:, indices[i, t]]``. The indices of a row are distinct;
+  a row that needs fewer than ``k`` atoms is padded with unused atom indices and
+  value exactly ``0``, so the *support* of a row is ``indices[values != 0]``;
+* computation dtype: float64 when both ``Z`` and ``D`` are float64, else float32
+  (the paper scale runs in float32; the small triangular solves of OMP always run
+  in float64 because they are where round-off hurts);
+* rows are processed in fixed chunks of ``chunk_size`` rows counted from the first
+  row (one GEMM per chunk; the k coding steps of a chunk's rows run in worker
+  threads on disjoint row blocks, which does not change any result), so a row's
+  code depends only on the row, the dictionary and its chunk's position;
+  :class:`evidence.sparse.stream.StreamingEncoder` buffers its input into the same
+  chunks and therefore reproduces the in-memory codes bit for bit.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from ._validate import SparseInputError, as_dictionary, as_float_matrix, check_int
+
+#: rows per chunk: one GEMM C = Z_chunk @ D per chunk (chunk x K), whose rows are then
+#: split across worker threads for the k elementwise steps (numpy releases the GIL)
+DEFAULT_CHUNK = 1024
+#: fewest rows a worker thread gets (below that, thread hand-off costs more than it saves)
+_MIN_ROWS_PER_THREAD = 128
+
+CODERS = ("mp", "omp")
+
+
+_POOL_LOCK = threading.Lock()
+_POOL: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, workers, pool)
+
+
+def default_threads() -> int:
+    """Worker threads for the elementwise coding steps: the CPUs this process may use (max 8)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - non-Linux
+        n = os.cpu_count() or 1
+    return max(1, min(8, n))
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """Process-wide worker pool, re-created after a fork (a forked child has no pool threads)."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL[0] != os.getpid() or _POOL[1] != workers:
+            _POOL = (os.getpid(), workers, ThreadPoolExecutor(max_workers=workers,
+                                                              thread_name_prefix="evidence-sparse"))
+        return _POOL[2]
+
+
+class _Coder:
+    """A dictionary prepared for repeated encoding (Gram matrix computed once).
+
+    Each chunk of rows gets one GEMM (``Z_chunk @ D``); the k coding steps, which
+    only touch their own rows, run on disjoint row blocks in worker threads. A row's
+    code therefore depends on the chunk boundaries (GEMM blocking) but not on the
+    number of threads.
+    """
+
+    def __init__(self, D: np.ndarray, k: int, method: str, dtype, threads: int | None = None) -> None:
+        self.dtype = np.dtype(dtype)
+        self.D = np.ascontiguousarray(D, dtype=self.dtype)  # [d, K]
+        self.d, self.K = self.D.shape
+        self.k = k
+        self.method = method
+        if method == "omp":
+            # Gram in float64: its diagonal and symmetry matter for OMP's Cholesky
+            self.G64 = self.D.astype(np.float64).T @ self.D.astype(np.float64)
+            self.G = np.ascontiguousarray(self.G64, dtype=self.dtype)  # [K, K]
+        else:
+            # MP only subtracts G rows from correlations of the same precision
+            self.G = np.ascontiguousarray(self.D.T @ self.D)
+        self.threads = default_threads() if threads is None else max(1, int(threads))
+
+    def encode(self, Z: np.ndarray, chunk_size: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
+        """Codes of every row of ``Z`` [n, d] -> (indices [n, k] int64, values [n, k])."""
+        n = Z.shape[0]
+        idx = np.empty((n, self.k), dtype=np.int64)
+        val = np.empty((n, self.k), dtype=self.dtype)
+        fn = self._mp_steps if self.method == "mp" else self._omp_steps
+        for s in range(0, n, chunk_size):
+            e = min(n, s + chunk_size)
+            C = Z[s:e] @ self.D  # correlations with every atom, [m, K]
+            m = e - s
+            parts = max(1, min(self.threads, m // _MIN_ROWS_PER_THREAD))
+            if parts == 1:
+                idx[s:e], val[s:e] = fn(C)
+                continue
+            bounds = np.linspace(0, m, parts + 1).astype(int)
+            blocks = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+            for (a, b), (i, v) in zip(blocks, _pool(self.threads).map(lambda ab: fn(C[ab[0]:ab[1]]), blocks)):
+                idx[s + a:s + b], val[s + a:s + b] = i, v
+        return idx, val
+
+    # ------------------------------------------------------------------ matching pursuit
+    def _mp_steps(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """MP on correlations ``C = Z @ D`` [m, K] (overwritten)."""
+        import torch  # core dependency; its fused gather / multiply-subtract is ~2x numpy's here
+
+        m = C.shape[0]
+        A = np.empty_like(C)
+        rows = np.arange(m)
+        Ct = torch.from_numpy(C)  # shares memory with C
+        Gt = torch.from_numpy(self.G)
+        T = torch.empty_like(Ct)
+        idx = np.empty((m, self.k), dtype=np.int64)
+        val = np.empty((m, self.k), dtype=self.dtype)
+        for t in range(self.k):
+            # numpy's abs + argmax is the faster pair here, torch's update the faster one
+            np.abs(C, out=A)
+            j = A.argmax(axis=1)
+            v = C[rows, j]
+            # residual r -= v d_j  <=>  correlations c -= v G[j] (D^T d_j = G[:, j], G symmetric)
+            torch.index_select(Gt, 0, torch.from_numpy(j), out=T)
+            Ct.addcmul_(T, torch.from_numpy(v)[:, None], value=-1)
+            idx[:, t] = j
+            val[:, t] = v
+        return merge_duplicates(idx, val, self.K)
+
+    # ------------------------------------------------------------------ batch OMP
+    def _omp_steps(self, alpha0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batch OMP (Rubinstein, Zibulevsky & Elad 2008) vectorised over the rows.
+
+        Every row adds one atom per step, so the progressive Cholesky factors of the
+        selected Gram sub-matrices ``G[I, I]`` all have the same size and are updated
+        together. A row stops (remaining slots get value 0) when its residual is
+        orthogonal to every atom or the next atom is linearly dependent on the
+        selected ones - the same stopping rule as scikit-learn's ``orthogonal_mp_gram``.
+        Input: ``alpha0 = Z @ D`` [m, K].
+        """
+        m, k, K = alpha0.shape[0], self.k, self.K
+        alpha = alpha0.copy()  # alpha0 = Z @ D [m, K]; alpha = correlations of the residual
+        rows = np.arange(m)
+        idx = np.zeros((m, k), dtype=np.int64)
+        ok = np.zeros((m, k), dtype=bool)  # slot holds a genuinely selected atom
+        done = np.zeros(m, dtype=bool)
+        selected = np.zeros((m, K), dtype=bool)
+        L = np.zeros((m, k, k), dtype=np.float64)  # lower-triangular factors
+        y = np.zeros((m, k), dtype=np.float64)  # L^{-1} alpha0[I]
+        gamma = np.zeros((m, k), dtype=np.float64)
+        A = np.empty_like(alpha)
+        T = np.empty_like(alpha)
+        eps = np.finfo(np.float64).eps
+        # a correlation below this (relative to the row's largest initial one) means
+        # "residual orthogonal to the dictionary": stop rather than divide noise
+        scale = np.abs(alpha0).max(axis=1).astype(np.float64)
+        tiny = np.maximum(scale * (1e3 * np.finfo(self.dtype).eps), np.finfo(np.float64).tiny)
+        for s in range(k):
+            np.abs(alpha, out=A)
+            A[selected] = -1.0  # never re-select (their correlation is ~0 in exact arithmetic)
+            j = A.argmax(axis=1)
+            cj = np.abs(alpha[rows, j]).astype(np.float64)
+            g = self.G64[idx[:, :s], j[:, None]] * ok[:, :s]  # G[I, j], [m, s]
+            # forward substitution L w = g (the new row of L), vectorised over rows
+            w = np.zeros((m, s), dtype=np.float64)
+            for a in range(s):
+                w[:, a] = (g[:, a] - np.einsum("ij,ij->i", L[:, a, :a], w[:, :a])) / L[:, a, a]
+            diag2 = self.G64[j, j] - np.einsum("ij,ij->i", w, w)
+            good = ~done & (cj > tiny) & (diag2 > 1e3 * eps)
+            done |= ~good
+            # rows that stopped get an identity row: their slot is decoupled and gets value 0
+            L[:, s, :s] = np.where(good[:, None], w, 0.0)
+            L[:, s, s] = np.where(good, np.sqrt(np.where(good, diag2, 1.0)), 1.0)
+            idx[:, s] = j
+            ok[:, s] = good
+            selected[rows, j] = True
+            b = np.where(good, alpha0[rows, j].astype(np.float64), 0.0)
+            y[:, s] = (b - np.einsum("ij,ij->i", L[:, s, :s], y[:, :s])) / L[:, s, s]
+            # back substitution L^T gamma = y
+            for a in range(s, -1, -1):
+                gamma[:, a] = (y[:, a] - np.einsum("ij,ij->i", L[:, a + 1:s + 1, a],
+                                                   gamma[:, a + 1:s + 1])) / L[:, a, a]
+            if s + 1 < k and not done.all():
+                # alpha = alpha0 - G[:, I] gamma  (correlations of the new residual)
+                np.copyto(alpha, alpha0)
+                for a in range(s + 1):
+                    np.take(self.G, idx[:, a], axis=0, out=T)
+                    T *= gamma[:, a].astype(self.dtype)[:, None]
+                    alpha -= T
+        values = np.where(ok, gamma, 0.0).astype(self.dtype)
+        return idx, values
+
+
+def merge_duplicates(indices: np.ndarray, values: np.ndarray, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:
+    """Merge repeated atoms of each row and pad with unused atoms of value 0.
+
+    Matching pursuit may pick the same atom again (standard MP); its coefficients
+    add up. Output rows keep their first-selection order, distinct atoms first, then
+    pads: the smallest atom indices not used by the row, with value exactly 0.
+
+    indices [n, k] int, values [n, k] -> (indices [n, k] int64, values [n, k]).
+    """
+    n, k = indices.shape
+    idx = indices.astype(np.int64, copy=True)
+    val = values.copy()
+    dup = np.zeros((n, k), dtype=bool)
+    for t in range(1, k):
+        for s in range(t):
+            same = (idx[:, t] == idx[:, s]) & ~dup[:, s] & ~dup[:, t]
+            if same.any():
+                val[same, s] += val[same, t]
+                dup[same, t] = True
+    if not dup.any():
+        return idx, val
+    rows = np.flatnonzero(dup.any(axis=1))
+    ri, rv, rd = idx[rows], val[rows], dup[rows]
+    # distinct atoms first (stable), pads after
+    order = np.argsort(rd, axis=1, kind="stable")
+    ri = np.take_along_axis(ri, order, axis=1)
+    rv = np.take_along_axis(rv, order, axis=1)
+    rd = np.take_along_axis(rd, order, axis=1)
+    # pad candidates 0..min(K, 2k)-1: a row with p pads uses k-p distinct atoms, so at
+    # least min(K, 2k) - (k - p) >= p candidates are free (K >= k is checked upstream)
+    cand = np.arange(min(n_atoms, 2 * k))
+    used = ((ri[:, :, None] == cand[None, None, :]) & ~rd[:, :, None]).any(axis=1)  # [r, c]
+    free_rank = np.where(used, -1, np.cumsum(~used, axis=1) - 1)  # p-th free candidate has rank p
+    n_pad = rd.sum(axis=1)
+    for p in range(int(n_pad.max())):
+        sel = np.flatnonzero(n_pad > p)
+        slot = k - n_pad[sel] + p  # pads occupy the last n_pad slots of each row
+        choice = cand[(free_rank[sel] == p).argmax(axis=1)]
+        ri[sel, slot] = choice
+        rv[sel, slot] = 0
+    idx[rows], val[rows] = ri, rv
+    return idx, val
+
+
+def _prepare(Z, D, k, name: str, chunk_size: int):
+    D = as_dictionary(D, "D")
+    Z = as_float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d", allow_empty=True)
+    K = D.shape[1]
+    k = check_int(k, "k", min_value=1, max_value=K)
+    check_int(chunk_size, "chunk_size", min_value=1)
+    dtype = np.float64 if (Z.dtype == np.float64 and D.dtype == np.float64) else np.float32
+    return Z.astype(dtype, copy=False), D, k, dtype
+
+
+def matching_pursuit(Z, D, k: int, *, chunk_size: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
+    """Matching pursuit codes of the rows of ``Z`` with ``k`` steps.
+
+    Z [n, d] float; D [d, K] unit-norm columns; returns ``(indices [n, k] int64,
+    values [n, k])`` (float32, or float64 if Z and D are float64).
+
+    Algorithm: one GEMM ``C = Z @ D`` per chunk, then ``k`` steps of ``j = argmax |c|``,
+    ``x_j += c_j``, ``c -= c_j G[j]`` with the Gram matrix ``G = D^T D`` (the residual
+    itself is never formed). The same atom may be chosen again (standard MP); repeated
+    atoms are merged (coefficients summed) and the freed slots padded with value 0
+    (see :func:`merge_duplicates`). On an orthonormal dictionary this is the exact
+    projection onto the ``k`` atoms of largest ``|D^T z|``.
+    """
+    Z, D, k, dtype = _prepare(Z, D, k, "matching_pursuit", chunk_size)
+    return _Coder(D, k, "mp", dtype).encode(Z, chunk_size)
+
+
+def omp(Z, D, k: int, *, chunk_size: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
+    """Orthogonal matching pursuit codes (batch OMP with Gram matrix and progressive Cholesky).
+
+    Z [n, d] float; D [d, K] unit-norm columns; returns ``(indices [n, k] int64,
+    values [n, k])``: at most ``k`` atoms per row, the coefficients the least-squares
+    fit of the row on its selected atoms. Rows whose residual vanishes earlier (or
+    whose next atom is linearly dependent on the chosen ones) are padded with value 0.
+    """
+    Z, D, k, dtype = _prepare(Z, D, k, "omp", chunk_size)
+    return _Coder(D, k, "omp", dtype).encode(Z, chunk_size)
+
+
+def sparse_encode(Z, D, k: int, coder: str = "mp", *, chunk_size: int = DEFAULT_CHUNK):
+    """:func:`matching_pursuit` (``coder="mp"``) or :func:`omp` (``coder="omp"``)."""
+    if coder == "mp":
+        return matching_pursuit(Z, D, k, chunk_size=chunk_size)
+    if coder == "omp":
+        return omp(Z, D, k, chunk_size=chunk_size)
+    raise SparseInputError(f"coder: expected one of {', '.join(map(repr, CODERS))}, got {coder!r}")
+
+
+def _check_codes(codes, n: int | None, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        indices, values = codes
+    except (TypeError, ValueError):
+        raise SparseInputError("codes: expected a pair (indices [n, k], values [n, k])") from None
+    indices = np.asarray(indices)
+    values = np.asarray(values)
+    if indices.ndim != 2 or values.shape != indices.shape:
+        raise SparseInputError(
+            f"codes: expected indices and values of the same shape [n, k], got {indices.shape} and {values.shape}")
+    if n is not None and indices.shape[0] != n:
+        raise SparseInputError(f"codes: expected {n} rows (one per sample), got {indices.shape[0]}")
+    if indices.dtype.kind not in "iu":
+        raise SparseInputError(f"codes: indices must be integers, got dtype {indices.dtype}")
+    if indices.size and (indices.min() < 0 or indices.max() >= n_atoms):
+        raise SparseInputError(f"codes: indices must lie in [0, {n_atoms}), got range "
+                               f"[{int(indices.min())}, {int(indices.max())}]")
+    return indices, values
+
+
+def densify(indices, values, n_atoms: int) -> np.ndarray:
+    """Dense code matrix ``X`` [n, n_atoms] from sparse codes (indices/values [n, k]).
+
+    Repeated indices within a row (not produced by this package) are summed.
+    The dtype is that of ``values`` (float16 storage is widened to float32).
+    """
+    n_atoms = check_int(n_atoms, "n_atoms", min_value=1)
+    indices, values = _check_codes((indices, values), None, n_atoms)
+    dtype = np.float32 if values.dtype in (np.float16,) or values.dtype.kind != "f" else values.dtype
+    X = np.zeros((indices.shape[0], n_atoms), dtype=dtype)
+    rows = np.repeat(np.arange(indices.shape[0]), indices.shape[1])
+    np.add.at(X, (rows, indices.ravel().astype(np.int64)), values.ravel().astype(dtype))
+    return X
+
+
+def reconstruct(D, indices, values, *, chunk_size: int = 8192) -> np.ndarray:
+    """Reconstructions ``X D^T`` [n, d] of sparse codes against dictionary ``D`` [d, K]."""
+    D = as_float_matrix(D, "D")
+    indices, values = _check_codes((indices, values), None, D.shape[1])
+    dtype = np.float64 if (D.dtype == np.float64 and values.dtype == np.float64) else np.float32
+    Dt = np.ascontiguousarray(D.T, dtype=dtype)  # [K, d]
+    n, k = indices.shape
+    out = np.zeros((n, D.shape[0]), dtype=dtype)
+    for s in range(0, n, chunk_size):
+        e = min(n, s + chunk_size)
+        for t in range(k):
+            out[s:e] += values[s:e, t, None].astype(dtype) * Dt[indices[s:e, t]]
+    return out
+
+
+def residual_sq_norms(Z, D, codes, *, chunk_size: int = 8192) -> np.ndarray:
+    """Squared reconstruction error per row, ``||z_i - D x_i||^2`` [n] float64.
+
+    Z [n, d]; D [d, K]; codes = (indices [n, k], values [n, k]). Chunked: memory is
+    O(chunk_size * d) beyond the inputs.
+    """
+    D = as_float_matrix(D, "D")
+    Z = as_float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d", allow_empty=True)
+    indices, values = _check_codes(codes, Z.shape[0], D.shape[1])
+    out = np.empty(Z.shape[0], dtype=np.float64)
+    for s in range(0, Z.shape[0], chunk_size):
+        e = min(Z.shape[0], s + chunk_size)
+        r = Z[s:e].astype(np.float64) - reconstruct(D.astype(np.float64), indices[s:e],
+                                                     values[s:e].astype(np.float64))
+        out[s:e] = np.einsum("ij,ij->i", r, r)
+    return out
+
+
+def variance_explained(Z, D, codes, *, chunk_size: int = 8192) -> float:
+    """Variance explained ``VE = 1 - ||Z - X D^T||_F^2 / ||Z - mean(Z)||_F^2``.
+
+    Z [n, d]; D [d, K]; codes = (indices [n, k], values [n, k]) or a dense ``X`` [n, K].
+    ``mean(Z)`` is the per-feature mean over the rows. Sums are accumulated in
+    float64. Raises :class:`SparseInputError` if Z has zero variance (VE undefined).
+    """
+    D = as_float_matrix(D, "D")
+    Z = as_float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d")
+    n = Z.shape[0]
+    if isinstance(codes, np.ndarray):
+        if codes.shape != (n, D.shape[1]):
+            raise SparseInputError(f"codes: a dense code matrix must have shape [n={n}, K={D.shape[1]}], "
+                                   f"got {codes.shape}")
+        dense = codes
+        indices = values = None
+    else:
+        indices, values = _check_codes(codes, n, D.shape[1])
+        dense = None
+    mean = Z.mean(axis=0, dtype=np.float64)
+    num = 0.0
+    den = 0.0
+    for s in range(0, n, chunk_size):
+        e = min(n, s + chunk_size)
+        z = Z[s:e].astype(np.float64)
+        if dense is not None:
+            rec = dense[s:e].astype(np.float64) @ D.T.astype(np.float64)
+        else:
+            rec = reconstruct(D.astype(np.float64), indices[s:e], values[s:e].astype(np.float64))
+        num += float(np.sum((z - rec) ** 2))
+        den += float(np.sum((z - mean) ** 2))
+    if not den > 0:
+        raise SparseInputError(f"Z: all {n} rows are identical (zero variance); variance explained is undefined")
+    return 1.0 - num / den

@@ -1,0 +1,299 @@
+"""Batched approximate K-SVD (DB-KSVD style), as specified in METHOD.md section 4.
+
+Problem: ``min ||Z - X D^T||_F^2`` over ``D`` [d, K] with unit-norm columns and codes
+``X`` [n, K] with at most ``nnz`` non-zeros per row (samples are rows of ``Z``).
+
+One fit = ``epochs`` passes over a seeded shuffle of ``Z`` split into
+``ceil(n / batch_size)`` near-equal minibatches (never a tiny trailing batch). Per
+minibatch:
+
+1. sparse-code the batch with the current dictionary (matching pursuit, or OMP);
+   the batch VE at this point is recorded in the history *before* the batch touches
+   the dictionary, so in the first epoch it is an out-of-sample estimate;
+2. update every used atom ``j`` on its users ``w`` with one power iteration of the
+   rank-1 K-SVD step: ``E = Z_w - D X_w + d_j x_{j,w}``, ``d_j <- E x_j / ||E x_j||``,
+   ``x_{j,w} <- E^T d_j``. All atoms are updated from the same residual
+   (Jacobi-style, "batched" over atoms: one GEMM for the whole dictionary instead of
+   K sequential updates). ``E x_j = R_w^T x_{j,w} + d_j ||x_j||^2`` with the batch
+   residual ``R = Z - X D^T``, so the whole step is ``U = R^T X + D diag(||x_j||^2)``.
+   The batch's codes are discarded after the step (the next batch is coded afresh),
+   so with one atom group the code update ``x_{j,w} <- E^T d_j`` only feeds the
+   optional after-update VE (``record_after``); it never changes the dictionary.
+   ``atom_groups > 1`` splits the atoms into that many groups updated one after the
+   other, the residual and codes refreshed in between (Gauss-Seidel; for ablations);
+3. re-seed every atom that no sample of the batch used, and one of every pair of
+   atoms with ``|cos| > 0.99`` (the less used): it becomes the normalised *residual*
+   of one of the worst-reconstructed samples of the batch (distinct samples, largest
+   residual first), i.e. the direction the dictionary that coded the batch missed.
+
+Init: ``K`` distinct (``|cos| < 1 - 1e-6``), non-zero, normalised samples drawn in
+seeded random order; if ``Z`` has fewer such rows than ``K``, the remaining atoms are
+seeded Gaussian random unit vectors (with a warning and ``n_random_init_`` set).
+
+Determinism: all randomness comes from ``numpy.random.default_rng(seed)``; the same
+data, parameters and seed give bitwise the same dictionary on the same machine
+(BLAS thread count fixed).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from ._validate import SparseInputError, as_float_matrix, check_int
+from .coding import CODERS, DEFAULT_CHUNK, _Coder, variance_explained
+
+_DISTINCT_COS = 1.0 - 1e-6
+#: two atoms closer than this explain one direction twice; one of them is re-seeded
+#: (the "clear dictionary" step of Rubinstein's KSVD-Box uses the same 0.99)
+_DUPLICATE_COS = 0.99
+
+
+class KSVD:
+    """Batched approximate K-SVD dictionary learning (scikit-learn style estimator).
+
+    Parameters (stored as given; validated by :meth:`fit`):
+        n_atoms: K, number of atoms (dictionary columns).
+        nnz: k, non-zeros per code.
+        batch_size: samples per minibatch (paper: 8192).
+        epochs: passes over the data (paper: 3).
+        coder: "mp" (matching pursuit, paper default) or "omp".
+        seed: seed of the shuffle, the init and the random fill.
+        atom_groups: 1 = update all atoms at once from one residual (default);
+            G > 1 = G sequential groups, residual refreshed between groups.
+        chunk_size: rows per encoding chunk (memory bound of the coder).
+        record_after: also record each batch's VE after its update (``ve_after``);
+            costs two extra GEMMs per batch and does not change the dictionary.
+
+    Attributes after :meth:`fit`:
+        dictionary_: [d, K] float32, unit-norm columns.
+        history_: list of dicts, one per minibatch: ``epoch``, ``batch``, ``n_samples``,
+            ``ve`` (batch VE before the update), ``n_unused`` (atoms no sample of
+            the batch used), ``n_duplicate`` (atoms within |cos| > 0.99 of another),
+            ``n_reseeded``, ``seconds``, and with ``record_after`` ``ve_after`` (VE
+            after the atom and code update, before re-seeding).
+        reseed_counts_: [K] int, how often each atom was re-seeded.
+        n_reseeded_: total re-seeds; n_random_init_: atoms initialised at random.
+        n_features_in_: d. fit_seconds_: wall time of the fit.
+    """
+
+    def __init__(self, n_atoms: int = 512, nnz: int = 8, batch_size: int = 8192, epochs: int = 3,
+                 coder: str = "mp", seed: int = 0, atom_groups: int = 1,
+                 chunk_size: int = DEFAULT_CHUNK, record_after: bool = False) -> None:
+        self.n_atoms = n_atoms
+        self.nnz = nnz
+        self.batch_size = batch_size
+        self.epochs = epochs
+        self.coder = coder
+        self.seed = seed
+        self.atom_groups = atom_groups
+        self.chunk_size = chunk_size
+        self.record_after = record_after
+
+    def get_params(self) -> dict:
+        """Constructor parameters as given (scikit-learn convention)."""
+        return {k: getattr(self, k) for k in ("n_atoms", "nnz", "batch_size", "epochs", "coder",
+                                              "seed", "atom_groups", "chunk_size",
+                                              "record_after")}
+
+    def __repr__(self) -> str:
+        return "KSVD(" + ", ".join(f"{k}={v!r}" for k, v in self.get_params().items()) + ")"
+
+    # ------------------------------------------------------------------ validation
+    def _check_params(self) -> None:
+        check_int(self.n_atoms, "n_atoms", min_value=1)
+        check_int(self.nnz, "nnz", min_value=1, max_value=int(self.n_atoms))
+        check_int(self.batch_size, "batch_size", min_value=1)
+        check_int(self.epochs, "epochs", min_value=1)
+        check_int(self.seed, "seed", min_value=0)
+        check_int(self.atom_groups, "atom_groups", min_value=1, max_value=int(self.n_atoms))
+        check_int(self.chunk_size, "chunk_size", min_value=1)
+        if self.coder not in CODERS:
+            raise SparseInputError(f"coder: expected one of {', '.join(map(repr, CODERS))}, got {self.coder!r}")
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "dictionary_"):
+            raise SparseInputError("this KSVD instance is not fitted yet: call fit(Z) first")
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, Z, y=None) -> "KSVD":
+        """Learn the dictionary from ``Z`` [n, d] (finite floats; float32 internally). Returns self."""
+        self._check_params()
+        Z = as_float_matrix(Z, "Z", dtype=np.float32)
+        t0 = time.perf_counter()
+        n, d = Z.shape
+        K, k = int(self.n_atoms), int(self.nnz)
+        rng = np.random.default_rng(int(self.seed))
+        D = self._init_dictionary(Z, K, rng)
+        reseed_counts = np.zeros(K, dtype=np.int64)
+        history: list[dict] = []
+        n_batches = max(1, -(-n // int(self.batch_size)))
+        for epoch in range(int(self.epochs)):
+            perm = rng.permutation(n)
+            for b, sel in enumerate(np.array_split(perm, n_batches)):
+                tb = time.perf_counter()
+                # sorted gather: same set of rows, friendlier memory access, order irrelevant
+                Zb = Z[np.sort(sel)]
+                D, rec = self._step(Zb, D, k, reseed_counts)
+                rec.update(epoch=epoch, batch=b, n_samples=int(Zb.shape[0]),
+                           seconds=time.perf_counter() - tb)
+                history.append(rec)
+        self.dictionary_ = D
+        self.history_ = history
+        self.reseed_counts_ = reseed_counts
+        self.n_reseeded_ = int(reseed_counts.sum())
+        self.n_features_in_ = d
+        self.fit_seconds_ = time.perf_counter() - t0
+        return self
+
+    def _init_dictionary(self, Z: np.ndarray, K: int, rng: np.random.Generator) -> np.ndarray:
+        n, d = Z.shape
+        order = rng.permutation(n)
+        chosen: list[np.ndarray] = []
+        acc = np.zeros((0, d), dtype=np.float32)
+        block = max(2 * K, 256)
+        for s in range(0, n, block):
+            if acc.shape[0] >= K:
+                break
+            cand = Z[order[s:s + block]].astype(np.float64)
+            norms = np.linalg.norm(cand, axis=1)
+            cand = cand[norms > 0] / norms[norms > 0, None]
+            if not cand.shape[0]:
+                continue
+            c_acc = np.abs(cand @ acc.T.astype(np.float64)).max(axis=1) if acc.shape[0] else np.zeros(len(cand))
+            c_self = np.abs(cand @ cand.T)
+            keep: list[int] = []
+            for i in range(cand.shape[0]):
+                if acc.shape[0] + len(keep) >= K:
+                    break
+                if c_acc[i] >= _DISTINCT_COS or (keep and c_self[i, keep].max() >= _DISTINCT_COS):
+                    continue
+                keep.append(i)
+            if keep:
+                chosen.append(cand[keep].astype(np.float32))
+                acc = np.concatenate([acc, chosen[-1]], axis=0)
+        n_random = K - acc.shape[0]
+        if n_random > 0:
+            warnings.warn(f"KSVD.fit: Z has only {acc.shape[0]} distinct non-zero rows for n_atoms={K}; "
+                          f"{n_random} atoms start as random unit vectors", UserWarning, stacklevel=3)
+            R = rng.standard_normal((n_random, d))
+            R /= np.linalg.norm(R, axis=1, keepdims=True)
+            acc = np.concatenate([acc, R.astype(np.float32)], axis=0)
+        self.n_random_init_ = int(max(n_random, 0))
+        return np.ascontiguousarray(acc.T)  # [d, K]
+
+    def _step(self, Zb: np.ndarray, D: np.ndarray, k: int, reseed_counts: np.ndarray):
+        """One minibatch: code, update used atoms (and their codes), re-seed unused ones."""
+        m = Zb.shape[0]
+        K = D.shape[1]
+        coder = _Coder(D, k, self.coder, np.float32)
+        idx, val = coder.encode(Zb, int(self.chunk_size))
+        rows = np.arange(m)[:, None]
+        X = np.zeros((m, K), dtype=np.float32)
+        X[rows, idx] = val  # indices are distinct within a row
+        R = Zb - X @ D.T  # residual [m, d]
+        den = _centered_ss(Zb)
+        res_ss = _row_ss(R)
+        ve = 1.0 - float(res_ss.sum()) / den if den > 0 else float("nan")
+        # re-seed candidates: the worst-reconstructed samples of the batch, their residual
+        # under the dictionary that coded them (what that dictionary misses)
+        worst = np.argsort(-res_ss, kind="stable")[:K]
+        worst = worst[res_ss[worst] > 0]
+        seeds = R[worst].astype(np.float64)
+        nz = val != 0
+        used_counts = np.bincount(idx[nz], minlength=K)
+        sq_all = np.bincount(idx.ravel(), weights=(val.astype(np.float64) ** 2).ravel(), minlength=K)
+        n_groups = int(self.atom_groups)
+        # the updated codes are consumed only by the next group (Gauss-Seidel) or by the
+        # after-update VE; with one group and no record they would be computed for nothing
+        need_codes = n_groups > 1 or bool(self.record_after)
+        groups = [np.arange(K)] if n_groups == 1 else np.array_split(np.arange(K), n_groups)
+        D_new = D.copy()
+        new_val = val.copy()
+        for g in groups:
+            Xg = X if n_groups == 1 else X[:, g]
+            # U[:, j] = E_j x_j = R_w^T x_{j,w} + d_j ||x_j||^2 for every atom of the group, [d, |g|]
+            # (X^T R)^T, not R^T X: the same product, 2-3x faster through BLAS here
+            U = (Xg.T @ R).T + D[:, g] * sq_all[g].astype(np.float32)[None, :]
+            un = np.sqrt(np.einsum("ij,ij->j", U, U, dtype=np.float64))
+            upd = (used_counts[g] > 0) & (un > 0)
+            Dg = D[:, g].copy()
+            Dg[:, upd] = (U[:, upd] / un[upd][None, :]).astype(np.float32)
+            D_new[:, g] = Dg
+            if not need_codes:
+                continue
+            # codes: x_{j,w} <- E^T d_j_new = R_w d_j_new + x_{j,w} (d_j_old . d_j_new),
+            # evaluated only at the non-zero entries (gathered from one GEMM)
+            P = R @ Dg  # [m, |g|]
+            cos = np.einsum("ij,ij->j", D[:, g], Dg)
+            pos = np.full(K, -1, dtype=np.int64)
+            pos[g] = np.arange(len(g))
+            gi_rows, gi_slot = np.nonzero((pos[idx] >= 0) & nz)
+            col = pos[idx[gi_rows, gi_slot]]
+            upd_val = P[gi_rows, col] + val[gi_rows, gi_slot] * cos[col]
+            if n_groups > 1:
+                # Gauss-Seidel: the next group sees the residual after this group's update
+                delta = np.zeros((m, len(g)), dtype=np.float32)
+                delta[gi_rows, col] = upd_val
+                R -= delta @ Dg.T - Xg @ D[:, g].T
+                X[gi_rows, idx[gi_rows, gi_slot]] = upd_val
+            new_val[gi_rows, gi_slot] = upd_val
+        D_new /= np.linalg.norm(D_new.astype(np.float64), axis=0).astype(np.float32)[None, :]
+        ve_after = None
+        if self.record_after:
+            # batch VE after the K-SVD step (updated atoms and codes), before re-seeding
+            X[rows, idx] = new_val
+            ve_after = 1.0 - float(_row_ss(Zb - X @ D_new.T).sum()) / den if den > 0 else float("nan")
+        # re-seed atoms nobody used (their update is undefined) and near-duplicates of
+        # another atom (|cos| > _DUPLICATE_COS: one direction explained twice)
+        Gm = np.abs(D_new.T @ D_new)
+        np.fill_diagonal(Gm, 0.0)
+        dup = np.zeros(K, dtype=bool)
+        i_dup, j_dup = np.nonzero(np.triu(Gm > _DUPLICATE_COS, 1))
+        for a, b in zip(i_dup, j_dup):
+            if not dup[a] and not dup[b]:
+                # of the pair, re-seed the less used one (the later index on ties)
+                dup[b if used_counts[b] <= used_counts[a] else a] = True
+        unused = used_counts == 0
+        dead = np.flatnonzero(unused | dup)
+        n_reseeded = 0
+        if dead.size and seeds.shape[0]:
+            new = seeds[: dead.size]
+            new /= np.linalg.norm(new, axis=1, keepdims=True)
+            tgt = dead[: new.shape[0]]
+            D_new[:, tgt] = new.T.astype(np.float32)
+            reseed_counts[tgt] += 1
+            n_reseeded = int(tgt.size)
+        rec = {"ve": ve, "n_unused": int(unused.sum()), "n_duplicate": int(dup.sum()), "n_reseeded": n_reseeded}
+        if ve_after is not None:
+            rec["ve_after"] = ve_after
+        return np.ascontiguousarray(D_new), rec
+
+    # ------------------------------------------------------------------ use
+    def transform(self, Z) -> tuple[np.ndarray, np.ndarray]:
+        """Codes of ``Z`` [n, d] with the fitted dictionary and the fit's coder at ``nnz``.
+
+        Returns (indices [n, nnz] int64, values [n, nnz] float32).
+        """
+        self._check_fitted()
+        Z = as_float_matrix(Z, "Z", n_cols=self.n_features_in_, dtype=np.float32, allow_empty=True)
+        return _Coder(self.dictionary_, int(self.nnz), self.coder, np.float32).encode(Z, int(self.chunk_size))
+
+    def score(self, Z) -> float:
+        """Variance explained of ``Z`` [n, d] by :meth:`transform` codes (higher is better)."""
+        codes = self.transform(Z)
+        return variance_explained(Z, self.dictionary_, codes)
+
+
+def _row_ss(R: np.ndarray) -> np.ndarray:
+    """Per-row sum of squares in float64, [m]."""
+    return np.einsum("ij,ij->i", R, R, dtype=np.float64)
+
+
+def _centered_ss(Z: np.ndarray) -> float:
+    """Total sum of squares around the per-feature mean, float64 accumulation."""
+    # an error e in the mean changes the result only by n * ||e||^2 (second order)
+    mean = Z.mean(axis=0)
+    return float(_row_ss(Z - mean).sum())

@@ -1,0 +1,131 @@
+"""The ``ksvd`` runner on a synthetic ``embeddings`` stage directory (planted dictionary)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from evidence.config import config_from_dict
+from evidence.errors import ConfigError, UserError
+from evidence.runners.base import StageContext
+from evidence.runners.ksvd import KSVDRunner, holdout_split
+from evidence.sparse import matching_pursuit, planted_problem, variance_explained
+
+PROV = {"seed": 0, "config_sha256": "0" * 64, "code_version": "test", "software": {"python": "3"},
+        "started": "2026-01-01T00:00:00+00:00", "finished": "2026-01-01T00:00:01+00:00"}
+N_IMG, PER_IMG, d, K, k = 400, 5, 24, 32, 3
+
+
+def _pool(tmp_path, **over):
+    """pool.npz as the embeddings stage writes it: per image 1 CLS + 4 patch tokens."""
+    P = planted_problem(N_IMG * PER_IMG, d, K, k, noise_std=0.02, seed=1)
+    n = N_IMG * PER_IMG
+    arrays = dict(Z=P.Z, is_cls=(np.arange(n) % PER_IMG == 0), image=np.arange(n) // PER_IMG,
+                  patch=np.where(np.arange(n) % PER_IMG == 0, -1, np.arange(n) % PER_IMG),
+                  domain=(np.arange(n) // PER_IMG) % 2, domains=np.array(["xplane", "ges"]),
+                  row_ids=np.array([f"r{i}" for i in range(N_IMG)]))
+    arrays.update(over)
+    up = tmp_path / "embeddings"
+    up.mkdir(parents=True, exist_ok=True)
+    np.savez(up / "pool.npz", **arrays)
+    return up, P
+
+
+def _ctx(tmp_path, up, name="a", seed=0, **ksvd):
+    sec = {"n_atoms": K, "nnz": k, "batch_size": 500, "epochs": 4, "holdout_fraction": 0.2}
+    sec.update(ksvd)
+    cfg = config_from_dict({"run": {"stages": ["ksvd"], "seed": seed, "device": "cpu"}, "ksvd": sec})
+    return StageContext(runner="ksvd", config=cfg, seed=seed, out_dir=tmp_path / name / "out",
+                        work_dir=tmp_path / name / "work", upstream_dirs={"embeddings": up},
+                        input_hashes={}, provenance_base=dict(PROV), device="cpu", quiet=True)
+
+
+def test_runner_fits_saves_and_emits_fit_quality(tmp_path):
+    up, P = _pool(tmp_path)
+    ctx = _ctx(tmp_path, up)
+    KSVDRunner().run(ctx)
+    out = ctx.out_dir
+    D = np.load(out / "dictionary.npy")
+    assert D.shape == (d, K) and D.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(D, axis=0), 1.0, atol=1e-5)
+    hist = json.loads((out / "fit_history.json").read_text())
+    held_images = np.load(out / "holdout_images.npy")
+    assert len(held_images) == 80  # 20% of 400 images
+    n_train = (N_IMG - 80) * PER_IMG
+    assert hist["n_train_tokens"] == n_train and hist["n_heldout_tokens"] == 80 * PER_IMG
+    assert len(hist["batches"]) == 4 * -(-n_train // 500)
+
+    (item,) = ctx.items
+    assert item["id"] == "ksvd.fit" and item["claims"] == ["CLM-DICT"]
+    assert item["objectives"] == ["EXP-01", "EXP-02", "EXP-03", "HF-01"]
+    m = {k_: v["value"] for k_, v in item["metrics"].items()}
+    assert item["metrics"]["variance_explained"]["higher_is_better"] is True
+    # independent recomputation of held-out VE from the saved artifacts
+    image = np.arange(N_IMG * PER_IMG) // PER_IMG
+    held = np.isin(image, held_images)
+    is_cls = np.arange(N_IMG * PER_IMG) % PER_IMG == 0
+    for key, mask in (("variance_explained", held), ("ve_cls", held & is_cls), ("ve_patch", held & ~is_cls),
+                      ("ve_train", ~held)):
+        Zs = P.Z[mask]
+        X = matching_pursuit(Zs, D, k)
+        rec = np.zeros_like(Zs, dtype=np.float64)
+        for t in range(k):
+            rec += X[1][:, t, None] * D[:, X[0][:, t]].T
+        ve = 1 - ((Zs - rec) ** 2).sum() / ((Zs - Zs.mean(0)) ** 2).sum()
+        assert m[key] == pytest.approx(ve, abs=1e-5), key
+    # fit quality itself is tested on planted data in test_sparse_ksvd; here: sane and near the oracle
+    oracle = variance_explained(P.Z[held], P.D, matching_pursuit(P.Z[held], P.D, k))
+    assert oracle - 0.05 <= m["variance_explained"] <= oracle + 0.01
+    assert m["variance_explained"] > 0.9 and "meeting the paper's threshold of 0.90" in item["summary"]
+    assert m["n_dead_atoms"] == sum(u == 0 for u in hist["usage_pool"])
+    assert m["n_reseeded_atoms"] == sum(c > 0 for c in hist["reseed_counts"])
+    assert m["n_atoms"] == K and m["n_heldout_tokens"] == 400
+    assert {f["path"] for f in item["figures"]} == {"figures/ksvd_ve_curve.svg", "figures/ksvd_atom_usage.svg",
+                                                    "figures/ksvd_recon_error.svg"}
+    for f in item["figures"]:
+        assert (out / f["path"]).stat().st_size > 1000
+    ve_table = item["tables"][0]
+    assert ve_table["rows"][0][:3] == ["held-out, all", 400, pytest.approx(m["variance_explained"])]
+
+
+def test_runner_is_deterministic_and_seed_dependent(tmp_path):
+    up, _ = _pool(tmp_path)
+    runs = {}
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        ctx = _ctx(tmp_path, up, name=name, seed=seed, epochs=1)
+        KSVDRunner().run(ctx)
+        runs[name] = ((ctx.out_dir / "dictionary.npy").read_bytes(), ctx.items[0]["metrics"])
+    assert runs["a"] == runs["b"]
+    assert runs["a"][0] != runs["c"][0]
+
+
+def test_holdout_split_by_image():
+    image = np.repeat(np.arange(50), 3)
+    h = holdout_split(image, 0.1, seed=0)
+    held = np.unique(image[h])
+    assert len(held) == 5 and not set(held) & set(np.unique(image[~h]))
+    assert np.array_equal(h, holdout_split(image, 0.1, seed=0))
+    assert not np.array_equal(h, holdout_split(image, 0.1, seed=1))
+    with pytest.raises(UserError, match="at least 2"):
+        holdout_split(np.zeros(5, np.int64), 0.1, seed=0)
+
+
+def test_bad_pool_and_config_are_user_errors(tmp_path):
+    up, P = _pool(tmp_path / "x", is_cls=np.zeros(7, bool))
+    with pytest.raises(UserError, match=r"pool.npz: is_cls: expected shape \[2000\]"):
+        KSVDRunner().run(_ctx(tmp_path, up))
+    Z = P.Z.copy()
+    Z[5, 3] = np.nan
+    up, _ = _pool(tmp_path / "y", Z=Z)
+    with pytest.raises(UserError, match=r"pool.npz: Z: 1 non-finite value\(s\), first at row 5, column 3"):
+        KSVDRunner().run(_ctx(tmp_path, up))
+    empty = tmp_path / "none"
+    empty.mkdir()
+    with pytest.raises(UserError, match="dictionary pool not found"):
+        KSVDRunner().run(_ctx(tmp_path, empty))
+    with pytest.raises(ConfigError, match=r"ksvd.nnz: expected at most n_atoms=4"):
+        _ctx(tmp_path, up, n_atoms=4, nnz=5)
+    with pytest.raises(ConfigError, match=r"ksvd.holdout_fraction"):
+        _ctx(tmp_path, up, holdout_fraction=1.0)
