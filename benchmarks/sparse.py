@@ -135,7 +135,7 @@ def stream_child(n_tokens: int) -> None:
             done += m
 
     enc = StreamingEncoder(D, k, ["xplane", "ges", "arcgis", "bingmaps"], top_k=4, store_codes=True,
-                           index_dtype="uint16", value_dtype="float16")
+                           index_dtype="uint16", value_dtype="float16", block_tokens=n_tokens)
     t = time.perf_counter()
     enc.consume(tokens())
     dt = time.perf_counter() - t

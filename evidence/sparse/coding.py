@@ -56,6 +56,8 @@ def _pool(workers: int) -> ThreadPoolExecutor:
     global _POOL
     with _POOL_LOCK:
         if _POOL is None or _POOL[0] != os.getpid() or _POOL[1] != workers:
+            if _POOL is not None and _POOL[0] == os.getpid():
+                _POOL[2].shutdown(wait=False)  # idle workers of a pool of another size
             _POOL = (os.getpid(), workers, ThreadPoolExecutor(max_workers=workers,
                                                               thread_name_prefix="evidence-sparse"))
         return _POOL[2]

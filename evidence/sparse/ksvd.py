@@ -191,9 +191,16 @@ class KSVD:
         coder = _Coder(D, k, self.coder, np.float32)
         idx, val = coder.encode(Zb, int(self.chunk_size))
         rows = np.arange(m)[:, None]
-        X = np.zeros((m, K), dtype=np.float32)
-        X[rows, idx] = val  # indices are distinct within a row
-        R = Zb - X @ D.T  # residual [m, d]
+        n_groups = int(self.atom_groups)
+        # the updated codes are consumed only by the next group (Gauss-Seidel) or by the
+        # after-update VE; with one group and no record they would be computed for nothing
+        need_codes = n_groups > 1 or bool(self.record_after)
+        # codes as a CSR matrix [m, K] (k non-zeros per row): the residual and E x_j products
+        # cost m*k*d instead of dense GEMMs' m*K*d (2-3x faster here); a dense copy only
+        # for the Gauss-Seidel groups
+        Xs = _csr(idx, val, K)
+        X = Xs.toarray() if n_groups > 1 else None
+        R = Zb - Xs @ np.ascontiguousarray(D.T)  # residual [m, d]
         den = _centered_ss(Zb)
         res_ss = _row_ss(R)
         ve = 1.0 - float(res_ss.sum()) / den if den > 0 else float("nan")
@@ -205,18 +212,14 @@ class KSVD:
         nz = val != 0
         used_counts = np.bincount(idx[nz], minlength=K)
         sq_all = np.bincount(idx.ravel(), weights=(val.astype(np.float64) ** 2).ravel(), minlength=K)
-        n_groups = int(self.atom_groups)
-        # the updated codes are consumed only by the next group (Gauss-Seidel) or by the
-        # after-update VE; with one group and no record they would be computed for nothing
-        need_codes = n_groups > 1 or bool(self.record_after)
         groups = [np.arange(K)] if n_groups == 1 else np.array_split(np.arange(K), n_groups)
         D_new = D.copy()
         new_val = val.copy()
         for g in groups:
-            Xg = X if n_groups == 1 else X[:, g]
+            Xg = Xs if n_groups == 1 else X[:, g]
             # U[:, j] = E_j x_j = R_w^T x_{j,w} + d_j ||x_j||^2 for every atom of the group, [d, |g|]
-            # (X^T R)^T, not R^T X: the same product, 2-3x faster through BLAS here
-            U = (Xg.T @ R).T + D[:, g] * sq_all[g].astype(np.float32)[None, :]
+            # ((X^T R)^T, not R^T X: the same product, 2-3x faster through BLAS when dense)
+            U = np.asarray(Xg.T @ R).T + D[:, g] * sq_all[g].astype(np.float32)[None, :]
             un = np.sqrt(np.einsum("ij,ij->j", U, U, dtype=np.float64))
             upd = (used_counts[g] > 0) & (un > 0)
             Dg = D[:, g].copy()
@@ -244,8 +247,8 @@ class KSVD:
         ve_after = None
         if self.record_after:
             # batch VE after the K-SVD step (updated atoms and codes), before re-seeding
-            X[rows, idx] = new_val
-            ve_after = 1.0 - float(_row_ss(Zb - X @ D_new.T).sum()) / den if den > 0 else float("nan")
+            rec_after = _csr(idx, new_val, K) @ np.ascontiguousarray(D_new.T)
+            ve_after = 1.0 - float(_row_ss(Zb - rec_after).sum()) / den if den > 0 else float("nan")
         # re-seed atoms nobody used (their update is undefined) and near-duplicates of
         # another atom (|cos| > _DUPLICATE_COS: one direction explained twice)
         Gm = np.abs(D_new.T @ D_new)
@@ -285,6 +288,14 @@ class KSVD:
         """Variance explained of ``Z`` [n, d] by :meth:`transform` codes (higher is better)."""
         codes = self.transform(Z)
         return variance_explained(Z, self.dictionary_, codes)
+
+
+def _csr(idx: np.ndarray, val: np.ndarray, K: int):
+    """Sparse codes (indices/values [m, k], distinct indices per row) as a CSR matrix [m, K]."""
+    import scipy.sparse
+
+    m, k = idx.shape
+    return scipy.sparse.csr_matrix((val.ravel(), idx.ravel(), np.arange(0, m * k + 1, k)), shape=(m, K))
 
 
 def _row_ss(R: np.ndarray) -> np.ndarray:

@@ -50,6 +50,9 @@ class StreamingEncoder:
         store_codes: keep every token's code in stream order.
         index_dtype / value_dtype: storage dtypes of kept codes ("uint16"/"float16" halve them).
         chunk_size: rows per encoding chunk; equal to the in-memory coder's for exactness.
+        block_tokens: tokens per code-storage block. Set it to the expected number of
+            tokens to keep the codes in one array from the start (pages are committed
+            only as they fill), so :meth:`codes` needs no consolidation copy.
     """
 
     def __init__(self, dictionary, nnz: int, domains: Sequence[str] | int = 1, *, coder: str = "mp",
@@ -268,8 +271,9 @@ class StreamingEncoder:
             raise SparseInputError("codes: this encoder was created with store_codes=False")
         if not self._finalized:
             raise SparseInputError("codes: call finalize() (or consume()) first")
-        if len(self._blocks) == 1 and self._block_fill == self._blocks[0][0].shape[0]:
-            return self._blocks[0]
+        if len(self._blocks) == 1:  # one storage block: views, no copy
+            bi, bv = self._blocks[0]
+            return bi[:self._block_fill], bv[:self._block_fill]
         n = self.n_tokens
         out_i = np.empty((n, self.nnz), self.index_dtype)
         out_v = np.empty((n, self.nnz), self.value_dtype)
