@@ -38,4 +38,4 @@ training:
   amp: true
   num_workers: 8
   eval_batch_size: 256
-  curve_eval_samples: 1024
+  curve_eval_samples: 512   # held in memory (3 x 224 x 224 float32 each, ~0.3 GB)

@@ -21,6 +21,16 @@ from evidence.errors import UserError
 from evidence.model import ViTConfig, VisionTransformer, interpolate_pos_embed, load_backbone
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: one thread is faster and immune to CPU oversubscription by parallel jobs."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+
 def official_vits14_state_dict(depth: int = 12, registers: int = 0, seed: int = 0, d: int = 384,
                                grid: int = 37) -> dict[str, torch.Tensor]:
     """Random weights under the official ViT-S/14 key names and shapes (hub model at 518 px).

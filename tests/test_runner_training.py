@@ -20,6 +20,15 @@ PROV = {"seed": 0, "config_sha256": "0" * 64, "code_version": "test", "software"
         "started": "2026-01-01T00:00:00+00:00", "finished": "2026-01-01T00:00:01+00:00"}
 NAMES = ["xplane", "ges"]
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: one thread is faster and immune to CPU oversubscription by parallel jobs."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 
 class _QuadRunner(TrainingRunner):
     """The real runner with the data stage replaced by planted quadrilaterals."""
@@ -141,3 +150,30 @@ def test_config_sections_validate():
     cfg = config_from_dict({"training": {"backbone_lr_mult": 0.5}})
     assert effective_backbone_lr_mult(cfg.model, cfg.training) == 0.5
     assert effective_backbone_lr_mult(cfg.model, config_from_dict({}).training) == 1.0
+
+
+class _Quad28Runner(TrainingRunner):
+    def datasets(self, ctx):
+        return QuadDataset(8, 28, seed=12), QuadDataset(4, 28, seed=13), NAMES
+
+
+def test_pretrained_backbone_from_local_file(tmp_path):
+    from evidence.model import ViTConfig, VisionTransformer
+
+    # DINOv2 layout stored at a 4x4 grid; the crops are 28 px / patch 14 -> interpolated to 2x2
+    bb = VisionTransformer(ViTConfig(img_size=56, patch_size=14, embed_dim=64, depth=1, num_heads=1),
+                           torch.Generator().manual_seed(4))
+    path = tmp_path / "dinov2_tiny.pth"
+    torch.save(bb.state_dict(), path)
+    cfg = config_from_dict({"run": {"stages": ["training"]},
+                            "model": {"img_size": 28, "patch_size": 14, "pretrained": str(path), "num_heads": 1},
+                            "training": {"epochs": 1, "warmup_epochs": 0, "batch_size": 4, "curve_eval_samples": 0}})
+    assert TrainingRunner().input_files(cfg) == {"pretrained_backbone": path}
+    ctx = _ctx(tmp_path, cfg)
+    _Quad28Runner().run(ctx)
+    _, mc = load_trained(ctx.out_dir / "model.pt")
+    assert mc["pretrained"] == str(path) and mc["backbone"]["pos_grid"] == 4
+    conf = next(it for it in ctx.items if it["id"] == "training.config")
+    assert "backbone x0.1" in conf["summary"]
+    model_item = next(it for it in ctx.items if it["id"] == "training.model")
+    assert "DINOv2 weights from" in model_item["summary"]

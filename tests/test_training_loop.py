@@ -11,6 +11,15 @@ from evidence.training.synthetic import QuadDataset
 
 S = 32
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: one thread is faster and immune to CPU oversubscription by parallel jobs."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 
 def _mc():
     return {"backbone": ViTConfig(img_size=S, patch_size=8, embed_dim=32, depth=1, num_heads=2).to_dict(),

@@ -28,6 +28,14 @@ mode="bicubic", antialias=...)`` (the historical DINO kludge; the *scale factor*
 output size, drives the sampling positions), otherwise ``size=(G, G)``. The hub defaults are
 matched by :func:`load_backbone`: ``dinov2_vits14`` uses offset 0.1 / antialias False,
 ``dinov2_vits14_reg`` uses offset 0.0 / antialias True (``dinov2/hub/backbones.py``).
+
+Version matched: the upstream ``vision_transformer.py`` that has ``num_register_tokens``,
+``interpolate_antialias`` and ``interpolate_offset`` (2023-10 onwards, current ``main``).
+The older revision (before registers) always used ``scale_factor=((G + 0.1)/M, ...)`` without
+an antialias argument, i.e. exactly our ``interpolate_offset=0.1, interpolate_antialias=False``,
+so checkpoints of either revision give the same tokens. Attention uses
+``F.scaled_dot_product_attention`` (same math as upstream's explicit
+``softmax(q k^T * head_dim**-0.5) v``, equal to float32 precision; tested).
 """
 
 from __future__ import annotations

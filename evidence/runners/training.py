@@ -174,6 +174,9 @@ def execute(model_cfg: ModelConfig, train_cfg: TrainingConfig, seed: int, datase
     dev = resolve_device(device)
     train_ds, test_ds, names = datasets
     model_cfg = resolve_input_size(model_cfg, train_ds)
+    if len(test_ds) == 0:
+        raise UserError("training: the data stage's test split has no crops; the accuracy evidence needs a "
+                        "test split (check the dataset's metadata_*_test.csv or data.split_fractions)")
     log(f"device {dev}, {torch.get_num_threads()} threads; {len(train_ds)} train / {len(test_ds)} test crops")
     settings = TrainSettings(
         epochs=train_cfg.epochs, warmup_epochs=train_cfg.warmup_epochs, batch_size=train_cfg.batch_size,
