@@ -1,10 +1,41 @@
 # The embedded default: the demo dossier from generated data, on CPU (`make demo`).
+# Small on purpose: a scratch ViT on 64 px crops of 256 px procedural images trains in a
+# few minutes on 2 cores. The paper-scale setups are configs/lardv2_dinov2s.yaml and
+# configs/lardv2_scratch.yaml.
 project:
   title: Demo certification evidence dossier
   system: Vision-based landing aid - runway corner detector (demo)
-  model: small ViT trained from scratch + soft-argmax head
+  model: small ViT (width 96, depth 4) trained from scratch + soft-argmax head
   dataset: procedural LARDv2-format approaches, four visual domains
 run:
   seed: 0
-  stages: [provenance]
+  stages: [provenance, data, training, embeddings, ksvd]
   device: cpu
+  threads: 1            # 1 compute thread + 1 DataLoader worker keeps both cores busy without stalls
+data:
+  source: synth
+  images_per_domain: 200  # all splits; splits are separated by airport
+  synth_size: [256, 256]  # PNG decoding dominates an epoch at 512 px
+  crop_size: 64
+  patch: 8                # 8 x 8 = 64 patch tokens; the L/R/C cue block is 4 x 4 px
+  margin: 8
+model:
+  img_size: 0             # 0 = data.crop_size
+  patch_size: 0           # 0 = data.patch
+  embed_dim: 96
+  depth: 4
+  num_heads: 3
+training:
+  epochs: 40
+  warmup_epochs: 2
+  batch_size: 16
+  lr: 2.0e-3
+  num_workers: 1
+  curve_eval_samples: 64
+embeddings:
+  splits: [train, val, test]  # the demo's test split alone is too small a dictionary pool
+ksvd:
+  n_atoms: 192            # K = 2 d (overcomplete)
+  nnz: 8
+  batch_size: 1024
+  epochs: 3

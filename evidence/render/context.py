@@ -65,10 +65,15 @@ def build_context(bundle: Bundle, embed: bool, checks=None) -> dict:
     for r in results:
         by_metric.setdefault(r.check.metric, []).append(r)
 
-    numbers = {iid: n for n, iid in enumerate(sorted(bundle.items), start=1)}
+    # number items in reading order: claim by claim, then items no claim cites
+    order: list[str] = []
+    for v in verdicts:
+        order += [i for i in v.present if i not in order]
+    order += [i for i in sorted(bundle.items) if i not in order]
+    numbers = {iid: n for n, iid in enumerate(order, start=1)}
     fig_no = 0
     item_views: dict[str, dict] = {}
-    for iid in sorted(bundle.items):
+    for iid in order:
         it = bundle.items[iid]
         figs = []
         for f in it["figures"]:
@@ -120,7 +125,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None) -> dict:
     for phase in phases:
         for o in trace.objectives.values():
             if o.phase == phase:
-                matrix_rows.append({"objective": o, "cells": [iid in obj_items[o.id] for iid in sorted(bundle.items)],
+                matrix_rows.append({"objective": o, "cells": [iid in obj_items[o.id] for iid in order],
                                     "n": len(obj_items[o.id])})
     gaps = [r["objective"] for r in matrix_rows if r["n"] == 0]
 
@@ -139,7 +144,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None) -> dict:
         "catalogue": trace.catalogue_info,
         "claims": claim_sections,
         "uncited": uncited,
-        "items": [item_views[i] for i in sorted(bundle.items)],
+        "items": [item_views[i] for i in order],
         "matrix_rows": matrix_rows,
         "gaps": gaps,
         "n_objectives": len(trace.objectives),
