@@ -155,6 +155,22 @@ def bench_stream(n_tokens: int, rows: list) -> None:
                  f"{r['n_tokens'] / r['seconds']:,.0f} tokens/s)", "", "", "", "", None, ""])
 
 
+def warm_up() -> None:
+    """One small run of each timed code path, so one-off costs (importing torch, starting
+    thread pools, first allocations) are not billed to the first timed figure. scikit-learn
+    gets the same treatment."""
+    from sklearn.decomposition import MiniBatchDictionaryLearning
+
+    P = planted_problem(2 * K, d, K, k, noise_std=NOISE, seed=99)
+    matching_pursuit(P.Z, P.D, k)
+    omp(P.Z, P.D, k)
+    KSVD(n_atoms=K, nnz=k, batch_size=K, epochs=1, coder="mp", seed=0).fit(P.Z)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        MiniBatchDictionaryLearning(n_components=K, max_iter=1, transform_algorithm="omp",
+                                    transform_n_nonzero_coefs=k, random_state=0).fit(P.Z[:256])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="reduced sizes")
@@ -172,6 +188,7 @@ def main() -> None:
     print(f"sparse engine benchmark ({'quick' if q else 'full'}), d={d} K={K} k={k} float32, "
           f"{os.cpu_count()} CPUs, load average at start {load()}", flush=True)
     parts = ["encode", "fit", "sklearn", "stream"] if a.part == "all" else [a.part]
+    warm_up()
     for p in parts:
         t = time.perf_counter()
         if p == "encode":

@@ -92,10 +92,16 @@ class _Coder:
         n = Z.shape[0]
         idx = np.empty((n, self.k), dtype=np.int64)
         val = np.empty((n, self.k), dtype=self.dtype)
+        import torch
+
         fn = self._mp_steps if self.method == "mp" else self._omp_steps
+        Dt = torch.from_numpy(self.D)
         for s in range(0, n, chunk_size):
             e = min(n, s + chunk_size)
-            C = Z[s:e] @ self.D  # correlations with every atom, [m, K]
+            # correlations with every atom, [m, K]. The GEMM goes through torch, not numpy:
+            # mixing OpenBLAS's busy-waiting threads with torch's pool (used by the steps)
+            # made encoding 1.5-2x slower on 2 cores.
+            C = (torch.from_numpy(np.ascontiguousarray(Z[s:e])) @ Dt).numpy()
             m = e - s
             parts = max(1, min(self.threads, m // _MIN_ROWS_PER_THREAD))
             if parts == 1:
