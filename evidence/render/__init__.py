@@ -45,10 +45,13 @@ def template_env() -> jinja2.Environment:
     return env
 
 
-def render_html(bundle, embed: bool, media: str) -> str:
-    """The dossier as an HTML string (``media`` is ``screen`` or ``print``)."""
+def render_html(bundle, embed: bool, media: str, ctx: dict | None = None) -> str:
+    """The dossier as an HTML string (``media`` is ``screen`` or ``print``).
+
+    ``ctx`` is a :func:`build_context` result for the same ``embed``; built if absent.
+    """
     env = template_env()
-    ctx = build_context(bundle, embed=embed)
+    ctx = build_context(bundle, embed=embed) if ctx is None else ctx
     css = env.get_template("dossier.css").render(media=media)
     return env.get_template("dossier.html").render(css=css, media=media, **ctx)
 
@@ -65,10 +68,10 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False) -> Re
     existing = [p for p in (html_path, pdf_path if pdf else None) if p is not None and p.exists()]
     if existing and not force:
         raise UserError(f"{existing[0]}: exists; pass --force to render again")
-    html = render_html(bundle, embed=True, media="screen")
-    write_text_atomic(html_path, html)
+    html_ctx = build_context(bundle, embed=True)
+    write_text_atomic(html_path, render_html(bundle, embed=True, media="screen", ctx=html_ctx))
     written = [HTML_NAME]
-    report = RenderReport(html=html_path, pdf=None, overall=build_context(bundle, embed=False)["overall"])
+    report = RenderReport(html=html_path, pdf=None, overall=html_ctx["overall"])
     if pdf:
         import weasyprint
 
