@@ -48,3 +48,14 @@ def svg_figure(stage_dir, name: str, label: str, caption: str = "A figure") -> d
 @pytest.fixture
 def trace():
     return load_trace()
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """Tiny tensors: one torch thread is faster and immune to CPU oversubscription."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -21,13 +21,7 @@ from evidence.errors import UserError
 from evidence.model import ViTConfig, VisionTransformer, interpolate_pos_embed, load_backbone
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: one thread is faster and immune to CPU oversubscription by parallel jobs."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 

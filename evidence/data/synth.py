@@ -93,21 +93,16 @@ import numpy as np
 
 from ..errors import UserError
 from ..fsutil import write_json_atomic, write_text_atomic
+from .lard import DOMAINS, V2_COLUMNS
 from .camera import Intrinsics, Pose, lard_intrinsics, look_at, pixel_ray_matrix, project_points
 from .runways import Airport, RunwayEnd, load_airports
 
-DOMAINS: tuple[str, ...] = ("xplane", "ges", "arcgis", "bingmaps")
 #: domain -> LARDv2 ``type`` value
 LARD_TYPE: dict[str, str] = {"xplane": "xplane", "ges": "earth_studio", "arcgis": "arcgis", "bingmaps": "bingmaps"}
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 ORIGINAL_DATASET = "evidence-synth"
-CSV_COLUMNS: tuple[str, ...] = (
-    "uuid", "image", "height", "width", "type", "original_dataset", "scenario", "airport",
-    "runway", "time_to_landing", "weather", "night", "time", "lat_cam", "lon_cam", "alt_cam",
-    "yaw", "pitch", "roll", "slant_distance", "along_track_distance", "height_above_runway",
-    "lateral_path_angle", "vertical_path_angle", "watermark_height", "runway_in_cone",
-    "x_TR", "y_TR", "x_TL", "y_TL", "x_BL", "y_BL", "x_BR", "y_BR",
-)
+#: the LARDv2 header, from the format module the loader reads it with
+CSV_COLUMNS: tuple[str, ...] = V2_COLUMNS
 NM_M = 1852.0
 FT_M = 0.3048
 #: vertical path angle reference point, metres past the LTP (LARDv2)

@@ -24,7 +24,7 @@ from ..errors import UserError
 from ..fsutil import dumps_json, write_json_atomic
 from .base import Runner, metric, register, table
 
-DOMAINS = ("xplane", "ges", "arcgis", "bingmaps")
+from ..data.lard import DOMAINS
 
 
 @config_section("model")
