@@ -1,7 +1,8 @@
 """The ``evidence`` command line (presentation layer only: parse, call, print, exit code).
 
 Exit codes: 0 success, 1 a check failed (gate, verify), 2 bad input (the message names
-the file / field), 130 interrupted (rerun the same command to resume).
+the file / field), 3 an unexpected failure (a bug: traceback printed), 130 interrupted
+(rerun the same command to resume).
 """
 
 from __future__ import annotations
@@ -169,6 +170,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted; run the same command again to resume", file=sys.stderr)
         return 130
+    except Exception:  # a bug, not bad input: show it, but never exit 1 ("a check failed")
+        import traceback
+
+        traceback.print_exc()
+        print("error: unexpected failure (a bug in evidence); please report the traceback above",
+              file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -191,7 +191,8 @@ def config_from_dict(data: Any, source: Path | None = None) -> Config:
             errors.append(f"{key}: unknown section{_did_you_mean(str(key), sections)}")
     for name, cls in sections.items():
         try:
-            out[name] = _build_dataclass(cls, data.get(name, {}) or {}, name)
+            value = data.get(name, {})
+            out[name] = _build_dataclass(cls, {} if value is None else value, name)
         except _Invalid as e:
             errors.extend(e.messages)
     if errors:

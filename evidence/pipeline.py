@@ -71,12 +71,12 @@ def config_trace(config: Config) -> Trace:
     return load_trace(config.trace.catalogue, config.trace.claims, base)
 
 
-def plan(config: Config) -> list[Runner]:
-    """Instantiate the configured stages in order, checking that requirements come first."""
+def plan(config: Config, stages: list[str] | None = None) -> list[Runner]:
+    """Instantiate the configured stages (or ``stages``) in order, checking that requirements come first."""
     reg = registry()
     runners: list[Runner] = []
     done: set[str] = set()
-    for name in config.run.stages:
+    for name in (config.run.stages if stages is None else stages):
         if name in done:
             raise UserError(f"run.stages: {name!r} is listed twice")
         r = reg[name]()
@@ -104,17 +104,22 @@ def stage_key(runner: Runner, config: Config, device: str, upstream_keys: dict[s
               inputs: dict[str, str]) -> str:
     """The cache key of one stage (hex sha256)."""
     return sha256_of_data({
-        "runner": runner.name, "version": runner.version, "seed": config.run.seed, "device": device,
+        # the code version too: results of other code are never reused silently
+        "runner": runner.name, "version": runner.version, "code": code_version(),
+        "seed": config.run.seed, "device": device,
         "sections": {s: config.section_sha256(s) for s in runner.config_sections(config)},
         "upstream": upstream_keys, "inputs": inputs,
     })
 
 
 def run_pipeline(config: Config, out: str | Path, force: bool = False, render: bool = True,
-                 pdf: bool = True, quiet: bool = False) -> tuple[Path, list[StageStatus]]:
+                 pdf: bool = True, quiet: bool = False, stages: list[str] | None = None
+                 ) -> tuple[Path, list[StageStatus]]:
     """Run every configured stage (cached), assemble ``OUT/bundle`` and render it.
 
-    Refuses an ``OUT`` holding a run of a different config unless ``force``.
+    ``stages`` runs only that subset of ``run.stages`` (e.g. ``evidence train``); the
+    config, its hash and the stage keys stay those of the full run, so a later full
+    run reuses them. Refuses an ``OUT`` holding a run of a different config unless ``force``.
     Returns (bundle path, per-stage status).
     """
     out = Path(out)
@@ -136,7 +141,7 @@ def run_pipeline(config: Config, out: str | Path, force: bool = False, render: b
         import torch
 
         torch.set_num_threads(config.run.threads)
-    runners = plan(config)
+    runners = plan(config, stages)
     keys: dict[str, str] = {}
     statuses: list[StageStatus] = []
     (out / "stages").mkdir(parents=True, exist_ok=True)

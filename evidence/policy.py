@@ -29,7 +29,7 @@ COMPARATORS = {
     "==": operator.eq,
 }
 SEVERITIES = ("error", "warning")
-_CHECK_KEYS = {"metric", "severity", "source", "name", *COMPARATORS}
+_CHECK_KEYS = {"metric", "severity", "source", *COMPARATORS}
 
 
 @dataclass(frozen=True)
@@ -128,15 +128,32 @@ def load_policy(path: str | Path) -> list[Check]:
         raise PolicyError(f"{path}: cannot read policy: {e.strerror or e}") from None
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader that refuses duplicate keys
     except yaml.YAMLError as e:
         raise PolicyError(f"{path}: not valid YAML: {e}") from None
     if not isinstance(data, dict) or "checks" not in data:
         raise PolicyError(f"{path}: expected a mapping with a 'checks' list")
+    if not data["checks"]:
+        # an empty policy would pass every bundle: almost certainly a mistake
+        raise PolicyError(f"{path}: checks: the list is empty; a policy needs at least one check")
     extra = set(data) - {"checks"}
     if extra:
         raise PolicyError(f"{path}: unknown top-level key(s) {sorted(map(str, extra))}; expected 'checks'")
     return parse_checks(data["checks"], f"{path}: checks", lines=_entry_lines(root, "checks"))
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that rejects a key repeated in one mapping (YAML would keep the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (first on line {seen[key]})", key_node.start_mark)
+            seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
 
 
 def _entry_lines(root: Any, key: str) -> list[int]:

@@ -145,3 +145,29 @@ def test_pack_refuses_tampered_bundle(tmp_path):
     (root / "figures" / "a.svg").write_text("<svg/>")
     with pytest.raises(BundleError, match="does not verify"):
         pack_bundle(root, tmp_path / "x.tar.gz")
+
+
+def test_verify_sees_hidden_extra_files(tmp_path):
+    stage, items = _items(tmp_path)
+    root = bundle_from(tmp_path, items, stage)
+    (root / "figures" / ".sneaky.svg").write_text("<svg/>")
+    assert verify_bundle(root) == ["extra: figures/.sneaky.svg (not in the manifest)"]
+
+
+def test_manifest_bundle_id_must_be_an_id(tmp_path):
+    stage, items = _items(tmp_path)
+    root = bundle_from(tmp_path, items, stage)
+    m = json.loads((root / "manifest.json").read_text())
+    m["bundle_id"] = "../escaped"
+    (root / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match=r"bundle_id: .*does not match"):
+        read_bundle(root)
+    assert main(["pack", str(root), "--out", str(tmp_path / "x.tar.gz")]) == 2
+
+
+def test_bundle_without_its_trace_is_refused(tmp_path):
+    stage, items = _items(tmp_path)
+    root = bundle_from(tmp_path, items, stage)
+    (root / "trace" / "claims.yaml").unlink()
+    with pytest.raises(BundleError, match=r"trace/claims.yaml: missing"):
+        read_bundle(root)

@@ -82,3 +82,9 @@ def test_config_hash_stable_and_sensitive():
 def test_demo_config_is_valid():
     cfg = load_config("configs/demo.yaml")
     assert "provenance" in cfg.run.stages
+
+
+def test_falsy_section_is_an_error_not_defaults():
+    with pytest.raises(ConfigError, match=r"run: expected a mapping, got 0"):
+        config_from_dict({"run": 0})
+    assert config_from_dict({"run": None}).run.seed == 0  # an empty section is fine

@@ -114,3 +114,10 @@ def test_default_policy_is_claims_thresholds(tmp_path):
     assert "ksvd.fit.variance_explained >= 0.9" in names
     assert "reliance.split.content_share >= 0.75" in names
     assert "ooms.frontier.auroc_at_lambda_ref >= 0.95" in names
+
+
+def test_empty_policy_and_duplicate_keys_refused(tmp_path):
+    with pytest.raises(PolicyError, match="the list is empty"):
+        load_policy(_policy(tmp_path, "checks: []\n"))
+    with pytest.raises(PolicyError, match=r"duplicate key '>='"):
+        load_policy(_policy(tmp_path, "checks:\n  - metric: a.b.c\n    '>=': 1\n    '>=': 0\n"))

@@ -90,3 +90,31 @@ def test_cli_bad_config_exit_2(tmp_path, capsys):
     cfg.write_text("run:\n  stages: [provenance]\n  seeed: 1\n")
     assert main(["run", str(cfg), "--out", str(tmp_path / "r")]) == 2
     assert "run.seeed: unknown key (did you mean 'seed'?)" in capsys.readouterr().err
+
+
+def test_stage_subset_keeps_config_and_cache(tmp_path):
+    """`evidence train` runs a subset; a later full run of the same config reuses it."""
+    CALLS.update(n=0, fail=False)
+    out = tmp_path / "run"
+    _, st = run_pipeline(_cfg(), out, render=False, quiet=True, stages=["provenance"])
+    assert [s.name for s in st] == ["provenance"]
+    _, st = run_pipeline(_cfg(), out, render=False, quiet=True)  # no --force needed
+    assert [(s.name, s.cached) for s in st] == [("provenance", True), ("test_counting", False)]
+
+
+def test_figures_are_byte_identical_across_runs(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from evidence.runners.base import StageContext
+
+    shas = []
+    for i in range(2):
+        out = tmp_path / f"s{i}"
+        out.mkdir()
+        ctx = StageContext(runner="x", config=_cfg(), seed=0, out_dir=out, work_dir=out, upstream_dirs={},
+                           input_hashes={}, provenance_base={})
+        fig, ax = plt.subplots()
+        ax.plot([0, 1, 2], [1, 0, 1])
+        ax.set_title("same figure")
+        shas.append(ctx.save_figure(fig, "f.svg", "c")["sha256"])
+    assert shas[0] == shas[1]

@@ -113,3 +113,15 @@ def test_predict_returns_dataset_order():
     assert pr["pred"].shape == (5, 4, 2) and pr["images_px"] == S
     assert pr["domain"].tolist() == [ds[i]["domain"] for i in range(5)]
     torch.testing.assert_close(torch.from_numpy(pr["target"][3]), ds[3]["keypoints"])
+
+
+def test_nan_target_at_invisible_keypoint_leaks_nowhere():
+    from evidence.training.losses import masked_huber_loss
+
+    pred = torch.full((1, 4, 2), 0.5, requires_grad=True)
+    target = torch.tensor([[[0.4, 0.4], [float("nan"), float("nan")], [0.6, 0.6], [0.5, 0.5]]])
+    visible = torch.tensor([[True, False, True, True]])
+    loss = masked_huber_loss(pred, target, visible, delta=8 / 64)
+    loss.backward()
+    assert torch.isfinite(loss) and torch.isfinite(pred.grad).all()
+    assert (pred.grad[0, 1] == 0).all() and (pred.grad[0, 0] != 0).all()

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Iterable, Mapping
 
 from ..errors import BundleError, UserError
-from ..fsutil import load_json, make_temp_dir, safe_join, sha256_bytes, sha256_file, write_json_atomic, write_text_atomic
+from ..fsutil import load_json, make_temp_dir, replace_dir, safe_join, sha256_bytes, sha256_file, write_json_atomic, write_text_atomic
 from ..trace import Trace, trace_from_texts
 from .items import SCHEMA_VERSION, schema_errors, validate_item
 
@@ -110,9 +110,7 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
         if extra:
             manifest.update(extra)
         write_json_atomic(tmp / MANIFEST, manifest)
-        if dest.exists():
-            shutil.rmtree(dest)
-        os.replace(tmp, dest)
+        replace_dir(tmp, dest)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
@@ -122,7 +120,7 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
 def _hash_tree(root: Path) -> dict[str, str]:
     out = {}
     for p in sorted(root.rglob("*")):
-        if p.is_file() and p.name != MANIFEST and not p.name.startswith("."):
+        if p.is_file() and p.relative_to(root).as_posix() != MANIFEST:
             out[p.relative_to(root).as_posix()] = sha256_file(p)
     return out
 
@@ -180,14 +178,14 @@ def read_bundle(root: str | Path) -> Bundle:
 
 
 def read_bundle_trace(root: Path) -> Trace:
-    """The trace stored in the bundle (falls back to the built-in one for bare bundles)."""
+    """The trace stored in the bundle (``trace/catalogue.yaml`` and ``trace/claims.yaml``)."""
     cat, cl = Path(root) / TRACE_CATALOGUE, Path(root) / TRACE_CLAIMS
-    if cat.is_file() and cl.is_file():
-        return trace_from_texts(cat.read_text("utf-8"), cl.read_text("utf-8"),
-                                f"{root}/{TRACE_CATALOGUE}", f"{root}/{TRACE_CLAIMS}")
-    from ..trace import load_trace
-
-    return load_trace()
+    for p in (cat, cl):
+        if not p.is_file():
+            # judging a bundle against another argument than its own would be silent and wrong
+            raise BundleError(f"{p}: missing; a bundle carries the catalogue and claims it was traced to")
+    return trace_from_texts(cat.read_text("utf-8"), cl.read_text("utf-8"),
+                            f"{root}/{TRACE_CATALOGUE}", f"{root}/{TRACE_CLAIMS}")
 
 
 def verify_bundle(root: str | Path) -> list[str]:

@@ -109,7 +109,7 @@ class RunwayCropDataset(_TorchDataset):
         self.geometries: list[C.Geometry] = []
         for s in chosen:
             if s.width <= 0 or s.height <= 0:
-                raise ValueError(f"{s.sample_id}: image size unknown (load with verify='header')")
+                raise UserError(f"{s.sample_id}: image size unknown (load with verify='header')")
             geom, ok = C.crop_possible(s.target.corners, (s.width, s.height), self.size,
                                        self.margin, mode, self.strict)
             if not ok:
@@ -145,7 +145,7 @@ class RunwayCropDataset(_TorchDataset):
         plan = self.plan(index)
         img = read_image(s)
         if img.shape[1] != s.width or img.shape[0] != s.height:
-            raise ValueError(f"{s.image_name}: image is {img.shape[1]}x{img.shape[0]}, "
+            raise UserError(f"{s.image_name}: image is {img.shape[1]}x{img.shape[0]}, "
                              f"the dataset says {s.width}x{s.height}")
         return C.render_crop(img, s.target.corners, plan, s.cue, self.patch), plan
 

@@ -180,8 +180,13 @@ class StageContext:
         fmt = path.suffix.lstrip(".")
         # svg metadata carries a date by default; drop it so reruns give identical bytes
         meta = {"Date": None} if fmt == "svg" else {"Software": None}
-        fig.savefig(path, format=fmt, bbox_inches="tight", metadata=meta, dpi=110)
+        import matplotlib
         import matplotlib.pyplot as plt
+
+        # SVG clip-path / glyph ids come from svg.hashsalt, a fresh uuid4 when unset:
+        # a fixed salt makes the same figure the same bytes (and the same sha256)
+        with matplotlib.rc_context({"svg.hashsalt": f"evidence:{filename}"}):
+            fig.savefig(path, format=fmt, bbox_inches="tight", metadata=meta, dpi=110)
 
         plt.close(fig)
         return figure_entry(self.out_dir, f"figures/{filename}", caption)

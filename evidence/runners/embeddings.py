@@ -54,12 +54,15 @@ class EmbeddingsRunner(Runner):
             ds = stage_crop_dataset(ctx.upstream("data"), split, mode="bogo", dataset=dataset)
             if not domains:
                 domains = list(ds.domains)
-            n = len(ds) if cfg.max_images == 0 else min(len(ds), cfg.max_images)
-            if n == 0:
+            if len(ds) == 0:
                 raise UserError(f"embeddings.splits: split {split!r} has no images")
+            # a cap takes evenly spaced images: CSVs are often grouped by domain
+            chosen = (np.arange(len(ds)) if cfg.max_images == 0 or cfg.max_images >= len(ds) else
+                      np.unique(np.linspace(0, len(ds) - 1, cfg.max_images).round().astype(int)))
+            n = len(chosen)
             starts = range(0, n, cfg.batch_size)
             for s in ctx.progress(starts, total=len(starts), desc=f"{split} batches"):
-                batch = [ds[i] for i in range(s, min(n, s + cfg.batch_size))]
+                batch = [ds[int(i)] for i in chosen[s:s + cfg.batch_size]]
                 x = torch.stack([b["image"] for b in batch]).to(ctx.device)
                 with torch.inference_mode():
                     out = model(x)

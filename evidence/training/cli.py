@@ -10,7 +10,6 @@ finished epoch (the checkpoint lives in ``OUT/work/training-*``).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 from ..errors import UserError
@@ -76,8 +75,7 @@ def cmd_train(a) -> int:
 
     cfg = load_config(a.config)
     stages = training_stages(list(cfg.run.stages))
-    cfg.sections["run"] = dataclasses.replace(cfg.run, stages=stages)
-    run_pipeline(cfg, a.out, force=a.force, render=False, pdf=False, quiet=a.quiet)
+    run_pipeline(cfg, a.out, force=a.force, render=False, pdf=False, quiet=a.quiet, stages=stages)
     m = load_json(Path(a.out) / "stages" / "training" / "metrics.json")
     tr, te, bt = m["train"], m["test"], m["baseline_test"]
 

@@ -13,6 +13,7 @@ in [0, 1], ``visibility`` [4] bool and optionally ``domain`` (int), or tuples in
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -140,13 +141,16 @@ def _save_checkpoint(path: Path, state: dict) -> None:
         torch.save(state, tmp)
 
 
-def _load_checkpoint(path: Path) -> dict | None:
+def _load_checkpoint(path: Path, log: Callable[[str], None] = print) -> dict | None:
     if not path.is_file():
         return None
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:
-        return None  # a damaged checkpoint (should not happen: writes are atomic) -> start over
+    except Exception as e:  # damaged or incompatible: say so and keep it, never overwrite silently
+        aside = path.with_suffix(".pt.unreadable")
+        os.replace(path, aside)
+        log(f"cannot resume from {path} ({type(e).__name__}: {e}); kept as {aside}, starting over")
+        return None
 
 
 def fit(model: nn.Module, train_ds: Dataset, settings: TrainSettings, model_config: Mapping[str, Any],
@@ -182,7 +186,7 @@ def fit(model: nn.Module, train_ds: Dataset, settings: TrainSettings, model_conf
 
     ck_path = Path(work_dir) / CHECKPOINT_NAME if work_dir is not None else None
     if ck_path is not None:
-        ck = _load_checkpoint(ck_path)
+        ck = _load_checkpoint(ck_path, log)
         if ck is not None and ck.get("fingerprint") == fp:
             model.load_state_dict(ck["model"])
             opt.load_state_dict(ck["optimizer"])

@@ -16,8 +16,12 @@ def masked_huber_loss(pred: torch.Tensor, target: torch.Tensor, visible: torch.T
     ``2 * (#visible)`` coordinates. Invisible keypoints contribute neither value nor gradient;
     a batch with no visible keypoint gives 0 (still differentiable).
     """
-    per = F.huber_loss(pred.float(), target.float(), reduction="none", delta=delta)  # [B, K, 2]
+    pred = pred.float()
+    # invisible targets are replaced by the (detached) prediction before the loss, so a
+    # NaN/inf there reaches neither the value nor the gradient (where() after the loss
+    # protects the value only: the backward pass would still multiply 0 by NaN)
+    target = torch.where(visible.unsqueeze(-1), target.float(), pred.detach())
+    per = F.huber_loss(pred, target, reduction="none", delta=delta)  # [B, K, 2]
     mask = visible.to(per.dtype).unsqueeze(-1).expand_as(per)
-    # where() instead of multiply so a NaN/inf target at an invisible keypoint cannot leak in
     per = torch.where(mask > 0, per, torch.zeros_like(per))
     return per.sum() / mask.sum().clamp_min(1.0)
