@@ -14,7 +14,7 @@ run:
   threads: 1            # 1 compute thread + 1 DataLoader worker keeps both cores busy without stalls
 data:
   source: synth
-  images_per_domain: 200  # all splits; splits are separated by airport
+  images_per_domain: 240  # all splits; splits are separated by airport (672 train / 144 test crops)
   synth_size: [256, 256]  # PNG decoding dominates an epoch at 512 px
   crop_size: 64
   patch: 8                # 8 x 8 = 64 patch tokens; the L/R/C cue block is 4 x 4 px
