@@ -161,10 +161,11 @@ def warm_up() -> None:
     gets the same treatment."""
     from sklearn.decomposition import MiniBatchDictionaryLearning
 
-    P = planted_problem(2 * K, d, K, k, noise_std=NOISE, seed=99)
+    P = planted_problem(9_000, d, K, k, noise_std=NOISE, seed=99)
     matching_pursuit(P.Z, P.D, k)
-    omp(P.Z, P.D, k)
-    KSVD(n_atoms=K, nnz=k, batch_size=K, epochs=1, coder="mp", seed=0).fit(P.Z)
+    omp(P.Z[:2048], P.D, k)
+    # same batch size as the timed fits: first use of each buffer size costs page faults
+    KSVD(n_atoms=K, nnz=k, batch_size=8192, epochs=1, coder="mp", seed=0).fit(P.Z)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         MiniBatchDictionaryLearning(n_components=K, max_iter=1, transform_algorithm="omp",
