@@ -111,7 +111,7 @@ def bench_vs_sklearn(n: int, mbdl_epochs: int, rows: list) -> None:
     ratio = t_sk / t_ours
     rows.append([f"K-SVD fit {n:,} samples (s)", f"{t_ours:.1f}", ">= 20x faster", f"{t_sk:.1f}",
                  f"{ratio:.0f}x", ratio >= 20, load()])
-    rows.append([f"  held-out VE, ours MP / ours OMP", f"{ve_ours:.4f} / {ve_ours_omp:.4f}", "> sklearn",
+    rows.append(["  held-out VE, ours MP / ours OMP", f"{ve_ours:.4f} / {ve_ours_omp:.4f}", "> sklearn",
                  f"{ve_sk:.4f}", "-", min(ve_ours, ve_ours_omp) > ve_sk, ""])
     rows.append([f"  (MBDL: {mbdl_epochs} epoch(s), batch 256, lars, alpha=1, n_iter={sk.n_steps_} steps)",
                  "", "", "", "", None, ""])

@@ -145,6 +145,12 @@ def run_pipeline(config: Config, out: str | Path, force: bool = False, render: b
     keys: dict[str, str] = {}
     statuses: list[StageStatus] = []
     (out / "stages").mkdir(parents=True, exist_ok=True)
+
+    def record() -> None:
+        write_json_atomic(run_file, {"config_sha256": cfg_sha, "stages": keys, "updated": now_iso()})
+
+    # written before the first stage, so a run interrupted in it is recognised as ours
+    record()
     for i, runner in enumerate(runners, start=1):
         inputs = hash_inputs(runner, config)
         key = stage_key(runner, config, device, {r: keys[r] for r in runner.requires}, inputs)
@@ -164,8 +170,8 @@ def run_pipeline(config: Config, out: str | Path, force: bool = False, render: b
         dt = time.monotonic() - t0
         log(f"{prefix}: done in {dt:.1f}s ({n} items)")
         statuses.append(StageStatus(runner.name, key, False, dt, n))
-        write_json_atomic(run_file, {"config_sha256": cfg_sha, "stages": keys, "updated": now_iso()})
-    write_json_atomic(run_file, {"config_sha256": cfg_sha, "stages": keys, "updated": now_iso()})
+        record()
+    record()
 
     bundle = assemble(config, trace, out, [r.name for r in runners])
     log(f"bundle: {bundle}")

@@ -92,7 +92,6 @@ def test_glide_path_threshold_matches_closed_form_pinhole():
     mid, _ = project_points(intr, Pose(pos, end.heading_deg, 0.0, 0.0), end.ltp[None])
     np.testing.assert_allclose(mid[0], [W / 2, H / 2 + f * h / D], atol=1e-6)
     assert uv[2, 0] < W / 2 < uv[3, 0]
-    half_w = np.linalg.norm(end.corners[2] - end.corners[3]) / 2
     # pitched down onto the threshold: the threshold centre is at the principal point,
     # the corners at the closed form of a pitched pinhole
     gamma = math.atan2(h, D)

@@ -118,3 +118,26 @@ def test_figures_are_byte_identical_across_runs(tmp_path):
         ax.set_title("same figure")
         shas.append(ctx.save_figure(fig, "f.svg", "c")["sha256"])
     assert shas[0] == shas[1]
+
+
+@register
+class _FirstRunner(Runner):
+    """Test runner with no upstream stage; crashes while CALLS["fail_first"] is set."""
+
+    name = "test_first"
+
+    def run(self, ctx):
+        if CALLS.get("fail_first"):
+            raise KeyboardInterrupt
+
+
+def test_interrupted_first_stage_resumes_without_force(tmp_path):
+    cfg = _cfg(stages=("test_first",))
+    out = tmp_path / "run"
+    CALLS["fail_first"] = True
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(cfg, out, render=False, quiet=True)
+    assert not (out / "stages" / "test_first").exists()
+    CALLS["fail_first"] = False
+    _, st = run_pipeline(cfg, out, render=False, quiet=True)  # the same command, no --force
+    assert [s.cached for s in st] == [False]

@@ -18,10 +18,9 @@ from __future__ import annotations
 
 import gzip
 import io
-import os
 import shutil
 import tarfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -44,7 +43,6 @@ class Bundle:
     manifest: dict
     items: dict[str, dict]  #: id -> item, in id order
     trace: Trace
-    warnings: list[str] = field(default_factory=list)
 
     @property
     def metrics(self) -> dict[str, dict]:

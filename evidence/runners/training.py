@@ -24,7 +24,6 @@ from ..errors import UserError
 from ..fsutil import dumps_json, write_json_atomic
 from .base import Runner, metric, register, table
 
-from ..data.lard import DOMAINS
 
 
 @config_section("model")

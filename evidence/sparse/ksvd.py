@@ -190,7 +190,6 @@ class KSVD:
         K = D.shape[1]
         coder = _Coder(D, k, self.coder, np.float32)
         idx, val = coder.encode(Zb, int(self.chunk_size))
-        rows = np.arange(m)[:, None]
         n_groups = int(self.atom_groups)
         # the updated codes are consumed only by the next group (Gauss-Seidel) or by the
         # after-update VE; with one group and no record they would be computed for nothing
