@@ -10,7 +10,8 @@ Figures (float32, d = 384, K = 512, k = 8, planted problems from evidence.sparse
 2. K-SVD fit on a 237,000-sample planted problem (3 epochs, batch 8192): wall time,
    held-out VE vs the oracle (true dictionary, MP at k), planted-atom recovery.
 3. K-SVD vs ``MiniBatchDictionaryLearning`` (same K, OMP transform at k) on a
-   50,000-sample planted problem: fit time ratio and held-out VE of each.
+   50,000-sample planted problem: fit time ratio (ours: median of 3 fits; MBDL: one
+   fit) and held-out VE of each.
 4. peak RSS of a child process that stream-encodes 10M tokens from a generator
    (uint16 indices, float16 values kept), measured with ``getrusage``.
 
@@ -93,9 +94,15 @@ def bench_vs_sklearn(n: int, mbdl_epochs: int, rows: list) -> None:
 
     P = planted_problem(n, d, K, k, noise_std=NOISE, seed=4)
     H = planted_problem(5_000, d, K, k, noise_std=NOISE, seed=5, D=P.D)
-    t = time.perf_counter()
-    m = KSVD(n_atoms=K, nnz=k, batch_size=8192, epochs=3, coder="mp", seed=0).fit(P.Z)
-    t_ours = time.perf_counter() - t
+    # ours is short (~2 s), so one burst of load on a shared machine can double it: the
+    # median of 3 fits (identical results, seeded). MBDL runs once; its ~40 s average out
+    # such bursts by themselves.
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        m = KSVD(n_atoms=K, nnz=k, batch_size=8192, epochs=3, coder="mp", seed=0).fit(P.Z)
+        times.append(time.perf_counter() - t)
+    t_ours = float(np.median(times))
     ve_ours = m.score(H.Z)
     ve_ours_omp = variance_explained(H.Z, m.dictionary_, omp(H.Z, m.dictionary_, k))
     sk = MiniBatchDictionaryLearning(n_components=K, max_iter=mbdl_epochs, transform_algorithm="omp",
@@ -109,8 +116,9 @@ def bench_vs_sklearn(n: int, mbdl_epochs: int, rows: list) -> None:
     D_sk = sk.components_.T.astype(np.float64)
     ve_sk = variance_explained(H.Z, D_sk, codes.astype(np.float64))
     ratio = t_sk / t_ours
-    rows.append([f"K-SVD fit {n:,} samples (s)", f"{t_ours:.1f}", ">= 20x faster", f"{t_sk:.1f}",
-                 f"{ratio:.0f}x", ratio >= 20, load()])
+    rows.append([f"K-SVD fit {n:,} samples, 3 ep (s, median of 3)", f"{t_ours:.2f}", ">= 20x faster",
+                 f"{t_sk:.1f}", f"{ratio:.1f}x", ratio >= 20, load()])
+    rows.append([f"  (our 3 fits: {', '.join(f'{x:.2f}' for x in times)} s)", "", "", "", "", None, ""])
     rows.append(["  held-out VE, ours MP / ours OMP", f"{ve_ours:.4f} / {ve_ours_omp:.4f}", "> sklearn",
                  f"{ve_sk:.4f}", "-", min(ve_ours, ve_ours_omp) > ve_sk, ""])
     rows.append([f"  (MBDL: {mbdl_epochs} epoch(s), batch 256, lars, alpha=1, n_iter={sk.n_steps_} steps)",

@@ -186,3 +186,22 @@ def test_variance_explained_closed_form_and_helpers():
         variance_explained(Z, D, (idx[:5], val[:5]))
     with pytest.raises(SparseInputError, match=r"indices must lie in \[0, 30\)"):
         densify(idx + 30, val, 30)
+
+
+@pytest.mark.parametrize("coder", ["mp", "omp"])
+def test_code_energy_gives_the_exact_residual_norms(coder):
+    # ||z||^2 - energy must equal the explicitly formed ||z - D x||^2 (K-SVD reads its
+    # residual norms this way instead of forming the residual)
+    from evidence.sparse.coding import _Coder
+
+    rng = np.random.default_rng(3)
+    D = random_dictionary(24, 60, seed=3)
+    Z = rng.standard_normal((700, 24)).astype(np.float32)
+    Z[5] = 0  # a zero row: no energy, no residual
+    idx, val, energy = _Coder(D, 5, coder, np.float32).encode(Z, 256, energy=True)
+    plain = _Coder(D, 5, coder, np.float32).encode(Z, 256)
+    assert np.array_equal(plain[0], idx) and np.array_equal(plain[1], val)
+    exact = residual_sq_norms(Z, D, (idx, val))
+    zz = np.einsum("ij,ij->i", Z.astype(np.float64), Z.astype(np.float64))
+    np.testing.assert_allclose(zz - energy, exact, rtol=0, atol=2e-5 * zz.max())
+    assert energy[5] == 0 and exact[5] == 0

@@ -151,3 +151,31 @@ def test_params_stored_as_given_and_fit_returns_self():
     Z = np.random.default_rng(0).standard_normal((30, 5))
     assert m.fit(Z) is m
     assert m.n_features_in_ == 5 and m.dictionary_.dtype == np.float32
+
+
+def test_batched_update_equals_the_per_atom_rank_one_step():
+    # oracle: for every used atom j, the textbook K-SVD power step on its users w,
+    # E = Z_w - D X_w + d_j x_jw, d_j <- E x_jw / ||E x_jw||, all from the same codes
+    from evidence.sparse import densify
+    from evidence.sparse.coding import _Coder
+    from evidence.sparse.ksvd import _row_ss64
+
+    P = planted_problem(3000, D_, K_, k_, noise_std=0.02, seed=7)
+    rng = np.random.default_rng(0)
+    D0 = P.D + 0.05 * rng.standard_normal(P.D.shape).astype(np.float32)
+    D0 /= np.linalg.norm(D0, axis=0)
+    m = KSVD(K_, k_, 3000, 1, seed=0)
+    counts = np.zeros(K_, dtype=np.int64)
+    D1, rec = m._step(P.Z, _row_ss64(P.Z), D0, k_, counts)
+    assert rec["n_reseeded"] == 0  # every atom used, none duplicated: nothing replaced
+    idx, val = _Coder(D0, k_, "mp", np.float32).encode(P.Z)
+    X = densify(idx, val, K_).astype(np.float64)
+    Z64, D64 = P.Z.astype(np.float64), D0.astype(np.float64)
+    R = Z64 - X @ D64.T
+    for j in range(K_):
+        w = np.flatnonzero(X[:, j])
+        E = R[w] + np.outer(X[w, j], D64[:, j])
+        u = E.T @ X[w, j]
+        np.testing.assert_allclose(D1[:, j], u / np.linalg.norm(u), atol=2e-5)
+    # the recorded batch VE is the exact VE of those codes (before the update)
+    assert rec["ve"] == pytest.approx(variance_explained(P.Z, D0, (idx, val)), abs=1e-6)

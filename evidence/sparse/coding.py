@@ -34,6 +34,11 @@ from ._validate import SparseInputError, as_dictionary, as_float_matrix, check_i
 DEFAULT_CHUNK = 1024
 #: fewest rows a worker thread gets (below that, thread hand-off costs more than it saves)
 _MIN_ROWS_PER_THREAD = 128
+#: rows whose chunk GEMMs run before their coding steps (one C buffer of this many rows)
+_BLOCK_ROWS = 8192
+#: rows a worker codes at once: their correlations, the update buffer and G stay in a
+#: core's L2 cache (512 was fastest of 128-4096 at K = 512)
+_STEP_ROWS = 512
 
 CODERS = ("mp", "omp")
 
@@ -63,13 +68,28 @@ def _pool(workers: int) -> ThreadPoolExecutor:
         return _POOL[2]
 
 
+def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` for float arrays through torch's BLAS (same dtype in, same out).
+
+    The sparse engine's hot loops run every dense product through torch: numpy's
+    OpenBLAS threads keep spinning after a product and then compete with torch's
+    threads and our workers for the cores (a K-SVD fit was ~30% slower on 2 cores).
+    """
+    import torch
+
+    return (torch.from_numpy(np.asarray(a)) @ torch.from_numpy(np.asarray(b))).numpy()
+
+
 class _Coder:
     """A dictionary prepared for repeated encoding (Gram matrix computed once).
 
-    Each chunk of rows gets one GEMM (``Z_chunk @ D``); the k coding steps, which
-    only touch their own rows, run on disjoint row blocks in worker threads. A row's
-    code therefore depends on the chunk boundaries (GEMM blocking) but not on the
-    number of threads.
+    Rows are taken in blocks of about :data:`_BLOCK_ROWS`. For each block, first the
+    correlations of every chunk (one GEMM ``Z_chunk @ D`` per chunk, torch's
+    intra-op threads), then the k coding steps on disjoint row ranges in our worker
+    threads, a sub-block of :data:`_STEP_ROWS` rows at a time. The two phases never
+    overlap, so the two thread pools do not compete for the cores. A row's code
+    depends on the chunk boundaries (GEMM blocking) but not on the block size, the
+    sub-block size or the number of threads: the steps only touch their own rows.
     """
 
     def __init__(self, D: np.ndarray, k: int, method: str, dtype, threads: int | None = None) -> None:
@@ -80,66 +100,92 @@ class _Coder:
         self.method = method
         if method == "omp":
             # Gram in float64: its diagonal and symmetry matter for OMP's Cholesky
-            self.G64 = self.D.astype(np.float64).T @ self.D.astype(np.float64)
+            D64 = self.D.astype(np.float64)
+            self.G64 = matmul(D64.T, D64)
             self.G = np.ascontiguousarray(self.G64, dtype=self.dtype)  # [K, K]
         else:
             # MP only subtracts G rows from correlations of the same precision
-            self.G = np.ascontiguousarray(self.D.T @ self.D)
+            self.G = np.ascontiguousarray(matmul(self.D.T, self.D))
         self.threads = default_threads() if threads is None else max(1, int(threads))
 
-    def encode(self, Z: np.ndarray, chunk_size: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
-        """Codes of every row of ``Z`` [n, d] -> (indices [n, k] int64, values [n, k])."""
+    def encode(self, Z: np.ndarray, chunk_size: int = DEFAULT_CHUNK, *, energy: bool = False):
+        """Codes of every row of ``Z`` [n, d] -> (indices [n, k] int64, values [n, k]).
+
+        With ``energy=True`` also returns the squared norm of each row's projection
+        on its code, [n] float64: ``sum_t c_t^2`` over the MP steps (an MP step on a
+        unit atom lowers ``||r||^2`` by exactly ``c_t^2``), ``||L^-1 D_I^T z||^2`` for
+        OMP. Then ``||z||^2 - energy`` is the squared residual without forming it
+        (to about ``1e-6 ||z||^2`` in float32).
+        """
+        import torch
+
         n = Z.shape[0]
         idx = np.empty((n, self.k), dtype=np.int64)
         val = np.empty((n, self.k), dtype=self.dtype)
-        import torch
-
-        fn = self._mp_steps if self.method == "mp" else self._omp_steps
+        en = np.empty(n, dtype=np.float64) if energy else None
+        per = max(1, _BLOCK_ROWS // chunk_size) * chunk_size
+        C = np.empty((min(per, n), self.K), dtype=self.dtype)
         Dt = torch.from_numpy(self.D)
-        for s in range(0, n, chunk_size):
-            e = min(n, s + chunk_size)
-            # correlations with every atom, [m, K]. The GEMM goes through torch, not numpy:
-            # mixing OpenBLAS's busy-waiting threads with torch's pool (used by the steps)
-            # made encoding 1.5-2x slower on 2 cores.
-            C = (torch.from_numpy(np.ascontiguousarray(Z[s:e])) @ Dt).numpy()
-            m = e - s
-            parts = max(1, min(self.threads, m // _MIN_ROWS_PER_THREAD))
-            if parts == 1:
-                idx[s:e], val[s:e] = fn(C)
-                continue
-            bounds = np.linspace(0, m, parts + 1).astype(int)
-            blocks = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-            for (a, b), (i, v) in zip(blocks, _pool(self.threads).map(lambda ab: fn(C[ab[0]:ab[1]]), blocks)):
-                idx[s + a:s + b], val[s + a:s + b] = i, v
-        return idx, val
+        for s in range(0, n, per):
+            e = min(n, s + per)
+            Ct = torch.from_numpy(C[:e - s])
+            for a in range(s, e, chunk_size):
+                b = min(e, a + chunk_size)
+                # correlations with every atom, [b - a, K]. Through torch, not numpy: mixing
+                # OpenBLAS's busy-waiting threads with other threads slowed encoding 1.5-2x
+                torch.matmul(torch.from_numpy(np.ascontiguousarray(Z[a:b])), Dt, out=Ct[a - s:b - s])
+            self._steps(C[:e - s], idx[s:e], val[s:e], None if en is None else en[s:e])
+        return (idx, val, en) if energy else (idx, val)
+
+    def _steps(self, C: np.ndarray, idx: np.ndarray, val: np.ndarray, en: np.ndarray | None) -> None:
+        """Coding steps on correlations ``C`` [m, K] (overwritten), results written in place."""
+        fn = self._mp_steps if self.method == "mp" else self._omp_steps
+        m = C.shape[0]
+
+        def run(lo: int, hi: int) -> None:
+            for a in range(lo, hi, _STEP_ROWS):
+                b = min(hi, a + _STEP_ROWS)
+                i, v, e = fn(C[a:b])
+                idx[a:b], val[a:b] = i, v
+                if en is not None:
+                    en[a:b] = e
+
+        parts = max(1, min(self.threads, m // _MIN_ROWS_PER_THREAD))
+        if parts == 1:
+            run(0, m)
+            return
+        bounds = np.linspace(0, m, parts + 1).astype(int)
+        # list(): wait for every part and re-raise the first worker exception here
+        list(_pool(self.threads).map(lambda ab: run(int(ab[0]), int(ab[1])), zip(bounds[:-1], bounds[1:])))
 
     # ------------------------------------------------------------------ matching pursuit
-    def _mp_steps(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """MP on correlations ``C = Z @ D`` [m, K] (overwritten)."""
-        import torch  # core dependency; its fused gather / multiply-subtract is ~2x numpy's here
-
+    def _mp_steps(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """MP on correlations ``C = Z @ D`` [m, K] (overwritten) -> (idx, val, energy [m])."""
+        # numpy only: its ufuncs run single-threaded in our workers; torch ops here would
+        # each start torch's own thread team from both workers at once (2x slower)
         m = C.shape[0]
-        A = np.empty_like(C)
+        A = np.empty_like(C)  # |C|, then (same buffer: fewer bytes in cache) the update v G[j]
         rows = np.arange(m)
-        Ct = torch.from_numpy(C)  # shares memory with C
-        Gt = torch.from_numpy(self.G)
-        T = torch.empty_like(Ct)
-        idx = np.empty((m, self.k), dtype=np.int64)
-        val = np.empty((m, self.k), dtype=self.dtype)
+        idx = np.empty((self.k, m), dtype=np.int64)  # step-major: each step writes a contiguous row
+        val = np.empty((self.k, m), dtype=self.dtype)
         for t in range(self.k):
-            # numpy's abs + argmax is the faster pair here, torch's update the faster one
             np.abs(C, out=A)
             j = A.argmax(axis=1)
             v = C[rows, j]
-            # residual r -= v d_j  <=>  correlations c -= v G[j] (D^T d_j = G[:, j], G symmetric)
-            torch.index_select(Gt, 0, torch.from_numpy(j), out=T)
-            Ct.addcmul_(T, torch.from_numpy(v)[:, None], value=-1)
-            idx[:, t] = j
-            val[:, t] = v
-        return merge_duplicates(idx, val, self.K)
+            idx[t] = j
+            val[t] = v
+            if t + 1 < self.k:  # the last step's correlations are never read
+                # residual r -= v d_j  <=>  correlations c -= v G[j] (D^T d_j = G[:, j], G symmetric);
+                # mode="clip" only skips take's buffered bounds check (j is in range), 4x faster
+                np.take(self.G, j, axis=0, out=A, mode="clip")
+                A *= v[:, None]
+                C -= A
+        energy = np.einsum("ij,ij->j", val, val, dtype=np.float64)
+        i, v = merge_duplicates(idx.T, val.T, self.K)
+        return i, v, energy
 
     # ------------------------------------------------------------------ batch OMP
-    def _omp_steps(self, alpha0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _omp_steps(self, alpha0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Batch OMP (Rubinstein, Zibulevsky & Elad 2008) vectorised over the rows.
 
         Every row adds one atom per step, so the progressive Cholesky factors of the
@@ -147,7 +193,8 @@ class _Coder:
         together. A row stops (remaining slots get value 0) when its residual is
         orthogonal to every atom or the next atom is linearly dependent on the
         selected ones - the same stopping rule as scikit-learn's ``orthogonal_mp_gram``.
-        Input: ``alpha0 = Z @ D`` [m, K].
+        Input: ``alpha0 = Z @ D`` [m, K]. Returns (idx, val, energy [m]), the energy
+        ``||y||^2`` with ``L y = D_I^T z``: the squared norm of the projection on the support.
         """
         m, k, K = alpha0.shape[0], self.k, self.K
         alpha = alpha0.copy()  # alpha0 = Z @ D [m, K]; alpha = correlations of the residual
@@ -199,7 +246,7 @@ class _Coder:
                     T *= gamma[:, a].astype(self.dtype)[:, None]
                     alpha -= T
         values = np.where(ok, gamma, 0.0).astype(self.dtype)
-        return idx, values
+        return idx, values, np.einsum("ij,ij->i", y, y)
 
 
 def merge_duplicates(indices: np.ndarray, values: np.ndarray, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:
@@ -214,17 +261,18 @@ def merge_duplicates(indices: np.ndarray, values: np.ndarray, n_atoms: int) -> t
     n, k = indices.shape
     idx = indices.astype(np.int64, copy=True)
     val = values.copy()
-    dup = np.zeros((n, k), dtype=bool)
+    # only the (few) rows with a repeat need work: find them with one comparison
+    rows = np.flatnonzero((idx[:, :, None] == idx[:, None, :]).sum(axis=(1, 2)) > k)
+    if not rows.size:
+        return idx, val
+    ri, rv = idx[rows], val[rows]
+    rd = np.zeros(ri.shape, dtype=bool)
     for t in range(1, k):
         for s in range(t):
-            same = (idx[:, t] == idx[:, s]) & ~dup[:, s] & ~dup[:, t]
+            same = (ri[:, t] == ri[:, s]) & ~rd[:, s] & ~rd[:, t]
             if same.any():
-                val[same, s] += val[same, t]
-                dup[same, t] = True
-    if not dup.any():
-        return idx, val
-    rows = np.flatnonzero(dup.any(axis=1))
-    ri, rv, rd = idx[rows], val[rows], dup[rows]
+                rv[same, s] += rv[same, t]
+                rd[same, t] = True
     # distinct atoms first (stable), pads after
     order = np.argsort(rd, axis=1, kind="stable")
     ri = np.take_along_axis(ri, order, axis=1)

@@ -15,7 +15,9 @@ minibatch:
    ``x_{j,w} <- E^T d_j``. All atoms are updated from the same residual
    (Jacobi-style, "batched" over atoms: one GEMM for the whole dictionary instead of
    K sequential updates). ``E x_j = R_w^T x_{j,w} + d_j ||x_j||^2`` with the batch
-   residual ``R = Z - X D^T``, so the whole step is ``U = R^T X + D diag(||x_j||^2)``.
+   residual ``R = Z - X D^T``, so the whole step is ``U = R^T X + D diag(||x_j||^2)``,
+   computed as ``Z^T X - D (X^T X - diag(||x_j||^2))`` without forming ``R``; the
+   batch's residual norms come from the coder (``||z||^2`` minus the code's energy).
    The batch's codes are discarded after the step (the next batch is coded afresh),
    so with one atom group the code update ``x_{j,w} <- E^T d_j`` only feeds the
    optional after-update VE (``record_after``); it never changes the dictionary.
@@ -43,7 +45,7 @@ import warnings
 import numpy as np
 
 from ._validate import SparseInputError, as_float_matrix, check_int
-from .coding import CODERS, DEFAULT_CHUNK, _Coder, variance_explained
+from .coding import CODERS, DEFAULT_CHUNK, _Coder, matmul, variance_explained
 
 _DISTINCT_COS = 1.0 - 1e-6
 #: two atoms closer than this explain one direction twice; one of them is re-seeded
@@ -127,6 +129,7 @@ class KSVD:
         K, k = int(self.n_atoms), int(self.nnz)
         rng = np.random.default_rng(int(self.seed))
         D = self._init_dictionary(Z, K, rng)
+        zss = _row_ss64(Z)  # ||z_i||^2 once, [n] float64: residual norms follow from the coder
         reseed_counts = np.zeros(K, dtype=np.int64)
         history: list[dict] = []
         n_batches = max(1, -(-n // int(self.batch_size)))
@@ -135,9 +138,9 @@ class KSVD:
             for b, sel in enumerate(np.array_split(perm, n_batches)):
                 tb = time.perf_counter()
                 # sorted gather: same set of rows, friendlier memory access, order irrelevant
-                Zb = Z[np.sort(sel)]
-                D, rec = self._step(Zb, D, k, reseed_counts)
-                rec.update(epoch=epoch, batch=b, n_samples=int(Zb.shape[0]),
+                sel = np.sort(sel)
+                D, rec = self._step(Z[sel], zss[sel], D, k, reseed_counts)
+                rec.update(epoch=epoch, batch=b, n_samples=int(sel.size),
                            seconds=time.perf_counter() - tb)
                 history.append(rec)
         self.dictionary_ = D
@@ -162,8 +165,8 @@ class KSVD:
             cand = cand[norms > 0] / norms[norms > 0, None]
             if not cand.shape[0]:
                 continue
-            c_acc = np.abs(cand @ acc.T.astype(np.float64)).max(axis=1) if acc.shape[0] else np.zeros(len(cand))
-            c_self = np.abs(cand @ cand.T)
+            c_acc = np.abs(matmul(cand, acc.T.astype(np.float64))).max(axis=1) if acc.shape[0] else np.zeros(len(cand))
+            c_self = np.abs(matmul(cand, cand.T))
             keep: list[int] = []
             for i in range(cand.shape[0]):
                 if acc.shape[0] + len(keep) >= K:
@@ -184,51 +187,73 @@ class KSVD:
         self.n_random_init_ = int(max(n_random, 0))
         return np.ascontiguousarray(acc.T)  # [d, K]
 
-    def _step(self, Zb: np.ndarray, D: np.ndarray, k: int, reseed_counts: np.ndarray):
-        """One minibatch: code, update used atoms (and their codes), re-seed unused ones."""
+    def _step(self, Zb: np.ndarray, zss: np.ndarray, D: np.ndarray, k: int, reseed_counts: np.ndarray):
+        """One minibatch: code, update used atoms (and their codes), re-seed unused ones.
+
+        Zb [m, d] float32; zss [m] float64 its rows' squared norms; D [d, K].
+        """
         m = Zb.shape[0]
         K = D.shape[1]
         coder = _Coder(D, k, self.coder, np.float32)
-        idx, val = coder.encode(Zb, int(self.chunk_size))
+        idx, val, energy = coder.encode(Zb, int(self.chunk_size), energy=True)
         n_groups = int(self.atom_groups)
         # the updated codes are consumed only by the next group (Gauss-Seidel) or by the
         # after-update VE; with one group and no record they would be computed for nothing
         need_codes = n_groups > 1 or bool(self.record_after)
-        # codes as a CSR matrix [m, K] (k non-zeros per row): the residual and E x_j products
-        # cost m*k*d instead of dense GEMMs' m*K*d (2-3x faster here); a dense copy only
-        # for the Gauss-Seidel groups
-        Xs = _csr(idx, val, K)
-        X = Xs.toarray() if n_groups > 1 else None
-        R = Zb - Xs @ np.ascontiguousarray(D.T)  # residual [m, d]
-        den = _centered_ss(Zb)
-        res_ss = _row_ss(R)
+        # squared residuals ||z - D x||^2 = ||z||^2 - energy (exact for MP and OMP codes),
+        # so the residual matrix R = Z - X D^T is formed only where something reads it
+        res_ss = np.maximum(zss - energy, 0.0)
+        # float32 column sums (one GEMV; 10x faster than a float64 sum): their ~1e-6
+        # relative error moves VE by ~1e-6 * (1 - VE) * ||mean||^2 / variance
+        mean = matmul(np.ones((1, m), dtype=np.float32), Zb)[0].astype(np.float64) / m
+        total = float(zss.sum())
+        den = total - m * float(mean @ mean)  # ||Zb - mean||_F^2
+        if not den > 1e-12 * total:  # identical rows: what is left is round-off, VE undefined
+            den = 0.0
         ve = 1.0 - float(res_ss.sum()) / den if den > 0 else float("nan")
         # re-seed candidates: the worst-reconstructed samples of the batch, their residual
         # under the dictionary that coded them (what that dictionary misses)
         worst = np.argsort(-res_ss, kind="stable")[:K]
         worst = worst[res_ss[worst] > 0]
-        seeds = R[worst].astype(np.float64)
+        Dt = np.ascontiguousarray(D.T)
+        seeds = (Zb[worst] - _csr(idx[worst], val[worst], K) @ Dt).astype(np.float64)
         nz = val != 0
         used_counts = np.bincount(idx[nz], minlength=K)
+        # code Gram X^T X [K, K] off its diagonal, from the k(k-1)/2 slot pairs of each row
+        # (a row's atoms are distinct), and its diagonal ||x_j||^2
+        sa, sb = np.triu_indices(k, 1)
+        off = np.bincount((idx[:, sa] * K + idx[:, sb]).ravel(),
+                          weights=(val[:, sa].astype(np.float64) * val[:, sb]).ravel(),
+                          minlength=K * K).reshape(K, K)
+        off += off.T
         sq_all = np.bincount(idx.ravel(), weights=(val.astype(np.float64) ** 2).ravel(), minlength=K)
+        # codes as a CSR matrix [m, K] (k non-zeros per row): products with it cost m*k*d
+        # instead of dense GEMMs' m*K*d; a dense copy only for the Gauss-Seidel groups
+        Xs = _csr(idx, val, K) if need_codes else None
+        R = Zb - Xs @ Dt if need_codes else None  # residual [m, d]
+        X = Xs.toarray() if n_groups > 1 else None
         groups = [np.arange(K)] if n_groups == 1 else np.array_split(np.arange(K), n_groups)
         D_new = D.copy()
         new_val = val.copy()
         for g in groups:
             Xg = Xs if n_groups == 1 else X[:, g]
             # U[:, j] = E_j x_j = R_w^T x_{j,w} + d_j ||x_j||^2 for every atom of the group, [d, |g|]
-            # ((X^T R)^T, not R^T X: the same product, 2-3x faster through BLAS when dense)
-            U = np.asarray(Xg.T @ R).T + D[:, g] * sq_all[g].astype(np.float32)[None, :]
+            if n_groups == 1:
+                # = Z^T X - D (X^T X - diag ||x_j||^2): from the codes' Gram, without R
+                U = _sparse_t_dense(idx, val, Zb, K).T - matmul(D, off.astype(np.float32))
+            else:
+                # ((X^T R)^T, not R^T X: the same product, 2-3x faster through BLAS when dense)
+                U = np.asarray(Xg.T @ R).T + D[:, g] * sq_all[g].astype(np.float32)[None, :]
             un = np.sqrt(np.einsum("ij,ij->j", U, U, dtype=np.float64))
             upd = (used_counts[g] > 0) & (un > 0)
-            Dg = D[:, g].copy()
-            Dg[:, upd] = (U[:, upd] / un[upd][None, :]).astype(np.float32)
+            # atoms without users (or a zero update) keep their old direction
+            Dg = np.where(upd[None, :], U / np.where(upd, un, 1.0).astype(np.float32)[None, :], D[:, g])
             D_new[:, g] = Dg
             if not need_codes:
                 continue
             # codes: x_{j,w} <- E^T d_j_new = R_w d_j_new + x_{j,w} (d_j_old . d_j_new),
             # evaluated only at the non-zero entries (gathered from one GEMM)
-            P = R @ Dg  # [m, |g|]
+            P = matmul(R, Dg)  # [m, |g|]
             cos = np.einsum("ij,ij->j", D[:, g], Dg)
             pos = np.full(K, -1, dtype=np.int64)
             pos[g] = np.arange(len(g))
@@ -239,7 +264,7 @@ class KSVD:
                 # Gauss-Seidel: the next group sees the residual after this group's update
                 delta = np.zeros((m, len(g)), dtype=np.float32)
                 delta[gi_rows, col] = upd_val
-                R -= delta @ Dg.T - Xg @ D[:, g].T
+                R -= matmul(delta, Dg.T) - matmul(Xg, D[:, g].T)
                 X[gi_rows, idx[gi_rows, gi_slot]] = upd_val
             new_val[gi_rows, gi_slot] = upd_val
         D_new /= np.linalg.norm(D_new.astype(np.float64), axis=0).astype(np.float32)[None, :]
@@ -250,10 +275,10 @@ class KSVD:
             ve_after = 1.0 - float(_row_ss(Zb - rec_after).sum()) / den if den > 0 else float("nan")
         # re-seed atoms nobody used (their update is undefined) and near-duplicates of
         # another atom (|cos| > _DUPLICATE_COS: one direction explained twice)
-        Gm = np.abs(D_new.T @ D_new)
-        np.fill_diagonal(Gm, 0.0)
+        i_dup, j_dup = np.nonzero(np.abs(matmul(D_new.T, D_new)) > _DUPLICATE_COS)
+        keep = i_dup < j_dup  # each pair once (row-major order, as before), not the diagonal
+        i_dup, j_dup = i_dup[keep], j_dup[keep]
         dup = np.zeros(K, dtype=bool)
-        i_dup, j_dup = np.nonzero(np.triu(Gm > _DUPLICATE_COS, 1))
         for a, b in zip(i_dup, j_dup):
             if not dup[a] and not dup[b]:
                 # of the pair, re-seed the less used one (the later index on ties)
@@ -297,6 +322,28 @@ def _csr(idx: np.ndarray, val: np.ndarray, K: int):
     return scipy.sparse.csr_matrix((val.ravel(), idx.ravel(), np.arange(0, m * k + 1, k)), shape=(m, K))
 
 
+#: rows per block of the sparse-transpose product (fixed, so results do not depend on threads)
+_SPMM_ROWS = 4096
+
+
+def _sparse_t_dense(idx: np.ndarray, val: np.ndarray, Z: np.ndarray, K: int) -> np.ndarray:
+    """``X^T Z`` [K, d] for sparse codes X [m, K] (idx/val [m, k]) and Z [m, d].
+
+    Fixed row blocks, coded in the worker pool (scipy's sparse kernels release the
+    GIL) and summed in block order: the same bits for any number of threads.
+    """
+    from .coding import _pool, default_threads
+
+    m = Z.shape[0]
+    starts = list(range(0, m, _SPMM_ROWS))
+    part = lambda s: np.asarray(_csr(idx[s:s + _SPMM_ROWS], val[s:s + _SPMM_ROWS], K).T @ Z[s:s + _SPMM_ROWS])
+    parts = list(_pool(default_threads()).map(part, starts)) if len(starts) > 1 else [part(0)]
+    out = parts[0]
+    for p in parts[1:]:
+        out += p
+    return out
+
+
 def _row_ss(R: np.ndarray) -> np.ndarray:
     """Per-row sum of squares, [m] float64.
 
@@ -308,8 +355,14 @@ def _row_ss(R: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", R, R).astype(np.float64)
 
 
-def _centered_ss(Z: np.ndarray) -> float:
-    """Total sum of squares around the per-feature mean, float64 accumulation."""
-    # an error e in the mean changes the result only by n * ||e||^2 (second order)
-    mean = Z.mean(axis=0)
-    return float(_row_ss(Z - mean).sum())
+def _row_ss64(Z: np.ndarray, block: int = 16384) -> np.ndarray:
+    """Per-row sum of squares in float64, [n] (blocked: no float64 copy of all of Z).
+
+    Float64 because the residual norms ``||z||^2 - energy`` subtract from it: a
+    float32 ``||z||^2`` would put its round-off into every residual.
+    """
+    out = np.empty(Z.shape[0], dtype=np.float64)
+    for s in range(0, Z.shape[0], block):
+        z = Z[s:s + block].astype(np.float64)
+        out[s:s + block] = np.einsum("ij,ij->i", z, z)
+    return out
