@@ -205,3 +205,24 @@ def test_code_energy_gives_the_exact_residual_norms(coder):
     zz = np.einsum("ij,ij->i", Z.astype(np.float64), Z.astype(np.float64))
     np.testing.assert_allclose(zz - energy, exact, rtol=0, atol=2e-5 * zz.max())
     assert energy[5] == 0 and exact[5] == 0
+
+
+def test_compiled_mp_kernel_gives_bitwise_the_numpy_codes():
+    from evidence.sparse import _kernels
+    from evidence.sparse.coding import _Coder
+
+    if _kernels.mp_block is None:
+        pytest.skip("numba not importable: only the numpy path exists here")
+    rng = np.random.default_rng(11)
+    D = random_dictionary(48, 96, seed=11)
+    Z = rng.standard_normal((1500, 48)).astype(np.float32)
+    Z[7] = 0
+    Z[9] = Z[8]
+    # atoms 0 and 1 equal up to sign: |c| ties that must resolve to the smaller index
+    D[:, 1] = -D[:, 0]
+    fast = _Coder(D, 6, "mp", np.float32).encode(Z, 512, energy=True)
+    slow = _Coder(D, 6, "mp", np.float32, compiled=False).encode(Z, 512, energy=True)
+    assert _Coder(D, 6, "mp", np.float32)._mp_kernel is not None
+    for a, b in zip(fast, slow):
+        assert np.array_equal(a, b)
+    assert (fast[0] == 0).any() and not (fast[0][fast[1] != 0] == 1).any()

@@ -179,3 +179,20 @@ def test_batched_update_equals_the_per_atom_rank_one_step():
         np.testing.assert_allclose(D1[:, j], u / np.linalg.norm(u), atol=2e-5)
     # the recorded batch VE is the exact VE of those codes (before the update)
     assert rec["ve"] == pytest.approx(variance_explained(P.Z, D0, (idx, val)), abs=1e-6)
+
+
+def test_code_products_equal_dense_products():
+    from evidence.sparse import densify
+    from evidence.sparse.ksvd import _PRODUCT_ROWS, _code_products
+
+    P = planted_problem(_PRODUCT_ROWS + 900, D_, K_, k_, noise_std=0.02, seed=8)  # two row blocks
+    idx, val = matching_pursuit(P.Z, P.D, k_)
+    val[::5, -1] = 0  # padding slots contribute nothing
+    ZtX, off, colsum = _code_products(idx, val, P.Z, K_)
+    X = densify(idx, val, K_).astype(np.float64)
+    Z64 = P.Z.astype(np.float64)
+    np.testing.assert_allclose(ZtX, X.T @ Z64, rtol=0, atol=1e-4)
+    G = X.T @ X
+    np.fill_diagonal(G, 0.0)
+    np.testing.assert_allclose(off, G, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(colsum, Z64.sum(axis=0), rtol=1e-12, atol=1e-9)

@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from . import _kernels
 from ._validate import SparseInputError, as_dictionary, as_float_matrix, check_int
 
 #: rows per chunk: one GEMM C = Z_chunk @ D per chunk (chunk x K), whose rows are then
@@ -92,7 +93,8 @@ class _Coder:
     sub-block size or the number of threads: the steps only touch their own rows.
     """
 
-    def __init__(self, D: np.ndarray, k: int, method: str, dtype, threads: int | None = None) -> None:
+    def __init__(self, D: np.ndarray, k: int, method: str, dtype, threads: int | None = None,
+                 compiled: bool = True) -> None:
         self.dtype = np.dtype(dtype)
         self.D = np.ascontiguousarray(D, dtype=self.dtype)  # [d, K]
         self.d, self.K = self.D.shape
@@ -107,6 +109,8 @@ class _Coder:
             # MP only subtracts G rows from correlations of the same precision
             self.G = np.ascontiguousarray(matmul(self.D.T, self.D))
         self.threads = default_threads() if threads is None else max(1, int(threads))
+        # the compiled MP kernel (float32; same codes as the numpy steps, ~3x faster per core)
+        self._mp_kernel = _kernels.mp_block if compiled and method == "mp" and self.dtype == np.float32 else None
 
     def encode(self, Z: np.ndarray, chunk_size: int = DEFAULT_CHUNK, *, energy: bool = False):
         """Codes of every row of ``Z`` [n, d] -> (indices [n, k] int64, values [n, k]).
@@ -161,6 +165,13 @@ class _Coder:
     # ------------------------------------------------------------------ matching pursuit
     def _mp_steps(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """MP on correlations ``C = Z @ D`` [m, K] (overwritten) -> (idx, val, energy [m])."""
+        if self._mp_kernel is not None:
+            idx = np.empty((C.shape[0], self.k), dtype=np.int64)
+            val = np.empty((C.shape[0], self.k), dtype=self.dtype)
+            self._mp_kernel(C, self.G, self.k, idx, val)
+            energy = np.einsum("ij,ij->i", val, val, dtype=np.float64)
+            i, v = merge_duplicates(idx, val, self.K)
+            return i, v, energy
         # numpy only: its ufuncs run single-threaded in our workers; torch ops here would
         # each start torch's own thread team from both workers at once (2x slower)
         m = C.shape[0]

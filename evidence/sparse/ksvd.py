@@ -203,9 +203,10 @@ class KSVD:
         # squared residuals ||z - D x||^2 = ||z||^2 - energy (exact for MP and OMP codes),
         # so the residual matrix R = Z - X D^T is formed only where something reads it
         res_ss = np.maximum(zss - energy, 0.0)
-        # float32 column sums (one GEMV; 10x faster than a float64 sum): their ~1e-6
-        # relative error moves VE by ~1e-6 * (1 - VE) * ||mean||^2 / variance
-        mean = matmul(np.ones((1, m), dtype=np.float32), Zb)[0].astype(np.float64) / m
+        # the code products Z^T X [K, d] and X^T X [K, K] off its diagonal, and the column
+        # sums of the batch (compiled, one pass over the codes and rows)
+        ZtX, off, colsum = _code_products(idx, val, Zb, K)
+        mean = colsum / m
         total = float(zss.sum())
         den = total - m * float(mean @ mean)  # ||Zb - mean||_F^2
         if not den > 1e-12 * total:  # identical rows: what is left is round-off, VE undefined
@@ -219,13 +220,6 @@ class KSVD:
         seeds = (Zb[worst] - _csr(idx[worst], val[worst], K) @ Dt).astype(np.float64)
         nz = val != 0
         used_counts = np.bincount(idx[nz], minlength=K)
-        # code Gram X^T X [K, K] off its diagonal, from the k(k-1)/2 slot pairs of each row
-        # (a row's atoms are distinct), and its diagonal ||x_j||^2
-        sa, sb = np.triu_indices(k, 1)
-        off = np.bincount((idx[:, sa] * K + idx[:, sb]).ravel(),
-                          weights=(val[:, sa].astype(np.float64) * val[:, sb]).ravel(),
-                          minlength=K * K).reshape(K, K)
-        off += off.T
         sq_all = np.bincount(idx.ravel(), weights=(val.astype(np.float64) ** 2).ravel(), minlength=K)
         # codes as a CSR matrix [m, K] (k non-zeros per row): products with it cost m*k*d
         # instead of dense GEMMs' m*K*d; a dense copy only for the Gauss-Seidel groups
@@ -240,7 +234,7 @@ class KSVD:
             # U[:, j] = E_j x_j = R_w^T x_{j,w} + d_j ||x_j||^2 for every atom of the group, [d, |g|]
             if n_groups == 1:
                 # = Z^T X - D (X^T X - diag ||x_j||^2): from the codes' Gram, without R
-                U = _sparse_t_dense(idx, val, Zb, K).T - matmul(D, off.astype(np.float32))
+                U = ZtX.T - matmul(D, off)
             else:
                 # ((X^T R)^T, not R^T X: the same product, 2-3x faster through BLAS when dense)
                 U = np.asarray(Xg.T @ R).T + D[:, g] * sq_all[g].astype(np.float32)[None, :]
@@ -322,26 +316,40 @@ def _csr(idx: np.ndarray, val: np.ndarray, K: int):
     return scipy.sparse.csr_matrix((val.ravel(), idx.ravel(), np.arange(0, m * k + 1, k)), shape=(m, K))
 
 
-#: rows per block of the sparse-transpose product (fixed, so results do not depend on threads)
-_SPMM_ROWS = 4096
+#: rows per block of the code products (fixed, so results do not depend on threads)
+_PRODUCT_ROWS = 4096
 
 
-def _sparse_t_dense(idx: np.ndarray, val: np.ndarray, Z: np.ndarray, K: int) -> np.ndarray:
-    """``X^T Z`` [K, d] for sparse codes X [m, K] (idx/val [m, k]) and Z [m, d].
+def _code_products(idx: np.ndarray, val: np.ndarray, Z: np.ndarray, K: int):
+    """``(X^T Z [K, d], X^T X - diag [K, K])`` float32 and the column sums of Z [d] float64,
+    for sparse codes X [m, K] (idx/val [m, k]) and Z [m, d].
 
-    Fixed row blocks, coded in the worker pool (scipy's sparse kernels release the
-    GIL) and summed in block order: the same bits for any number of threads.
+    Fixed row blocks, computed in the worker pool by the compiled kernel (GIL-free)
+    and summed in block order: the same bits for any number of threads.
     """
+    from ._kernels import code_products
     from .coding import _pool, default_threads
 
-    m = Z.shape[0]
-    starts = list(range(0, m, _SPMM_ROWS))
-    part = lambda s: np.asarray(_csr(idx[s:s + _SPMM_ROWS], val[s:s + _SPMM_ROWS], K).T @ Z[s:s + _SPMM_ROWS])
-    parts = list(_pool(default_threads()).map(part, starts)) if len(starts) > 1 else [part(0)]
-    out = parts[0]
-    for p in parts[1:]:
-        out += p
-    return out
+    Z = np.ascontiguousarray(Z, dtype=np.float32)
+    idx = np.ascontiguousarray(idx)
+    val = np.ascontiguousarray(val, dtype=np.float32)
+
+    def block(s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        out = (np.zeros((K, Z.shape[1]), dtype=np.float32), np.zeros((K, K), dtype=np.float32),
+               np.zeros(Z.shape[1], dtype=np.float64))
+        e = s + _PRODUCT_ROWS
+        code_products(idx[s:e], val[s:e], Z[s:e], *out)
+        return out
+
+    starts = list(range(0, Z.shape[0], _PRODUCT_ROWS)) or [0]
+    parts = list(_pool(default_threads()).map(block, starts)) if len(starts) > 1 else [block(0)]
+    ZtX, off, colsum = parts[0]
+    for a, b, c in parts[1:]:
+        ZtX += a
+        off += b
+        colsum += c
+    off += off.T
+    return ZtX, off, colsum
 
 
 def _row_ss(R: np.ndarray) -> np.ndarray:
