@@ -37,8 +37,9 @@ DEFAULT_CHUNK = 1024
 _MIN_ROWS_PER_THREAD = 128
 #: rows whose chunk GEMMs run before their coding steps (one C buffer of this many rows)
 _BLOCK_ROWS = 8192
-#: rows a worker codes at once: their correlations, the update buffer and G stay in a
-#: core's L2 cache (512 was fastest of 128-4096 at K = 512)
+#: rows a worker codes at once. For the numpy steps their correlations, the update buffer
+#: and G then stay in a core's L2 cache (512 was fastest of 128-4096 at K = 512); the
+#: compiled MP kernel works a row at a time and is indifferent to it
 _STEP_ROWS = 512
 
 CODERS = ("mp", "omp")
