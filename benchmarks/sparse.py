@@ -13,7 +13,9 @@ Figures (float32, d = 384, K = 512, k = 8, planted problems from evidence.sparse
    50,000-sample planted problem: fit time ratio (ours: median of 3 fits; MBDL: one
    fit) and held-out VE of each.
 4. peak RSS of a child process that stream-encodes 10M tokens from a generator
-   (uint16 indices, float16 values kept), measured with ``getrusage``.
+   (uint16 indices, float16 values kept): the child's own high-water mark (``VmHWM``;
+   ``getrusage``'s ``ru_maxrss`` would also count the parent's peak, which Linux
+   carries over ``execve``).
 
 Timings on a shared machine are noisy: the load average is printed with each figure.
 """
@@ -125,11 +127,27 @@ def bench_vs_sklearn(n: int, mbdl_epochs: int, rows: list) -> None:
                  "", "", "", "", None, ""])
 
 
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process image in MB: ``VmHWM`` where /proc has it.
+
+    ``ru_maxrss`` is not used on Linux: it keeps the maximum over ``execve``, so a child
+    started by a big parent would report the parent's peak.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def stream_child(n_tokens: int) -> None:
     """Runs in a fresh process: stream-encode n_tokens, print a JSON line with peak RSS."""
     D = random_dictionary(d, K, seed=6)
     pool = planted_problem(16_384, d, K, k, noise_std=NOISE, seed=7, D=D).Z  # cycled by the generator
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss0 = peak_rss_mb()
     batch = 4096
 
     def tokens():
@@ -148,7 +166,7 @@ def stream_child(n_tokens: int) -> None:
     enc.consume(tokens())
     dt = time.perf_counter() - t
     ci, cv = enc.codes()
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss = peak_rss_mb()
     print(json.dumps({"n_tokens": enc.n_tokens, "seconds": dt, "peak_rss_mb": rss, "rss_before_mb": rss0,
                       "codes_mb": (ci.nbytes + cv.nbytes) / 2**20}))
 
