@@ -208,11 +208,8 @@ def test_code_energy_gives_the_exact_residual_norms(coder):
 
 
 def test_compiled_mp_kernel_gives_bitwise_the_numpy_codes():
-    from evidence.sparse import _kernels
     from evidence.sparse.coding import _Coder
 
-    if _kernels.mp_block is None:
-        pytest.skip("numba not importable: only the numpy path exists here")
     rng = np.random.default_rng(11)
     D = random_dictionary(48, 96, seed=11)
     Z = rng.standard_normal((1500, 48)).astype(np.float32)

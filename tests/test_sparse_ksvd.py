@@ -196,3 +196,18 @@ def test_code_products_equal_dense_products():
     np.fill_diagonal(G, 0.0)
     np.testing.assert_allclose(off, G, rtol=0, atol=1e-4)
     np.testing.assert_allclose(colsum, Z64.sum(axis=0), rtol=1e-12, atol=1e-9)
+
+
+def test_reseeding_never_uses_a_zero_residual():
+    # tiny batches that the dictionary reconstructs exactly: ||z||^2 - energy is round-off
+    # there, and a zero residual must not become a 0/0 atom (found in review: 110 of 200
+    # of these fits gave NaN atoms before the fix)
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        d = int(rng.integers(2, 6))
+        Z = rng.standard_normal((6, d)).astype(np.float32)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # fewer rows than atoms
+            m = KSVD(n_atoms=9, nnz=1, batch_size=6, epochs=1, seed=seed).fit(Z)
+        assert np.isfinite(m.dictionary_).all(), seed
+        np.testing.assert_allclose(np.linalg.norm(m.dictionary_, axis=0), 1.0, atol=1e-5)

@@ -9,8 +9,9 @@ worker threads scale poorly. The kernel does a row's ``k`` steps while the row
 one core against ~50 ms for the numpy formulation, and the two give bitwise the
 same codes (``tests/test_sparse_coding.py`` checks it).
 
-The numpy MP formulation stays in :mod:`evidence.sparse.coding` for float64
-inputs and as the reference the kernel is tested against.
+numba is a required dependency (there is no fallback for these kernels). The numpy
+MP formulation stays in :mod:`evidence.sparse.coding` for float64 inputs and as the
+reference the kernel is tested against.
 """
 
 from __future__ import annotations
@@ -55,8 +56,8 @@ def _code_products(idx, val, Z, ZtX, off, colsum):
     """Accumulate K-SVD's two code products over the rows of one block (in place).
 
     idx/val [m, k] sparse codes with distinct atoms per row (value 0 = padding), Z [m, d]
-    float32. Adds ``X^T Z`` to ``ZtX`` [K, d] float32 and, for every pair of slots
-    s < t of a row, ``x_s x_t`` to ``off[idx_s, idx_t]`` [K, K] float32, so
+    float32. Adds ``X^T Z`` to ``ZtX`` [K, d] float64 and, for every pair of slots
+    s < t of a row, ``x_s x_t`` to ``off[idx_s, idx_t]`` [K, K] (float32 or float64), so
     ``off + off.T`` is ``X^T X`` without its diagonal; adds the column sums of Z to
     ``colsum`` [d] float64 (for the batch mean: the rows are being read anyway).
     Rows are summed in order.
@@ -73,10 +74,11 @@ def _code_products(idx, val, Z, ZtX, off, colsum):
                 continue
             j = idx[i, t]
             row = ZtX[j]
+            v64 = np.float64(v)
             for a in range(d):
-                row[a] += v * z[a]
+                row[a] += v64 * z[a]
             for s in range(t + 1, k):
-                off[j, idx[i, s]] += v * val[i, s]
+                off[j, idx[i, s]] += v64 * val[i, s]
 
 
 def _jit(fn):
@@ -86,6 +88,6 @@ def _jit(fn):
         return numba.njit(nogil=True)(fn)
 
 
-#: the compiled kernels (float32 arrays)
+#: the compiled kernels
 mp_block = _jit(_mp_block)
 code_products = _jit(_code_products)

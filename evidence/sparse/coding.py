@@ -12,8 +12,8 @@ Conventions (shared by the whole :mod:`evidence.sparse` package):
   (the paper scale runs in float32; the small triangular solves of OMP always run
   in float64 because they are where round-off hurts);
 * rows are processed in fixed chunks of ``chunk_size`` rows counted from the first
-  row (one GEMM per chunk; the k coding steps of a chunk's rows run in worker
-  threads on disjoint row blocks, which does not change any result), so a row's
+  row (one GEMM per chunk; the k coding steps, which touch only their own row, run
+  afterwards in worker threads on disjoint row ranges, which changes no result), so a row's
   code depends only on the row, the dictionary and its chunk's position;
   :class:`evidence.sparse.stream.StreamingEncoder` buffers its input into the same
   chunks and therefore reproduces the in-memory codes bit for bit.
@@ -273,8 +273,9 @@ def merge_duplicates(indices: np.ndarray, values: np.ndarray, n_atoms: int) -> t
     n, k = indices.shape
     idx = indices.astype(np.int64, copy=True)
     val = values.copy()
-    # only the (few) rows with a repeat need work: find them with one comparison
-    rows = np.flatnonzero((idx[:, :, None] == idx[:, None, :]).sum(axis=(1, 2)) > k)
+    # only the (few) rows with a repeat need work: equal neighbours once sorted
+    srt = np.sort(idx, axis=1)
+    rows = np.flatnonzero((srt[:, 1:] == srt[:, :-1]).any(axis=1))
     if not rows.size:
         return idx, val
     ri, rv = idx[rows], val[rows]

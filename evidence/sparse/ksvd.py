@@ -215,9 +215,13 @@ class KSVD:
         # re-seed candidates: the worst-reconstructed samples of the batch, their residual
         # under the dictionary that coded them (what that dictionary misses)
         worst = np.argsort(-res_ss, kind="stable")[:K]
-        worst = worst[res_ss[worst] > 0]
         Dt = np.ascontiguousarray(D.T)
         seeds = (Zb[worst] - _csr(idx[worst], val[worst], K) @ Dt).astype(np.float64)
+        # ranked by their explicit residual: ||z||^2 - energy carries ~1e-7 ||z||^2 of
+        # round-off, so a row it calls imperfect may be reconstructed exactly (a zero seed)
+        seed_ss = np.einsum("ij,ij->i", seeds, seeds)
+        order = np.argsort(-seed_ss, kind="stable")
+        seeds = seeds[order[seed_ss[order] > 0]]
         nz = val != 0
         used_counts = np.bincount(idx[nz], minlength=K)
         sq_all = np.bincount(idx.ravel(), weights=(val.astype(np.float64) ** 2).ravel(), minlength=K)
@@ -234,14 +238,14 @@ class KSVD:
             # U[:, j] = E_j x_j = R_w^T x_{j,w} + d_j ||x_j||^2 for every atom of the group, [d, |g|]
             if n_groups == 1:
                 # = Z^T X - D (X^T X - diag ||x_j||^2): from the codes' Gram, without R
-                U = ZtX.T - matmul(D, off)
+                U = ZtX.T - matmul(D.astype(np.float64), off)
             else:
                 # ((X^T R)^T, not R^T X: the same product, 2-3x faster through BLAS when dense)
                 U = np.asarray(Xg.T @ R).T + D[:, g] * sq_all[g].astype(np.float32)[None, :]
             un = np.sqrt(np.einsum("ij,ij->j", U, U, dtype=np.float64))
             upd = (used_counts[g] > 0) & (un > 0)
             # atoms without users (or a zero update) keep their old direction
-            Dg = np.where(upd[None, :], U / np.where(upd, un, 1.0).astype(np.float32)[None, :], D[:, g])
+            Dg = np.where(upd[None, :], (U / np.where(upd, un, 1.0)[None, :]).astype(np.float32), D[:, g])
             D_new[:, g] = Dg
             if not need_codes:
                 continue
@@ -321,11 +325,13 @@ _PRODUCT_ROWS = 4096
 
 
 def _code_products(idx: np.ndarray, val: np.ndarray, Z: np.ndarray, K: int):
-    """``(X^T Z [K, d], X^T X - diag [K, K])`` float32 and the column sums of Z [d] float64,
-    for sparse codes X [m, K] (idx/val [m, k]) and Z [m, d].
+    """``(X^T Z [K, d], X^T X - diag [K, K], column sums of Z [d])``, float64, for sparse
+    codes X [m, K] (idx/val [m, k]) and Z [m, d].
 
-    Fixed row blocks, computed in the worker pool by the compiled kernel (GIL-free)
-    and summed in block order: the same bits for any number of threads.
+    ``X^T Z`` is summed in float64: ``Z^T X - D (X^T X - diag)`` cancels large terms
+    when the data has a large mean. Fixed row blocks, computed by the compiled kernel (GIL-free) a wave of
+    one block per worker at a time, and added up in block order: the same bits for any
+    number of threads, and memory for ``threads + 1`` partial results only.
     """
     from ._kernels import code_products
     from .coding import _pool, default_threads
@@ -333,21 +339,29 @@ def _code_products(idx: np.ndarray, val: np.ndarray, Z: np.ndarray, K: int):
     Z = np.ascontiguousarray(Z, dtype=np.float32)
     idx = np.ascontiguousarray(idx)
     val = np.ascontiguousarray(val, dtype=np.float32)
+    d = Z.shape[1]
 
     def block(s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        out = (np.zeros((K, Z.shape[1]), dtype=np.float32), np.zeros((K, K), dtype=np.float32),
-               np.zeros(Z.shape[1], dtype=np.float64))
+        # X^T X entries sum ~m k^2 / K^2 products each (about one): float32 loses nothing
+        out = (np.zeros((K, d)), np.zeros((K, K), dtype=np.float32), np.zeros(d))
         e = s + _PRODUCT_ROWS
         code_products(idx[s:e], val[s:e], Z[s:e], *out)
         return out
 
     starts = list(range(0, Z.shape[0], _PRODUCT_ROWS)) or [0]
-    parts = list(_pool(default_threads()).map(block, starts)) if len(starts) > 1 else [block(0)]
-    ZtX, off, colsum = parts[0]
-    for a, b, c in parts[1:]:
-        ZtX += a
-        off += b
-        colsum += c
+    threads = default_threads()
+    total = None
+    for w in range(0, len(starts), threads):
+        wave = starts[w:w + threads]
+        parts = list(_pool(threads).map(block, wave)) if len(wave) > 1 else [block(wave[0])]
+        for part in parts:
+            if total is None:
+                total = part
+            else:
+                for acc, p in zip(total, part):
+                    acc += p
+    ZtX, off, colsum = total
+    off = off.astype(np.float64)
     off += off.T
     return ZtX, off, colsum
 
