@@ -329,9 +329,9 @@ def _code_products(idx: np.ndarray, val: np.ndarray, Z: np.ndarray, K: int):
     codes X [m, K] (idx/val [m, k]) and Z [m, d].
 
     ``X^T Z`` is summed in float64: ``Z^T X - D (X^T X - diag)`` cancels large terms
-    when the data has a large mean. Fixed row blocks, computed by the compiled kernel (GIL-free) a wave of
-    one block per worker at a time, and added up in block order: the same bits for any
-    number of threads, and memory for ``threads + 1`` partial results only.
+    when the data has a large mean. Fixed row blocks, computed by the compiled kernel
+    (GIL-free) in waves of one block per worker and added up in block order: the same
+    bits for any number of threads, and memory for ``threads + 1`` partial results only.
     """
     from ._kernels import code_products
     from .coding import _pool, default_threads
