@@ -1,0 +1,116 @@
+"""Byte-exact output of the procedural generator at a fixed seed (evidence.data.synth).
+
+The generator promises the same bytes for the same arguments. This test pins that
+promise to recorded sha256 digests of every file ``generate_dataset`` writes (the
+three CSVs, ``synth_summary.json`` and every PNG) for a small dataset, plus the
+target-runway masks of ``render_item``, so a refactoring of the generator that
+changes any pixel, label digit or mask bit fails here.
+
+The digests were recorded from the generator as it was before it was split into
+modules. They also depend on the numpy and OpenCV builds (texture synthesis,
+resampling, PNG/JPEG codecs): after a deliberate change of the generator or of
+those dependencies, check the images by eye and re-record the literals.
+"""
+
+import hashlib
+from pathlib import Path
+
+import pytest
+
+from evidence.data.synth import generate_dataset, plan_dataset, render_item
+
+N, SEED, SIZE = 6, 5, (128, 96)
+
+FILES = {
+    "images/test/arcgis/757c26a8-d8d6-419a-8f71-a04d8093ef40.png":
+        "85e52c3a75890c39b03f8cb9ff72a939e2f60d0208d7ff93780eb87ad140bbeb",
+    "images/test/bingmaps/91ba524c-832d-4503-ab0a-b882d4f5f776.png":
+        "615dd9b1dce4deba126a8f8a2b9fa52b557cd0b6307f8807f30f542b8e6f0bd0",
+    "images/test/ges/9c789ec6-476f-4438-b6e4-60c58c2ea175.png":
+        "c786119448a18f2cac6f3d15d2aa904fd2c0d80696ac1c64d53b39ade2390ecb",
+    "images/test/xplane/69420fa2-9987-488a-900c-dd19da1b80f0.png":
+        "16da38ad9b822784c6e3d105a033048c6720664b6cb704a11bcb12c27fce5674",
+    "images/train/arcgis/07e169c7-d290-41be-9c53-34f5dd9326cd.png":
+        "f21c6b4e78955f856305bb56fd7242cfdc29fc533360515330296027637963f7",
+    "images/train/arcgis/4f7101a8-22bf-4095-a792-aaacf2981411.png":
+        "8b425593cc6ad20fdceea89e06adb754de762a190d10a8beade9132d47024b04",
+    "images/train/arcgis/61762265-b298-4aed-be5c-a949e4572efb.png":
+        "249aa57c04cbb071c9e263b62e4eb5317030f01ea54ee9a57aaee650b609e04e",
+    "images/train/arcgis/b91897b5-1100-4874-9492-5155a09ef41b.png":
+        "0ce0f48d0377915a11d8af6a1227b37fa8631ce40a3921f42e99efad2be408d9",
+    "images/train/bingmaps/33305c21-aeea-4d97-85bd-ac74f9055d04.png":
+        "76cc5d80ae8b3464924a6527aa1d2d1affa60773e9a6e74a17a9500cde9df718",
+    "images/train/bingmaps/7b2017ca-5c38-4f69-9729-19cee6053b32.png":
+        "0547c609cfefb72d12b58da975a5722e63625e2c52033b842195e21e2b0de6af",
+    "images/train/bingmaps/97079b16-74d4-44fb-8f88-7d79994b707b.png":
+        "74c97c9fb400d541ab2e9b3ea4f6cab863697bf39d479bc6c0994ccde9c78c22",
+    "images/train/bingmaps/e90b6d32-5dfc-4341-ad11-b5f35edc0c96.png":
+        "5a826c8ba65e26edd5678c0307d322c090532d52f06e7eb27af0d02d24f41fd7",
+    "images/train/ges/40ef26f5-a987-42f6-b68d-2e55ce1e3647.png":
+        "aa8e6dcb8885af14bbef62bbe3bbd411a56d88a129f01775d3652e8e33af33c6",
+    "images/train/ges/4fb4298c-1883-4895-a3f1-6f4561ea3189.png":
+        "dd2260808cb9a3969229408a8be2fd676a67496a837e834912a47418ab041d8c",
+    "images/train/ges/67be3e7f-691d-457c-99da-e9954b1fb927.png":
+        "2287280fba78d4c2994f4ac8e9b41279301d69c9299005ab149e373c0855aaff",
+    "images/train/ges/94b26be1-7cc1-4a05-ae90-7fe9f2d81ecc.png":
+        "a62a91cff42dece21444e7aa4dea6df14ef94723518581d193ced350ef6b0b41",
+    "images/train/xplane/12a804f3-530b-4772-abce-fc1fa53e043d.png":
+        "45758246d67fb8ea7a9c4312e71b4b355a9bb51f99efeadefd03e4570990086e",
+    "images/train/xplane/48eb4edd-f90f-403c-ab45-471dcee485a4.png":
+        "fb9c48878b68e27acb4f0fcebb6fb8123c9cab6fe7cd99836fd791c3c97dadc3",
+    "images/train/xplane/825db49c-a25b-4d0b-a8a6-01d011783e1e.png":
+        "db6df3ab5f4b19673eb4a72ca391463387fe3c4b821ef3ab737a1534d36c62b3",
+    "images/train/xplane/bcbc3966-7505-48bc-93b8-6d9f54fa6375.png":
+        "bf9f59f5966781ede7bdacadd8f8c4919e3aa7c4782b6ae01395cc6aaebae5a1",
+    "images/val/arcgis/4b651f7b-69e0-4bf9-a135-7966fedebc06.png":
+        "254eea8a66186dd1386bba8621bf2e6115f963375e02d608f9884920597a5f9c",
+    "images/val/bingmaps/17d83d2f-ce33-4a73-b5f1-b5275e9d7ea5.png":
+        "90461a8536c2a7cfd4695696e037657abfd3e7e84875b830de878de330241b6a",
+    "images/val/ges/3e267628-0747-47a4-b9f5-59460276f520.png":
+        "b590f0107c6c223c5d75db6fde0ab293b1056a395245aa17ec7d831d9c95e001",
+    "images/val/xplane/a056c724-400a-4b7a-b8a2-3a0466c77810.png":
+        "64c93c95c85d7c8518c23f718baf0405719e2c484e841df2a4e3d25056c09062",
+    "metadata_synth_test.csv":
+        "64de6df8079f4c8696dc1466753df7954819a5cf34a9dd41149d460d16791c16",
+    "metadata_synth_train.csv":
+        "c7d251e675b24408de4968e69c3df3b7e6e4642bc6ab92ebad2223e205972006",
+    "metadata_synth_val.csv":
+        "4478fe660d22a31fe9c75ff52f3bd6d0d6339e7f9ecb0313c83097b61394e349",
+    "synth_summary.json":
+        "6086be7849994c74d3ce5451e3277730854f8a09c7dc77a96f6f968a5e85b4ce",
+}
+MASKS = {
+    "train/0": "7adf48d10ab4c6130d3f364498f695ad1ee28e140f7a2744289f3de0058951a1",
+    "train/1": "6607e04e7982ccfd25f9e2915fd9db534ccafdb8c680f949ca368b7142174fbb",
+    "train/2": "479eaa936e5d17bc554f755b7b25dadae6a74e74b809aba559665beced2ed6e6",
+    "train/3": "1f24ee5d78a70bdfc59a57cd6d1e7dbf5cec123b84c78055c154eb4f19173906",
+    "val/0": "38a4ceb4d00e48f02368d9dd2704bef77d4a7c6778548dc6ffea6c12096ecb46",
+    "test/0": "af7a996af55f9a68ab017fc17b8fe3511708dbcbce265c7f3e3db10cbfce4bc8",
+}
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory) -> dict[str, str]:
+    out = tmp_path_factory.mktemp("synth_bytes") / "ds"
+    generate_dataset(out, N, seed=SEED, size=SIZE)
+    return {p.relative_to(out).as_posix(): _sha(p.read_bytes()) for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def test_written_file_set_is_the_recorded_one(written):
+    assert sorted(written) == sorted(FILES)
+
+
+@pytest.mark.parametrize("name", sorted(FILES))
+def test_written_file_bytes_match_the_recorded_digest(written, name):
+    assert written.get(name) == FILES[name], name
+
+
+def test_target_masks_match_the_recorded_digests():
+    specs, _ = plan_dataset(N, SEED, SIZE)
+    got = {f"{s.split}/{s.index}": _sha(render_item(s, with_mask=True).mask.tobytes())
+           for s in specs if s.domain == "xplane"}
+    assert got == MASKS
