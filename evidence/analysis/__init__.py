@@ -1,1 +1,10 @@
 """Pure numerics of the representation analyses (arrays in, arrays out; no I/O)."""
+
+from ._checks import AnalysisInputError
+from .content_style import (CVSplit, SplitStability, activation_rates, bootstrap_class_agreement, cv_split,
+                            near_threshold, per_image_matrix)
+
+__all__ = [
+    "AnalysisInputError", "CVSplit", "SplitStability", "activation_rates", "bootstrap_class_agreement",
+    "cv_split", "near_threshold", "per_image_matrix",
+]
