@@ -3,8 +3,12 @@
 from ._checks import AnalysisInputError
 from .content_style import (CVSplit, SplitStability, activation_rates, bootstrap_class_agreement, cv_split,
                             near_threshold, per_image_matrix)
+from .reliance import (ShareInterval, bootstrap_content_share, content_share, cumulative_reliance, head_norms,
+                       reconstruct, reliance_scores)
 
 __all__ = [
     "AnalysisInputError", "CVSplit", "SplitStability", "activation_rates", "bootstrap_class_agreement",
     "cv_split", "near_threshold", "per_image_matrix",
+    "ShareInterval", "bootstrap_content_share", "content_share", "cumulative_reliance", "head_norms",
+    "reconstruct", "reliance_scores",
 ]
