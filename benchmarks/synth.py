@@ -24,7 +24,8 @@ import time  # noqa: E402
 
 import cv2  # noqa: E402
 
-from evidence.data.synth import DOMAINS, parse_size, plan_dataset, render_item, _encode_png  # noqa: E402
+from evidence.data.synth import DOMAINS, parse_size, plan_dataset, render_item  # noqa: E402
+from evidence.data.synth.writer import _encode_png  # noqa: E402
 
 
 def main() -> None:
