@@ -30,8 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-LARD_WIDTH = 2448
-LARD_HEIGHT = 2048
+#: LARDv2's horizontal field of view, degrees (kept for every output size)
 LARD_HFOV_DEG = 30.0
 
 
