@@ -1,4 +1,4 @@
-# The embedded default: the demo dossier from generated data, on CPU (`make demo`).
+# The demo config: the demo dossier from generated data, on CPU (`make demo`).
 # Small on purpose: a scratch ViT on 64 px crops of 256 px procedural images trains in a
 # few minutes on 2 cores. The paper-scale setups are configs/lardv2_dinov2s.yaml and
 # configs/lardv2_scratch.yaml.

@@ -1,4 +1,4 @@
-"""Which tokens feed the dictionary, and the attention-pooled summary (METHOD.md sec. 3, 5).
+"""Which tokens feed the dictionary, and the attention-pooled summary (docs/method.md, Embeddings dictionary pool and Codes used downstream).
 
 Pure numerics: torch tensors or numpy arrays in, the same out; no I/O.
 The *cue patch* (index 0, the top-left patch that carries the L/R/C cue) is

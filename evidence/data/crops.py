@@ -1,6 +1,6 @@
 """BOGO and inverse-BOGO crops, keypoint labels and the L/R/C cue (pure numerics).
 
-Conventions (``METHOD.md`` sec. 1, with its open points resolved here):
+Conventions (docs/method.md, Data):
 
 * Coordinates are continuous pixels, origin at the top-left corner of the
   top-left pixel; a crop with integer top-left ``(x0, y0)`` and side ``S``

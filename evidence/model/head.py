@@ -1,4 +1,4 @@
-"""Soft-argmax keypoint head (METHOD.md sec. 2) and the full keypoint model.
+"""Soft-argmax keypoint head (docs/method.md, Model) and the full keypoint model.
 
 For keypoint ``k`` and patch token ``z_p`` (``p = i*G + j``, row ``i``, column ``j``)::
 

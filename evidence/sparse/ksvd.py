@@ -1,4 +1,4 @@
-"""Batched approximate K-SVD (DB-KSVD style), as specified in METHOD.md section 4.
+"""Batched approximate K-SVD (DB-KSVD style), as described in docs/method.md, K-SVD dictionary.
 
 Problem: ``min ||Z - X D^T||_F^2`` over ``D`` [d, K] with unit-norm columns and codes
 ``X`` [n, K] with at most ``nnz`` non-zeros per row (samples are rows of ``Z``).

@@ -1,4 +1,4 @@
-"""Training and evaluation of the keypoint model (METHOD.md sec. 2).
+"""Training and evaluation of the keypoint model (docs/method.md, Training and accuracy metrics).
 
 * :mod:`.loop` - ``fit`` (AdamW, warmup + cosine, grad clipping, AMP on CUDA, resumable
   checkpoints), ``predict``;

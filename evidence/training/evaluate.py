@@ -1,4 +1,7 @@
-"""Evaluation of a trained keypoint model on the train and test splits (METHOD.md sec. 2)."""
+"""Evaluation of a trained keypoint model on the train and test splits.
+
+Metrics and baseline: docs/method.md, Training and accuracy metrics.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Keypoint accuracy metrics in crop pixels (METHOD.md sec. 2), pure numpy.
+"""Keypoint accuracy metrics in crop pixels (docs/method.md, Training and accuracy metrics), pure numpy.
 
 Definitions (errors are Euclidean distances in pixels of the ``S x S`` crop):
 
