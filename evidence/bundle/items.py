@@ -73,6 +73,42 @@ def _nonfinite_paths(obj: Any, path: str = "") -> list[str]:
     return found
 
 
+_CELL_TYPES = ["string", "number", "boolean", "null"]  #: as the item schema says
+
+
+def _split_rows(item: Any, most: int = 20) -> tuple[Any, list[str]]:
+    """``item`` with its tables' rows taken out, and the problems of those rows.
+
+    The rows are checked here in one plain loop (a cell must be a string, a finite
+    number, a boolean or null) because the schema validator spends microseconds a cell:
+    minutes for a table of a million rows. Stops after ``most`` problems.
+    """
+    if not isinstance(item, dict) or not isinstance(item.get("tables"), list):
+        return item, []
+    tables, problems = [], []
+    for t, table in enumerate(item["tables"]):
+        rows = table.get("rows") if isinstance(table, dict) else None
+        if not isinstance(rows, list):
+            tables.append(table)  # the schema reports it
+            continue
+        tables.append({**table, "rows": []})
+        for r, row in enumerate(rows):
+            if len(problems) >= most:
+                break
+            if not isinstance(row, list):
+                problems.append(f"tables[{t}].rows[{r}]: expected array, got {json.dumps(row, default=str)[:60]}")
+                continue
+            for c, cell in enumerate(row):
+                if isinstance(cell, float):
+                    if not math.isfinite(cell):
+                        problems.append(f"tables[{t}].rows[{r}][{c}]: NaN/Infinity is not allowed "
+                                        f"(write null and explain in the summary)")
+                elif cell is not None and not isinstance(cell, (str, int)):
+                    problems.append(f"tables[{t}].rows[{r}][{c}]: expected {_CELL_TYPES}, "
+                                    f"got {json.dumps(cell, default=str)[:60]}")
+    return {**item, "tables": tables}, problems
+
+
 def validate_item(item: Any, source: str = "item", objectives: Iterable[str] | None = None,
                   claims: Iterable[str] | None = None) -> None:
     """Raise :class:`BundleError` listing every problem of ``item``.
@@ -80,8 +116,9 @@ def validate_item(item: Any, source: str = "item", objectives: Iterable[str] | N
     ``source`` names the file in messages. When ``objectives`` / ``claims`` (known ids)
     are given, references to unknown ids are errors too.
     """
+    item, problems = _split_rows(item)
     problems = [f"{p}: NaN/Infinity is not allowed (write null and explain in the summary)"
-                for p in _nonfinite_paths(item)]
+                for p in _nonfinite_paths(item)] + problems
     problems += schema_errors(item, "item")
     if isinstance(item, dict):
         for j, fig in enumerate(item.get("figures") or []):

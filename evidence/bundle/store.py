@@ -1,6 +1,6 @@
 """Evidence bundles on disk: assemble, read (validated), verify, update, pack.
 
-Layout (see EVIDENCE_FORMAT.md)::
+Layout (the contract is docs/bundle-format.md)::
 
     BUNDLE/manifest.json          index of every other file with its sha256
     BUNDLE/items/<id>.json        one evidence item per file
@@ -33,6 +33,8 @@ from .items import SCHEMA_VERSION, schema_errors, validate_item
 MANIFEST = "manifest.json"
 TRACE_CATALOGUE = "trace/catalogue.yaml"
 TRACE_CLAIMS = "trace/claims.yaml"
+#: scratch folder of ``evidence render`` inside the bundle (removed when the render ends)
+RENDER_TMP_PREFIX = ".render-"
 
 
 @dataclass
@@ -82,6 +84,8 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
             if iid in seen:
                 raise BundleError(f"two evidence items share the id {iid!r}")
             seen.add(iid)
+            # claims.yaml alone ties items to claims: the item's list is derived from it here
+            item = {**item, "claims": trace.claims_for_item(iid)}
             validate_item(item, source=f"item {iid!r}", objectives=objective_ids, claims=claim_ids)
             for fig in item["figures"]:
                 src = safe_join(figure_roots[iid], fig["path"])
@@ -200,10 +204,47 @@ def verify_bundle(root: str | Path) -> list[str]:
         if rel not in present:
             problems.append(f"missing: {rel}")
         elif rel not in listed:
-            problems.append(f"extra: {rel} (not in the manifest)")
+            left = " (left by an interrupted render; rendering again removes it)" \
+                if rel.startswith(RENDER_TMP_PREFIX) else ""
+            problems.append(f"extra: {rel} (not in the manifest){left}")
         elif present[rel] != listed[rel]:
             problems.append(f"changed: {rel} (sha256 {present[rel][:12]}..., manifest says {listed[rel][:12]}...)")
     return problems
+
+
+def check_bundle(root: str | Path) -> tuple[list[str], Bundle | None]:
+    """Everything ``evidence verify`` checks, in one place (verify, pack, gate, render use it).
+
+    Returns ``(problems, None)`` when files differ from the manifest (missing, extra,
+    changed; see :func:`verify_bundle`), else ``([], bundle)`` with the bundle read and
+    schema-validated by :func:`read_bundle`. An unreadable manifest, an invalid item or
+    a figure reference outside the bundle raises :class:`BundleError`.
+    """
+    problems = verify_bundle(root)
+    if problems:
+        return problems, None
+    return [], read_bundle(root)
+
+
+def require_verified(root: str | Path, no_verify: bool = False, action: str = "use"
+                     ) -> tuple[Bundle, list[str]]:
+    """The bundle at ``root``, refused (``BundleError`` naming the files) unless it verifies.
+
+    With ``no_verify`` a bundle whose files differ from its manifest is still read
+    (schema and references are always checked: nothing can be shown without them) and
+    the problems are returned, so the caller can record in its output that it worked on
+    an unverified bundle. Returns ``(bundle, problems)``; no problems means verified.
+    ``action`` names what the caller does, for the message (``render``, ``gate``...).
+    """
+    problems, bundle = check_bundle(root)
+    if not problems:
+        assert bundle is not None
+        return bundle, []
+    if not no_verify:
+        raise BundleError(f"{root}: bundle does not verify, refusing to {action} it "
+                          f"(pass --no-verify to {action} it anyway; the output then says 'unverified'):\n  "
+                          + "\n  ".join(problems))
+    return read_bundle(root), problems
 
 
 def add_to_manifest(root: Path, rel_paths: Iterable[str]) -> None:
@@ -221,10 +262,11 @@ def pack_bundle(root: str | Path, out: str | Path, force: bool = False) -> Path:
 
     Only the manifest and the files it lists are packed, under a top folder named by
     the bundle id; timestamps, owners and permissions are normalised. The bundle must
-    verify first, so a pack never carries a tampered file.
+    pass every check of ``evidence verify`` first (:func:`check_bundle`: hashes, schema,
+    figure references), so a pack never carries a tampered or invalid file.
     """
     root, out = Path(root), Path(out)
-    problems = verify_bundle(root)
+    problems, _ = check_bundle(root)
     if problems:
         raise BundleError(f"{root}: bundle does not verify, refusing to pack:\n  " + "\n  ".join(problems))
     if out.exists() and not force:

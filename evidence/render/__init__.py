@@ -8,16 +8,20 @@ contents with page numbers, one bookmark per section) and reads figures through
 
 from __future__ import annotations
 
+import os
+import shutil
+import signal
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 import jinja2
 
-from ..bundle.store import add_to_manifest, read_bundle
+from ..bundle.store import MANIFEST, RENDER_TMP_PREFIX, read_manifest, require_verified
 from ..errors import UserError
-from ..fsutil import atomic_path, write_text_atomic
-from .context import build_context
+from ..fsutil import atomic_path, make_temp_dir, sha256_file, write_json_atomic, write_text_atomic
+from .context import DEFAULT_MAX_ROWS, build_context, integrity_view
 from .fetcher import BundleFetcher
 
 HTML_NAME, PDF_NAME = "dossier.html", "dossier.pdf"
@@ -29,6 +33,7 @@ class RenderReport:
     pdf: Path | None
     refused: list[tuple[str, str]] = field(default_factory=list)  #: (url, reason)
     overall: str = ""
+    verified: bool = True  #: False: rendered with no_verify from a bundle that does not verify
 
 
 def template_env() -> jinja2.Environment:
@@ -56,33 +61,113 @@ def render_html(bundle, embed: bool, media: str, ctx: dict | None = None) -> str
     return env.get_template("dossier.html").render(css=css, media=media, **ctx)
 
 
-def render_bundle(root: str | Path, pdf: bool = True, force: bool = False) -> RenderReport:
+def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_verify: bool = False,
+                  max_rows: int = DEFAULT_MAX_ROWS) -> RenderReport:
     """Write ``dossier.html`` (and ``dossier.pdf``) into bundle ``root``; update its manifest.
 
-    An existing dossier is replaced only with ``force``. Resources the PDF refers to
-    outside the bundle are refused, never fetched, and listed in the report.
+    The bundle must verify first (:func:`require_verified`); with ``no_verify`` one that
+    does not is rendered anyway and the cover says so. An existing dossier is replaced
+    only with ``force``; without ``pdf`` an old ``dossier.pdf`` is removed (it would no
+    longer match the HTML). Tables longer than ``max_rows`` rows show their first
+    ``max_rows`` rows and point at the item file. Resources the PDF refers to outside the
+    bundle are refused, never fetched, and listed in the report.
+
+    Both files and the new manifest are written to a scratch folder first and moved into
+    place together at the end (see :func:`_commit`): an interrupted render leaves the
+    previous dossier and manifest as they were.
     """
     root = Path(root)
-    bundle = read_bundle(root)
+    if max_rows < 1:
+        raise UserError(f"--max-rows: expected a positive number of rows, got {max_rows}")
+    for stale in root.glob(RENDER_TMP_PREFIX + "*"):
+        # scratch of a render killed before it could clean up: ours, never listed in a manifest
+        shutil.rmtree(stale, ignore_errors=True)
+    bundle, problems = require_verified(root, no_verify, action="render")
     html_path, pdf_path = root / HTML_NAME, root / PDF_NAME
-    existing = [p for p in (html_path, pdf_path if pdf else None) if p is not None and p.exists()]
+    existing = [p for p in (html_path, pdf_path) if p.exists()]
     if existing and not force:
         raise UserError(f"{existing[0]}: exists; pass --force to render again")
-    html_ctx = build_context(bundle, embed=True)
-    write_text_atomic(html_path, render_html(bundle, embed=True, media="screen", ctx=html_ctx))
-    written = [HTML_NAME]
-    report = RenderReport(html=html_path, pdf=None, overall=html_ctx["overall"])
-    if pdf:
-        import weasyprint
-
-        fetcher = BundleFetcher(root)
-        doc = weasyprint.HTML(string=render_html(bundle, embed=False, media="print"),
-                              base_url=str(root.resolve()) + "/", url_fetcher=fetcher)
-        with atomic_path(pdf_path) as tmp:
-            doc.write_pdf(tmp, pdf_identifier=bundle.manifest["bundle_id"].encode(),
-                          custom_metadata=True)
-        report.pdf = pdf_path
-        report.refused = list(fetcher.refused)
-        written.append(PDF_NAME)
-    add_to_manifest(root, written)
+    integrity = integrity_view(bundle, problems)
+    html_ctx = build_context(bundle, embed=True, max_rows=max_rows, integrity=integrity)
+    report = RenderReport(html=html_path, pdf=None, overall=html_ctx["overall"], verified=not problems)
+    scratch = make_temp_dir(root, RENDER_TMP_PREFIX)
+    try:
+        new = {HTML_NAME: scratch / HTML_NAME}
+        write_text_atomic(new[HTML_NAME], render_html(bundle, embed=True, media="screen", ctx=html_ctx))
+        if pdf:
+            fetcher = BundleFetcher(root)
+            print_ctx = build_context(bundle, embed=False, max_rows=max_rows, integrity=integrity)
+            new[PDF_NAME] = scratch / PDF_NAME
+            write_pdf(render_html(bundle, embed=False, media="print", ctx=print_ctx), root, new[PDF_NAME],
+                      fetcher, bundle.manifest["bundle_id"])
+            report.pdf = pdf_path
+            report.refused = list(fetcher.refused)
+        _commit(root, scratch, new, remove=[] if pdf else [PDF_NAME])
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     return report
+
+
+def write_pdf(html: str, root: Path, dest: Path, fetcher: BundleFetcher, bundle_id: str) -> None:
+    """Lay ``html`` out as a PDF at ``dest`` (WeasyPrint), relative URLs resolved in ``root``."""
+    import weasyprint
+
+    doc = weasyprint.HTML(string=html, base_url=str(root.resolve()) + "/", url_fetcher=fetcher)
+    with atomic_path(dest) as tmp:
+        doc.write_pdf(tmp, pdf_identifier=bundle_id.encode(), custom_metadata=True)
+
+
+def _commit(root: Path, scratch: Path, new: dict[str, Path], remove: list[str]) -> None:
+    """Move the files ``new`` (bundle name -> scratch path) into ``root`` and drop ``remove``.
+
+    The manifest listing the new hashes is written to ``scratch`` first and moved last.
+    The moves take microseconds; SIGINT / SIGTERM are held back during them (delivered
+    right after), and if a move fails the previous files and manifest are put back, so
+    the bundle verifies before and after, never in between.
+    """
+    manifest = read_manifest(root)
+    for name, path in new.items():
+        manifest["files"][name] = sha256_file(path)
+    for name in remove:
+        manifest["files"].pop(name, None)
+    manifest["files"] = dict(sorted(manifest["files"].items()))
+    write_json_atomic(scratch / MANIFEST, manifest)
+    moves = [(scratch / MANIFEST, root / MANIFEST)] + [(src, root / name) for name, src in new.items()]
+    moves += [(None, root / name) for name in remove if (root / name).exists()]
+    moves.sort(key=lambda m: m[1].name == MANIFEST)  # the manifest last
+    applied: list[tuple[Path, Path | None]] = []  #: (bundle file, its previous version) per move begun
+    with _signals_held():
+        try:
+            for src, dst in moves:
+                bak = None
+                if dst.exists():
+                    bak = scratch / f"{dst.name}.previous"
+                    try:
+                        os.link(dst, bak)
+                    except OSError:  # a file system without hard links
+                        shutil.copy2(dst, bak)
+                applied.append((dst, bak))
+                if src is None:
+                    dst.unlink()
+                else:
+                    os.replace(src, dst)
+        except BaseException:
+            for dst, bak in reversed(applied):
+                if bak is not None:
+                    os.replace(bak, dst)
+                elif dst.exists():
+                    dst.unlink()  # did not exist before this render
+            raise
+
+
+@contextmanager
+def _signals_held():
+    """Block SIGINT and SIGTERM in this thread for the block; pending ones arrive after it."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)

@@ -57,8 +57,43 @@ def figure_src(root: Path, rel: str, embed: bool) -> str:
     return f"data:{_MIME.get(path.suffix.lower(), 'application/octet-stream')};base64,{data}"
 
 
-def build_context(bundle: Bundle, embed: bool, checks=None) -> dict:
-    """The template context for ``bundle``; ``embed`` inlines figures as data URIs."""
+#: tables longer than this show their first rows only (the item file holds them all)
+DEFAULT_MAX_ROWS = 200
+
+
+def integrity_view(bundle: Bundle, problems: list[str] | None, shown: int = 20) -> dict:
+    """What the cover says about the bundle's integrity.
+
+    ``problems`` are the mismatches with the manifest a ``--no-verify`` render went past
+    (empty: the bundle verified; ``None``: not checked). At most ``shown`` are listed.
+    """
+    return {"verified": problems == [], "checked": problems is not None,
+            "n_files": len(bundle.manifest["files"]), "problems": list(problems or [])[:shown],
+            "n_problems": len(problems or [])}
+
+
+def table_view(item_id: str, table: dict, max_rows: int) -> dict:
+    """One table for the templates: cells formatted, at most ``max_rows`` rows.
+
+    A longer table keeps its first ``max_rows`` rows, and ``truncated`` says how many
+    of how many are shown and which bundle file holds them all (``items/<id>.json``).
+    """
+    rows = table["rows"]
+    view = {"title": table["title"], "columns": table["columns"], "note": table.get("note", ""),
+            "rows": [[fmt_value(c) for c in row] for row in rows[:max_rows]], "truncated": ""}
+    if len(rows) > max_rows:
+        view["truncated"] = (f"First {fmt_value(max_rows)} of {fmt_value(len(rows))} rows shown; "
+                             f"every row is in items/{item_id}.json in the bundle.")
+    return view
+
+
+def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFAULT_MAX_ROWS,
+                  integrity: dict | None = None) -> dict:
+    """The template context for ``bundle``; ``embed`` inlines figures as data URIs.
+
+    Tables show at most ``max_rows`` rows (:func:`table_view`); ``integrity`` is an
+    :func:`integrity_view` (absent: the cover says the bundle was not verified).
+    """
     trace = bundle.trace
     verdicts, results = claim_verdicts(trace, bundle.metrics, checks)
     by_metric: dict[str, list[CheckResult]] = {}
@@ -92,9 +127,8 @@ def build_context(bundle: Bundle, embed: bool, checks=None) -> dict:
         item_views[iid] = {
             "id": iid, "anchor": "item-" + iid.replace(".", "-"), "number": numbers[iid],
             "title": it["title"], "summary": it["summary"], "runner": it["runner"],
-            "objectives": it["objectives"], "claims": it["claims"], "metrics": metrics,
-            "tables": [{"title": t["title"], "columns": t["columns"], "note": t.get("note", ""),
-                        "rows": [[fmt_value(c) for c in row] for row in t["rows"]]} for t in it["tables"]],
+            "objectives": it["objectives"], "claims": trace.claims_for_item(iid), "metrics": metrics,
+            "tables": [table_view(iid, t, max_rows) for t in it["tables"]],
             "figures": figs, "text": it.get("text", ""), "method": it.get("method", ""),
             "provenance": it["provenance"],
         }
@@ -136,6 +170,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None) -> dict:
         "model": _project(bundle, "model", ""),
         "dataset": _project(bundle, "dataset", ""),
         "bundle_id": bundle.manifest["bundle_id"],
+        "integrity": integrity if integrity is not None else integrity_view(bundle, None),
         "created": bundle.manifest["created"],
         "seed": bundle.manifest.get("seed"),
         "config_sha256": bundle.manifest.get("config_sha256", ""),
