@@ -3,6 +3,8 @@
 from ._checks import AnalysisInputError
 from .content_style import (CVSplit, SplitStability, activation_rates, bootstrap_class_agreement, cv_split,
                             near_threshold, per_image_matrix)
+from .qualification import (PlantedLogreg, PlantedRates, PlantedReliance, auroc_pairwise, planted_cv_rates,
+                            planted_logreg, planted_reliance_problem, precision_recall, sample_counts, spearman)
 from .reliance import (ShareInterval, bootstrap_content_share, content_share, cumulative_reliance, head_norms,
                        reconstruct, reliance_scores)
 
@@ -11,4 +13,6 @@ __all__ = [
     "cv_split", "near_threshold", "per_image_matrix",
     "ShareInterval", "bootstrap_content_share", "content_share", "cumulative_reliance", "head_norms",
     "reconstruct", "reliance_scores",
+    "PlantedLogreg", "PlantedRates", "PlantedReliance", "auroc_pairwise", "planted_cv_rates", "planted_logreg",
+    "planted_reliance_problem", "precision_recall", "sample_counts", "spearman",
 ]
