@@ -1,6 +1,6 @@
 """LARD v1 / LARDv2 on-disk format: constants and a validating loader.
 
-Format (see ``shared/data/README.md``): one metadata CSV per source and split
+Format (docs/method.md, Data): one metadata CSV per source and split
 (``metadata_<source>_<split>.csv``), ``;`` or ``,`` separated, one row per
 (image, runway). Several rows of one image describe parallel runways; the first
 row of an image is its *target* (approached) runway - it gives the labels and

@@ -39,7 +39,7 @@ CLAIMS = ["CLM-DATA"]
 @config_section("data")
 @dataclass
 class DataConfig:
-    """Dataset source and the BOGO / inverse-BOGO crop settings (METHOD.md sec. 1)."""
+    """Dataset source and the BOGO / inverse-BOGO crop settings (docs/method.md, Data)."""
 
     source: Literal["synth", "lard"] = "synth"
     path: str = field(default="", metadata={"help": "LARD dataset directory or metadata CSV (source: lard)"})

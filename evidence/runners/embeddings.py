@@ -1,6 +1,6 @@
 """``embeddings`` runner: stream the trained model over evaluation crops into the dictionary pool.
 
-Per image (METHOD.md sec. 3) the pool keeps the CLS token and the ``pool_patches``
+Per image (docs/method.md, Embeddings dictionary pool) the pool keeps the CLS token and the ``pool_patches``
 non-cue patch tokens with the largest summed soft-argmax weight. Tokens are
 computed batch by batch, so memory holds only the pool, never all tokens.
 

@@ -58,7 +58,7 @@ class ModelConfig:
 @config_section("training")
 @dataclass
 class TrainingConfig:
-    """Keypoint-model training and evaluation (METHOD.md sec. 2)."""
+    """Keypoint-model training and evaluation (docs/method.md, Training and accuracy metrics)."""
 
     epochs: int = field(default=60, metadata={"min": 1, "help": "training epochs (paper: 30 pretrained, 60 scratch)"})
     warmup_epochs: float = field(default=5.0, metadata={"min": 0, "help": "linear warmup length, epochs"})
@@ -386,7 +386,7 @@ def emit_items(ctx, res: TrainingResult, started: str | None = None) -> None:
                    ["mean predictor (baseline)", ev["baseline_train"]["mae_px"], ev["baseline_train"]["median_px"],
                     bt["mae_px"], bt["median_px"]]],
                   note="MAE = mean over all visible keypoints; median = median over samples of the "
-                       "per-sample mean visible-keypoint error (METHOD.md sec. 2)."),
+                       "per-sample mean visible-keypoint error (docs/method.md, Training and accuracy metrics)."),
             table("Error percentiles (per-sample mean error, px)", ["split", "p50", "p75", "p90", "p95", "p99"],
                   [[name, d["p50_px"], d["p75_px"], d["p90_px"], d["p95_px"], d["p99_px"]]
                    for name, d in (("train", tr), ("test", te), ("baseline (test)", bt))]),
