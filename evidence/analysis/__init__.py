@@ -5,6 +5,7 @@ from .content_style import (CVSplit, SplitStability, activation_rates, bootstrap
                             near_threshold, per_image_matrix)
 from .qualification import (PlantedLogreg, PlantedRates, PlantedReliance, auroc_pairwise, planted_cv_rates,
                             planted_logreg, planted_reliance_problem, precision_recall, sample_counts, spearman)
+from .roc import AurocInterval, RetentionPoint, auroc, bootstrap_auroc_ci, detection_rate_at_retention, roc_curve
 from .reliance import (ShareInterval, bootstrap_content_share, content_share, cumulative_reliance, head_norms,
                        reconstruct, reliance_scores)
 
@@ -15,4 +16,5 @@ __all__ = [
     "reconstruct", "reliance_scores",
     "PlantedLogreg", "PlantedRates", "PlantedReliance", "auroc_pairwise", "planted_cv_rates", "planted_logreg",
     "planted_reliance_problem", "precision_recall", "sample_counts", "spearman",
+    "AurocInterval", "RetentionPoint", "auroc", "bootstrap_auroc_ci", "detection_rate_at_retention", "roc_curve",
 ]
