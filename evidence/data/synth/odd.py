@@ -33,6 +33,7 @@ from ..runways import Airport, RunwayEnd
 #: vertical path angle reference point, metres past the LTP (LARDv2)
 VPA_REF_M = 305.0
 
+
 @dataclass(frozen=True)
 class OddBand:
     """One distance band of the LARDv2 default approach ODD (metres, degrees).
@@ -172,4 +173,3 @@ def label_rows(airport: Airport, target: str, intr: Intrinsics, pose: Pose) -> l
                               pose.yaw - end.heading_deg, pose.pitch, pose.roll)
         rows.append({"runway": d, "corners": uv, "geometry": g, "runway_in_cone": cone})
     return rows
-

@@ -150,7 +150,6 @@ def render_item(spec: ItemSpec, with_mask: bool = True) -> Scene:
     return scene
 
 
-
 def parse_size(text: str) -> tuple[int, int]:
     """``'512x384'`` -> ``(512, 384)`` (width, height); UserError naming ``--size`` otherwise."""
     try:

@@ -78,6 +78,7 @@ def _quad_bbox(intr: Intrinsics, pose: Pose, pts: np.ndarray, pad: int = 2) -> t
 def _rect_corners(origin, axis, left, x0, x1, y0, y1) -> np.ndarray:
     return np.array([origin + axis * x + left * y for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))])
 
+
 def _ground_block(M: np.ndarray, C: np.ndarray, u: np.ndarray, v: np.ndarray, max_dist: float = 80000.0):
     """Ray-ground intersection for pixel coordinates ``u`` (1, w) and ``v`` (h, 1) -> dict of (h, w) float32.
 

@@ -175,4 +175,3 @@ def _grain(sigma: float) -> tuple[np.ndarray, np.ndarray]:
     n = np.random.default_rng(_TEXTURE_SEED + 9).standard_normal((1024, 1024, 3)) * (sigma * 255.0)
     n = np.rint(n)
     return np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)
-

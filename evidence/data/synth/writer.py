@@ -128,6 +128,7 @@ def _write_png(path: Path, rgb: np.ndarray) -> None:
     tmp.write_bytes(_encode_png(rgb))
     os.replace(tmp, path)  # images need no fsync: the CSVs (written last, fsynced) publish them
 
+
 def generate_dataset(out_dir: Path, images_per_domain: int, seed: int, size: tuple[int, int] = (512, 512),
                      split_fractions=(0.7, 0.15, 0.15), force: bool = False,
                      progress: Callable[[str], None] | None = None) -> dict:
