@@ -26,9 +26,13 @@ PENDING_DOCS = {"writing-a-runner.md"}
 
 
 def _text_files() -> list[Path]:
-    """README.md and every text file under evidence/ and templates/ (binaries skipped)."""
+    """README.md and every text file under evidence/, templates/, requirements_trace/ and configs/.
+
+    The trace files and configs are shown in the dossier (claims, provenance appendix).
+    Binaries are skipped.
+    """
     files = [ROOT / "README.md"]
-    for top in ("evidence", "templates"):
+    for top in ("evidence", "templates", "requirements_trace", "configs"):
         for p in sorted((ROOT / top).rglob("*")):
             if not p.is_file() or "__pycache__" in p.parts or p.suffix in (".pyc", ".so"):
                 continue
@@ -63,6 +67,7 @@ def test_the_scan_sees_the_files_and_the_patterns():
     assert {"README.md", "evidence/bundle/schema/item.schema.json", "evidence/bundle/store.py"} <= files
     assert any(f.startswith("templates/") and f.endswith(".html") for f in files)
     assert any(f.startswith("evidence/runners/") for f in files)
+    assert {"requirements_trace/claims.yaml", "configs/demo.yaml"} <= files
     for bad in ("see ../shared/x", "METHOD.md sec. 2", "the shared/METHOD notes", "EVIDENCE_FORMAT.md"):
         assert forbidden_references(bad), bad
     for fine in ("docs/method.md, Data", "docs/bundle-format.md", "shared by every layer", "method.md"):
