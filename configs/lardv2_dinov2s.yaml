@@ -16,7 +16,7 @@ run:
   threads: 0
 data:
   source: lard
-  path: LARDv2          # dataset directory with metadata_*_{train,test}.csv (see data/README.md)
+  path: LARDv2          # dataset directory with metadata_*_{train,test}.csv (docs/method.md, Data)
   crop_size: 224
   patch: 14
   margin: 8

@@ -50,6 +50,38 @@ def _text_files() -> list[Path]:
     return out
 
 
+#: a citation of a doc section: "docs/<name>.md, <Section name>" (the name may be quoted)
+SECTION_CITE = re.compile(r"docs/([A-Za-z0-9_\-]+\.md), \"?([A-Za-z][^)\";:.]*)")
+
+
+def doc_sections(path: Path) -> list[str]:
+    """Section names of a markdown doc (``##`` / ``###`` headings, numbering dropped), lower case."""
+    names = []
+    for line in path.read_text("utf-8").splitlines():
+        m = re.match(r"#{2,3}\s+(?:\d+\.\s+)?(.+?)\s*$", line)
+        if m:
+            names.append(m.group(1).lower())
+    return names
+
+
+def unknown_sections(text: str, root: Path = ROOT) -> list[str]:
+    """``docs/<name>.md, <Section>`` citations in ``text`` naming no section of an existing doc.
+
+    Line breaks inside a citation are ignored; the cited words must start with a
+    section name (case-insensitive), so "Data): ..." or "Data and Model" both cite Data.
+    """
+    flat = re.sub(r"\s+", " ", text)
+    bad = []
+    for doc, cited in SECTION_CITE.findall(flat):
+        path = root / "docs" / doc
+        if not path.is_file():
+            continue  # a missing doc is reported by broken_doc_links
+        words = cited.strip().lower()
+        if not any(words == s or words.startswith(s + " ") for s in doc_sections(path)):
+            bad.append(f"docs/{doc}, {cited.strip()}")
+    return sorted(set(bad))
+
+
 def forbidden_references(text: str) -> list[tuple[int, str]]:
     """(line number, line) of every reference to material outside the repository."""
     return [(i, line.strip()) for i, line in enumerate(text.splitlines(), 1) if FORBIDDEN.search(line)]
@@ -85,6 +117,18 @@ def test_no_reference_outside_the_repository():
                       "repository:\n  " + "\n  ".join(hits))
 
 
+def test_cited_sections_exist():
+    assert unknown_sections("see docs/method.md, K-SVD dictionary.") == []
+    assert unknown_sections("(docs/method.md, content vs\n    style)") == []
+    assert unknown_sections("(docs/method.md, No such section)") == ["docs/method.md, No such section"]
+    bad = []
+    for p in _text_files():
+        for cite in unknown_sections(p.read_text("utf-8")):
+            bad.append(f"{p.relative_to(ROOT)}: {cite}")
+    assert not bad, ("citations of a section the doc does not have (see its ## headings):\n  "
+                     + "\n  ".join(bad))
+
+
 def test_pending_docs_are_still_pending():
     landed = sorted(m for m in PENDING_DOCS if (ROOT / "docs" / m).is_file())
     assert not landed, f"docs/{landed[0]} exists now: remove it from PENDING_DOCS"
@@ -115,3 +159,4 @@ def test_rendered_dossier_has_no_reference_outside_the_repository(dossier_html):
     assert "ksvd.fit" in dossier_html  # the dossier really was rendered from the items
     assert not forbidden_references(dossier_html), forbidden_references(dossier_html)[:5]
     assert not broken_doc_links(dossier_html), broken_doc_links(dossier_html)
+    assert not unknown_sections(dossier_html), unknown_sections(dossier_html)
