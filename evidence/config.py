@@ -62,6 +62,9 @@ def _import_runner_sections() -> None:
 
 # ----------------------------------------------------------------------------- core sections
 
+#: largest seed accepted anywhere (numpy and torch generators take 32-bit seeds without folding)
+MAX_SEED = 2**32 - 1
+
 
 @config_section("project")
 @dataclass
@@ -81,11 +84,11 @@ class ProjectConfig:
 class RunConfig:
     """Which stages run, with which seed, on which device."""
 
-    seed: int = field(default=0, metadata={"min": 0, "help": "global seed"})
+    seed: int = field(default=0, metadata={"min": 0, "max": MAX_SEED, "help": "global seed"})
     stages: list[str] = field(default_factory=lambda: ["provenance"],
                               metadata={"help": "runner names, in execution order"})
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    threads: int = field(default=0, metadata={"min": 0, "help": "torch threads (0 = torch default)"})
+    threads: int = field(default=0, metadata={"min": 0, "max": 1024, "help": "torch threads (0 = torch default)"})
 
 
 @config_section("trace")
@@ -167,15 +170,28 @@ def _to_plain(obj: Any) -> Any:
 def load_config(path: str | Path) -> Config:
     """Read and validate a YAML config file; raises :class:`ConfigError` naming the key."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read config: {e.strerror or e}") from None
+    text = read_yaml_text(path, "config", ConfigError)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    except RecursionError:  # the YAML composer recurses once per nesting level
+        raise ConfigError(f"{path}: YAML nested too deeply (a config is a mapping of flat sections)") from None
     return config_from_dict(data if data is not None else {}, source=path.resolve())
+
+
+def read_yaml_text(path: Path, what: str, error: type[Exception]) -> str:
+    """The UTF-8 text of a YAML file; ``error(message naming the file)`` when unreadable or not UTF-8."""
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise error(f"{path}: cannot read {what}: {e.strerror or e}") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise error(f"{path}: line {line}: not UTF-8 text (invalid byte {raw[e.start:e.start + 1]!r}); "
+                    f"expected a UTF-8 YAML {what}") from None
 
 
 def config_from_dict(data: Any, source: Path | None = None) -> Config:
@@ -331,10 +347,10 @@ def _coerce(tp: Any, value: Any, path: str, meta: Any = None) -> Any:
         if tp is int and ok and isinstance(value, float) and not value.is_integer():
             ok = False
         if not ok or value != value or value in (float("inf"), float("-inf")):
-            raise _Invalid([f"{path}: expected {_describe_number(tp, meta)}, got {_kind(value)}"])
-        value = tp(value)
+            raise _Invalid([f"{path}: expected {_describe_number(tp, meta)}, got {_kind(value)}"
+                            + _numeric_string_hint(value)])
         _check_range(value, path, tp, meta)
-        return value
+        return tp(value)
     if tp is str:
         if not isinstance(value, str):
             raise _Invalid([f"{path}: expected a string, got {_kind(value)}"])
@@ -364,6 +380,17 @@ def _describe_number(tp: type, meta: dict) -> str:
     return noun + (" " + " and ".join(parts) if parts else "")
 
 
+def _numeric_string_hint(value: Any) -> str:
+    if not isinstance(value, str):
+        return ""
+    try:
+        float(value)
+    except ValueError:
+        return ""
+    # YAML 1.1 (PyYAML) reads 1e5 (no decimal point) or a quoted number as a string
+    return " (a string, not a number: write plain digits, e.g. 100000; YAML reads 1e5 without a '.' as text)"
+
+
 def _check_range(value: float, path: str, tp: type, meta: dict) -> None:
     bad = (
         ("min" in meta and value < meta["min"])
@@ -372,7 +399,8 @@ def _check_range(value: float, path: str, tp: type, meta: dict) -> None:
         or ("lt" in meta and value >= meta["lt"])
     )
     if bad:
-        raise _Invalid([f"{path}: expected {_describe_number(tp, meta)}, got {value!r}"])
+        over = f" (above the limit {meta['max']})" if "max" in meta and value > meta["max"] else ""
+        raise _Invalid([f"{path}: expected {_describe_number(tp, meta)}, got {_kind(value)}{over}"])
 
 
 def describe_sections() -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
 from contextlib import contextmanager
@@ -85,13 +86,52 @@ def _reject_constant(name: str):
     raise ValueError(f"{name} is not allowed (write null and explain in the summary)")
 
 
+#: deeper nesting than this is refused: no bundle or run file comes close, and the
+#: recursive readers after json.loads (schema checks, rendering) would overflow the stack
+MAX_JSON_DEPTH = 64
+
+
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.S)
+
+
+def json_text_depth(raw: bytes) -> int:
+    """Deepest bracket nesting of JSON text (``[1]`` is 1), brackets inside strings ignored.
+
+    Vectorised, so checking a large item costs a fraction of parsing it.
+    """
+    import numpy as np
+
+    if b"\\" in raw:  # escaped quotes: drop the strings first (slower, rarely needed)
+        raw = _JSON_STRING.sub(b'""', raw)
+    b = np.frombuffer(raw, dtype=np.uint8)
+    opening = (b == ord("[")) | (b == ord("{"))
+    closing = (b == ord("]")) | (b == ord("}"))
+    quote = b == ord('"')
+    pos = np.flatnonzero(opening | closing | quote)  # only these bytes matter
+    # parity of the quotes so far (uint8 wraps, parity survives); a closing quote counts as outside
+    outside = (np.cumsum(quote[pos].view(np.uint8), dtype=np.uint8) & 1) == 0
+    step = opening[pos].astype(np.int64) - closing[pos]
+    step[~outside] = 0
+    return int(np.cumsum(step).max(initial=0))
+
+
 def load_json(path: str | Path) -> Any:
-    """Read strict JSON (NaN / Infinity rejected); raises UserError naming the file."""
+    """Read strict UTF-8 JSON (NaN / Infinity rejected); raises UserError naming the file.
+
+    Nesting deeper than :data:`MAX_JSON_DEPTH` levels is refused too.
+    """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except OSError as e:
         raise UserError(f"{path}: cannot read: {e.strerror or e}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise UserError(f"{path}: not UTF-8 text (invalid byte at offset {e.start}); "
+                        f"expected a UTF-8 JSON file") from None
+    if json_text_depth(raw) > MAX_JSON_DEPTH:
+        raise UserError(f"{path}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)")
     try:
         return json.loads(text, parse_constant=_reject_constant)
     except ValueError as e:

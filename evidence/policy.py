@@ -19,6 +19,7 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
+from .config import read_yaml_text
 from .errors import PolicyError
 
 COMPARATORS = {
@@ -122,15 +123,14 @@ def parse_checks(entries: Any, where: str, claim: str | None = None,
 def load_policy(path: str | Path) -> list[Check]:
     """Read a gate policy YAML file (``checks:`` list); errors name the file and line."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise PolicyError(f"{path}: cannot read policy: {e.strerror or e}") from None
+    text = read_yaml_text(path, "policy", PolicyError)
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader that refuses duplicate keys
     except yaml.YAMLError as e:
         raise PolicyError(f"{path}: not valid YAML: {e}") from None
+    except RecursionError:  # the YAML composer recurses once per nesting level
+        raise PolicyError(f"{path}: YAML nested too deeply (expected 'checks:' with a list of flat mappings)") from None
     if not isinstance(data, dict) or "checks" not in data:
         raise PolicyError(f"{path}: expected a mapping with a 'checks' list")
     if not data["checks"]:

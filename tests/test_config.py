@@ -66,7 +66,7 @@ def test_load_config_file_errors_name_the_file(tmp_path):
     p.write_text("run:\n  seed: -1\n")
     with pytest.raises(ConfigError) as e:
         load_config(p)
-    assert str(p) in str(e.value) and "run.seed: expected an integer >= 0, got -1" in str(e.value)
+    assert str(p) in str(e.value) and "run.seed: expected an integer >= 0 and <= 4294967295, got -1" in str(e.value)
     p.write_text("run: [unclosed\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(p)

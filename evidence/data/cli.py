@@ -10,7 +10,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..config import MAX_SEED
 from ..errors import UserError
+
+#: the bound of the config key ``data.images_per_domain``
+MAX_IMAGES_PER_DOMAIN = 100_000
 
 
 def add_commands(subparsers) -> argparse.ArgumentParser:
@@ -83,6 +87,13 @@ def cmd_synth(args) -> int:
         size = synth_size(args.size)
         if args.images_per_domain < 3:
             raise UserError("--images-per-domain: expected N >= 3 (every split needs an image)")
+        if args.images_per_domain > MAX_IMAGES_PER_DOMAIN:
+            raise UserError(f"--images-per-domain: expected N <= {MAX_IMAGES_PER_DOMAIN} (the limit), "
+                            f"got {args.images_per_domain}")
+        if not 0 <= args.seed <= MAX_SEED:
+            raise UserError(f"--seed: expected an integer from 0 to {MAX_SEED}, got {args.seed}")
+        if args.out.exists() and not args.out.is_dir():
+            raise UserError(f"--out {args.out}: exists and is not a directory")
         summary = generate_dataset(args.out, args.images_per_domain, args.seed, size=size,
                                    force=args.force, progress=terminal_progress())
     except UserError as e:

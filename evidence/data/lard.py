@@ -289,8 +289,13 @@ def decode_image(data: bytes) -> np.ndarray | None:
     """Decode encoded image bytes into an RGB uint8 ``[H, W, 3]`` array (None if undecodable)."""
     import cv2
 
-    arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
-    if arr is None:
+    if not data:  # cv2.imdecode asserts on an empty buffer instead of returning None
+        return None
+    try:
+        arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error:  # some malformed headers (huge claimed sizes) raise rather than fail
+        return None
+    if arr is None or arr.ndim != 3 or arr.shape[2] != 3:
         return None
     return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
 
@@ -477,10 +482,17 @@ def _read_csv(path: Path, col: _Collector):
     if version is None:
         return None, header, ""
     recs = []
+    start = reader.line_num + 1  # first line of the record being read
     try:
         for cells in reader:
             line = reader.line_num
+            first, start = start, line + 1
             if not cells or all(not c.strip() for c in cells):
+                continue
+            if line > first and (len(cells) != len(header) or _swallowed_row(cells, len(header), delim)):
+                # a stray quote opened on `first` and ran to a closing (or another stray) quote
+                col.add(path.name, first, _multiline_column(cells, header),
+                        _unbalanced_quote(first, line))
                 continue
             if len(cells) != len(header):
                 col.add(path.name, line, None, f"{len(cells)} cells, expected {len(header)} "
@@ -488,8 +500,27 @@ def _read_csv(path: Path, col: _Collector):
                 continue
             recs.append((line, dict(zip(header, cells))))
     except csv.Error as e:
-        col.add(path.name, reader.line_num, None, f"CSV syntax error: {e}")
+        if reader.line_num > start:  # end of file inside a quoted cell
+            col.add(path.name, start, None, _unbalanced_quote(start, reader.line_num) + f" ({e})")
+        else:
+            col.add(path.name, reader.line_num, None, f"CSV syntax error: {e}")
     return recs, header, version
+
+
+def _unbalanced_quote(first: int, last: int) -> str:
+    return (f"unbalanced quote: a quoted cell opens on this line and runs to line {last}, swallowing "
+            f"lines {first}-{last} (in a CSV a '\"' inside a cell is written '\"\"' in a quoted cell)")
+
+
+def _swallowed_row(cells: Sequence[str], n_columns: int, delim: str) -> bool:
+    """True when a cell holds a whole row after a line break (a quoted cell may hold a short line break)."""
+    return any(ln.count(delim) >= n_columns - 1 for c in cells for ln in c.splitlines()[1:])
+
+
+def _multiline_column(cells: Sequence[str], header: Sequence[str]) -> str | None:
+    """The column of the first cell holding a line break (where the stray quote opened)."""
+    at = next((i for i, c in enumerate(cells) if "\n" in c or "\r" in c), None)
+    return header[at] if at is not None and at < len(header) else None
 
 
 def _number(cell: Any) -> float | None:

@@ -23,7 +23,7 @@ import torch
 from ..errors import UserError
 from .head import KeypointModel, KeypointOutput, SoftArgmaxHead, patch_centres, soft_argmax
 from .vit import (ViTConfig, VisionTransformer, check_state_dict, infer_vit_config,
-                  interpolate_pos_embed, load_backbone, read_state_dict)
+                  interpolate_pos_embed, load_backbone, read_state_dict, torch_load_weights)
 
 __all__ = [
     "KeypointModel", "KeypointOutput", "SoftArgmaxHead", "ViTConfig", "VisionTransformer",
@@ -62,10 +62,7 @@ def load_trained(path: str | Path, map_location: str | torch.device = "cpu"
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: trained model checkpoint not found")
-    try:
-        ck = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:
-        raise UserError(f"{path}: cannot read as a weights-only torch checkpoint: {e}") from None
+    ck = torch_load_weights(path, map_location)
     if not isinstance(ck, dict) or "model" not in ck or "model_config" not in ck:
         raise UserError(f"{path}: not a keypoint-model checkpoint: expected keys 'model' and "
                         f"'model_config', got {sorted(ck) if isinstance(ck, dict) else type(ck).__name__}")

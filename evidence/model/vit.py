@@ -340,15 +340,39 @@ def check_state_dict(module: nn.Module, state_dict: Mapping[str, Any], source: s
         raise UserError("\n  ".join(lines))
 
 
+def load_error_reason(e: BaseException) -> str:
+    """The cause in a failed ``torch.load(weights_only=True)``, without torch's advice to unpickle freely.
+
+    Torch suggests ``weights_only=False``; for a file of unknown origin that would run its code.
+    """
+    if isinstance(e, EOFError):
+        return "the file is empty or truncated"
+    text = str(e)
+    if "WeightsUnpickler error:" in text:
+        text = text.split("WeightsUnpickler error:", 1)[1]
+        text = text.split("Check the documentation of torch.load", 1)[0]
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    reason = lines[0] if lines else type(e).__name__
+    for advice in (" This is an internal miniz error", " Please use `torch.serialization", " To load"):
+        reason = reason.split(advice, 1)[0]
+    return reason.rstrip(". ")
+
+
+def torch_load_weights(path: str | Path, map_location: Any = "cpu") -> Any:
+    """``torch.load(path, weights_only=True)``; a damaged or unsafe file is a UserError naming it."""
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # unpickling errors come in many types
+        raise UserError(f"{path}: not a readable weights-only torch checkpoint (damaged, truncated, or holding "
+                        f"objects other than tensors and plain data): {load_error_reason(e)}") from None
+
+
 def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     """Read a checkpoint file with ``torch.load(weights_only=True)``; errors name the file."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: checkpoint file not found (give a local path; nothing is downloaded)")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # unpickling errors come in many types
-        raise UserError(f"{path}: cannot read as a weights-only torch checkpoint: {e}") from None
+    obj = torch_load_weights(path)
     if not isinstance(obj, dict):
         raise UserError(f"{path}: expected a state dict (mapping of tensors), got {type(obj).__name__}")
     return obj

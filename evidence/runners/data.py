@@ -24,7 +24,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..config import config_section
+from ..config import MAX_SEED, config_section
 from ..data.dataset import STAGE_FILE, RunwayCropDataset, load_stage_dataset, stage_crop_dataset  # noqa: F401
 from ..data.lard import DOMAINS, EXTRA_DOMAINS, SPLITS, LardDataset, Sample, find_csvs, load_lard
 from ..errors import UserError
@@ -48,18 +48,18 @@ class DataConfig:
                                      metadata={"help": "extra LARD `type` -> domain entries"})
     verify: Literal["header", "decode"] = "header"
     hash_images: bool = field(default=False, metadata={"help": "hash every image into the cache key (lard)"})
-    images_per_domain: int = field(default=24, metadata={"min": 3, "help": "synth: images per domain, all splits"})
+    images_per_domain: int = field(default=24, metadata={"min": 3, "max": 100_000, "help": "synth: images per domain, all splits"})
     synth_size: list[int] = field(default_factory=lambda: [512, 512],
-                                  metadata={"min": 16, "help": "synth: image [width, height] px"})
+                                  metadata={"min": 16, "max": 8192, "help": "synth: image [width, height] px"})
     split_fractions: list[float] = field(default_factory=lambda: [0.7, 0.15, 0.15],
-                                         metadata={"min": 0, "help": "synth: train/val/test shares"})
-    synth_seed: int = field(default=0, metadata={"min": 0, "help": "synth: generator seed (fixed across "
+                                         metadata={"min": 0, "max": 1, "help": "synth: train/val/test shares"})
+    synth_seed: int = field(default=0, metadata={"min": 0, "max": MAX_SEED, "help": "synth: generator seed (fixed across "
                                                                     "retraining seeds)"})
-    crop_size: int = field(default=224, metadata={"min": 8, "help": "crop side S in px (= model.img_size)"})
-    patch: int = field(default=14, metadata={"min": 1, "help": "ViT patch side; the cue is patch//2 square"})
-    margin: float = field(default=8.0, metadata={"min": 0, "help": "BOGO margin around the runway, output px"})
+    crop_size: int = field(default=224, metadata={"min": 8, "max": 2048, "help": "crop side S in px (= model.img_size)"})
+    patch: int = field(default=14, metadata={"min": 1, "max": 256, "help": "ViT patch side; the cue is patch//2 square"})
+    margin: float = field(default=8.0, metadata={"min": 0, "max": 1024, "help": "BOGO margin around the runway, output px"})
     strict: bool = field(default=False, metadata={"help": "inverse crops avoid the whole runway polygon"})
-    crop_seed: int = field(default=0, metadata={"min": 0, "help": "seed of the crop placements"})
+    crop_seed: int = field(default=0, metadata={"min": 0, "max": MAX_SEED, "help": "seed of the crop placements"})
     domains: list[str] = field(default_factory=lambda: list(DOMAINS),
                                metadata={"help": "domains used, in index order"})
     samples_per_domain: int = field(default=4, metadata={"min": 1, "max": 16,

@@ -26,9 +26,9 @@ from .base import Runner, metric, register, table
 class EmbeddingsConfig:
     splits: list[str] = field(default_factory=lambda: ["test"],
                               metadata={"help": "splits whose BOGO crops feed the dictionary pool"})
-    pool_patches: int = field(default=4, metadata={"min": 1, "help": "top-alpha non-cue patches kept per image"})
-    batch_size: int = field(default=64, metadata={"min": 1, "help": "images per forward pass"})
-    max_images: int = field(default=0, metadata={"min": 0, "help": "cap on images per split (0 = all)"})
+    pool_patches: int = field(default=4, metadata={"min": 1, "max": 65_536, "help": "top-alpha non-cue patches kept per image"})
+    batch_size: int = field(default=64, metadata={"min": 1, "max": 65_536, "help": "images per forward pass"})
+    max_images: int = field(default=0, metadata={"min": 0, "max": 100_000_000, "help": "cap on images per split (0 = all)"})
 
 
 @register

@@ -29,10 +29,10 @@ from .base import Runner, metric, register, table
 @config_section("ksvd")
 @dataclass
 class KSVDConfig:
-    n_atoms: int = field(default=512, metadata={"min": 1, "help": "dictionary size K (atoms)"})
-    nnz: int = field(default=8, metadata={"min": 1, "help": "non-zeros per code k"})
-    batch_size: int = field(default=8192, metadata={"min": 1, "help": "samples per K-SVD minibatch"})
-    epochs: int = field(default=3, metadata={"min": 1, "help": "passes over the pool"})
+    n_atoms: int = field(default=512, metadata={"min": 1, "max": 65_536, "help": "dictionary size K (atoms)"})
+    nnz: int = field(default=8, metadata={"min": 1, "max": 4096, "help": "non-zeros per code k"})
+    batch_size: int = field(default=8192, metadata={"min": 1, "max": 4_194_304, "help": "samples per K-SVD minibatch"})
+    epochs: int = field(default=3, metadata={"min": 1, "max": 10_000, "help": "passes over the pool"})
     coder: Literal["mp", "omp"] = field(default="mp",
                                         metadata={"help": "sparse coder: matching pursuit or OMP"})
     holdout_fraction: float = field(default=0.1, metadata={"gt": 0, "lt": 1,

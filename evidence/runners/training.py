@@ -36,14 +36,14 @@ class ModelConfig:
     and only ``img_size`` of this section is used otherwise.
     """
 
-    img_size: int = field(default=0, metadata={"min": 0, "help": "input side S in px (0 = the data stage's crop size)"})
-    patch_size: int = field(default=0, metadata={"min": 0, "help": "ViT patch side in px (0 = the data stage's patch)"})
-    embed_dim: int = field(default=384, metadata={"min": 8, "help": "token width d"})
-    depth: int = field(default=12, metadata={"min": 1, "help": "transformer blocks"})
-    num_heads: int = field(default=6, metadata={"min": 1, "help": "attention heads"})
-    mlp_ratio: float = field(default=4.0, metadata={"gt": 0, "help": "MLP hidden width / d"})
-    num_register_tokens: int = field(default=0, metadata={"min": 0, "help": "register tokens (DINOv2-reg)"})
-    layerscale_init: float = field(default=1.0, metadata={"gt": 0, "help": "LayerScale gamma at init"})
+    img_size: int = field(default=0, metadata={"min": 0, "max": 2048, "help": "input side S in px (0 = the data stage's crop size)"})
+    patch_size: int = field(default=0, metadata={"min": 0, "max": 256, "help": "ViT patch side in px (0 = the data stage's patch)"})
+    embed_dim: int = field(default=384, metadata={"min": 8, "max": 8192, "help": "token width d"})
+    depth: int = field(default=12, metadata={"min": 1, "max": 128, "help": "transformer blocks"})
+    num_heads: int = field(default=6, metadata={"min": 1, "max": 256, "help": "attention heads"})
+    mlp_ratio: float = field(default=4.0, metadata={"gt": 0, "max": 64, "help": "MLP hidden width / d"})
+    num_register_tokens: int = field(default=0, metadata={"min": 0, "max": 256, "help": "register tokens (DINOv2-reg)"})
+    layerscale_init: float = field(default=1.0, metadata={"gt": 0, "max": 100, "help": "LayerScale gamma at init"})
     pretrained: str = field(default="", metadata={"help": "local DINOv2 .pth for the backbone ('' = scratch)"})
 
     def validate(self) -> list[str]:
@@ -60,10 +60,10 @@ class ModelConfig:
 class TrainingConfig:
     """Keypoint-model training and evaluation (docs/method.md, Training and accuracy metrics)."""
 
-    epochs: int = field(default=60, metadata={"min": 1, "help": "training epochs (paper: 30 pretrained, 60 scratch)"})
-    warmup_epochs: float = field(default=5.0, metadata={"min": 0, "help": "linear warmup length, epochs"})
-    batch_size: int = field(default=32, metadata={"min": 1, "help": "training batch size"})
-    lr: float = field(default=5e-4, metadata={"gt": 0, "help": "peak learning rate (head)"})
+    epochs: int = field(default=60, metadata={"min": 1, "max": 100_000, "help": "training epochs (paper: 30 pretrained, 60 scratch)"})
+    warmup_epochs: float = field(default=5.0, metadata={"min": 0, "max": 100_000, "help": "linear warmup length, epochs"})
+    batch_size: int = field(default=32, metadata={"min": 1, "max": 65_536, "help": "training batch size"})
+    lr: float = field(default=5e-4, metadata={"gt": 0, "max": 10, "help": "peak learning rate (head)"})
     backbone_lr_mult: float | None = field(
         default=None, metadata={"min": 0, "help": "backbone lr multiplier (null: 0.1 if pretrained, else 1)"})
     weight_decay: float = field(default=1e-4, metadata={"min": 0, "help": "AdamW weight decay"})
@@ -71,11 +71,11 @@ class TrainingConfig:
     grad_clip: float = field(default=1.0, metadata={"min": 0, "help": "grad-norm clip (0 = off)"})
     min_lr_ratio: float = field(default=0.0, metadata={"min": 0, "max": 1, "help": "final lr / peak lr"})
     amp: bool = field(default=True, metadata={"help": "mixed precision on CUDA (bf16, else fp16)"})
-    num_workers: int = field(default=0, metadata={"min": 0, "help": "DataLoader workers"})
-    eval_batch_size: int = field(default=64, metadata={"min": 1, "help": "evaluation batch size"})
+    num_workers: int = field(default=0, metadata={"min": 0, "max": 1024, "help": "DataLoader workers"})
+    eval_batch_size: int = field(default=64, metadata={"min": 1, "max": 65_536, "help": "evaluation batch size"})
     curve_eval_samples: int = field(
-        default=128, metadata={"min": 0, "help": "test samples scored after each epoch (learning curve)"})
-    eval_train_max: int = field(default=0, metadata={"min": 0, "help": "cap on train samples evaluated (0 = all)"})
+        default=128, metadata={"min": 0, "max": 1_000_000, "help": "test samples scored after each epoch (learning curve)"})
+    eval_train_max: int = field(default=0, metadata={"min": 0, "max": 100_000_000, "help": "cap on train samples evaluated (0 = all)"})
     checkpoint: str = field(default="", metadata={"help": "trained model.pt to evaluate instead of training"})
 
 

@@ -26,6 +26,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 
 from ..config import sha256_of_data
 from ..fsutil import atomic_path
+from ..model.vit import load_error_reason
 from .losses import masked_huber_loss
 from .schedule import lr_factor
 
@@ -149,7 +150,7 @@ def _load_checkpoint(path: Path, log: Callable[[str], None] = print) -> dict | N
     except Exception as e:  # damaged or incompatible: say so and keep it, never overwrite silently
         aside = path.with_suffix(".pt.unreadable")
         os.replace(path, aside)
-        log(f"cannot resume from {path} ({type(e).__name__}: {e}); kept as {aside}, starting over")
+        log(f"cannot resume from {path} ({load_error_reason(e)}); kept as {aside}, starting over")
         return None
 
 
