@@ -29,28 +29,12 @@ from typing import Any, Literal, get_args, get_origin
 import yaml
 
 from .errors import ConfigError
-
-_SECTIONS: dict[str, type] = {}
-
-
-def config_section(name: str):
-    """Class decorator: register dataclass ``cls`` as the config section ``name``."""
-
-    def deco(cls):
-        if not dataclasses.is_dataclass(cls):
-            raise TypeError(f"config section {name!r} must be a dataclass")
-        if name in _SECTIONS and _SECTIONS[name] is not cls:
-            raise TypeError(f"config section {name!r} registered twice")
-        _SECTIONS[name] = cls
-        return cls
-
-    return deco
-
+from .sections import config_section, section_name, sections_registered_so_far  # noqa: F401  (re-exported)
 
 def registered_sections() -> dict[str, type]:
     """Name -> dataclass of every known section (core + runners)."""
     _import_runner_sections()
-    return dict(_SECTIONS)
+    return sections_registered_so_far()
 
 
 def _import_runner_sections() -> None:

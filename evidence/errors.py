@@ -17,6 +17,10 @@ class BundleError(UserError):
     """An evidence bundle is malformed (schema, hashes, references)."""
 
 
+class ArtifactError(UserError):
+    """A stage artifact another stage reads is missing, truncated or malformed."""
+
+
 class TraceError(UserError):
     """The objective catalogue or the claims file is malformed or inconsistent."""
 

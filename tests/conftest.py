@@ -45,6 +45,29 @@ def svg_figure(stage_dir, name: str, label: str, caption: str = "A figure") -> d
     return figure_entry(stage_dir, f"figures/{name}", caption)
 
 
+def stage_context(tmp_path, runner: str, config=None, upstream=None, name: str | None = None, seed: int | None = None,
+                  inputs=None):
+    """A :class:`StageContext` for running one runner directly in a test.
+
+    ``config``: a Config or a plain dict for ``config_from_dict``; ``upstream``: stage
+    name -> artifact directory; artifacts go to ``tmp_path / (name or runner) / out``.
+    """
+    from evidence.config import Config, config_from_dict
+    from evidence.runners.base import StageContext
+
+    cfg = config if isinstance(config, Config) else config_from_dict(config or {"run": {"stages": [runner]}})
+    base = tmp_path / (name or runner)
+    return StageContext(runner=runner, config=cfg, seed=cfg.run.seed if seed is None else seed,
+                        out_dir=base / "out", work_dir=base / "work", upstream_dirs=dict(upstream or {}),
+                        input_hashes=dict(inputs or {}), provenance_base=dict(PROV), device="cpu", quiet=True)
+
+
+@pytest.fixture
+def make_context(tmp_path):
+    """Factory fixture: ``make_context(runner, config=..., upstream=...)`` (see :func:`stage_context`)."""
+    return lambda runner, **kw: stage_context(tmp_path, runner, **kw)
+
+
 @pytest.fixture
 def trace():
     return load_trace()

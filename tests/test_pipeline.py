@@ -17,6 +17,7 @@ class _CountingRunner(Runner):
 
     name = "test_counting"
     requires = ("provenance",)
+    emits = {"test_counting.out": ("n",)}
 
     def run(self, ctx):
         CALLS["n"] += 1
@@ -25,7 +26,7 @@ class _CountingRunner(Runner):
         if CALLS["fail"]:
             raise KeyboardInterrupt  # as if the user pressed ctrl-c
         assert (ctx.upstream("provenance") / "stage.json").is_file()
-        ctx.emit(id="test_counting.out", title="t", summary="s", objectives=["QA-01"], claims=["CLM-CM"],
+        ctx.emit(id="test_counting.out", title="t", summary="s", objectives=["QA-01"],
                  metrics={"n": metric(CALLS["n"])})
 
 

@@ -9,12 +9,11 @@ import pytest
 
 from evidence.config import config_from_dict
 from evidence.errors import ConfigError, UserError
-from evidence.runners.base import StageContext
 from evidence.runners.ksvd import KSVDRunner, holdout_split
 from evidence.sparse import matching_pursuit, planted_problem, variance_explained
 
-PROV = {"seed": 0, "config_sha256": "0" * 64, "code_version": "test", "software": {"python": "3"},
-        "started": "2026-01-01T00:00:00+00:00", "finished": "2026-01-01T00:00:01+00:00"}
+from conftest import stage_context
+
 N_IMG, PER_IMG, d, K, k = 400, 5, 24, 32, 3
 
 
@@ -37,9 +36,7 @@ def _ctx(tmp_path, up, name="a", seed=0, **ksvd):
     sec = {"n_atoms": K, "nnz": k, "batch_size": 500, "epochs": 4, "holdout_fraction": 0.2}
     sec.update(ksvd)
     cfg = config_from_dict({"run": {"stages": ["ksvd"], "seed": seed, "device": "cpu"}, "ksvd": sec})
-    return StageContext(runner="ksvd", config=cfg, seed=seed, out_dir=tmp_path / name / "out",
-                        work_dir=tmp_path / name / "work", upstream_dirs={"embeddings": up},
-                        input_hashes={}, provenance_base=dict(PROV), device="cpu", quiet=True)
+    return stage_context(tmp_path, "ksvd", cfg, {"embeddings": up}, name=name)
 
 
 def test_runner_fits_saves_and_emits_fit_quality(tmp_path):
@@ -58,7 +55,7 @@ def test_runner_fits_saves_and_emits_fit_quality(tmp_path):
     assert len(hist["batches"]) == 4 * -(-n_train // 500)
 
     (item,) = ctx.items
-    assert item["id"] == "ksvd.fit" and item["claims"] == ["CLM-DICT"]
+    assert item["id"] == "ksvd.fit" and item["claims"] == []  # claims.yaml ties it to a claim
     assert item["objectives"] == ["EXP-01", "EXP-02", "EXP-03", "HF-01"]
     m = {k_: v["value"] for k_, v in item["metrics"].items()}
     assert item["metrics"]["variance_explained"]["higher_is_better"] is True
@@ -119,7 +116,7 @@ def test_bad_pool_and_config_are_user_errors(tmp_path):
     Z = P.Z.copy()
     Z[5, 3] = np.nan
     up, _ = _pool(tmp_path / "y", Z=Z)
-    with pytest.raises(UserError, match=r"pool.npz: Z: 1 non-finite value\(s\), first at row 5, column 3"):
+    with pytest.raises(UserError, match=r"pool.npz: Z: 1 non-finite value\(s\), first at \[5, 3\]"):
         KSVDRunner().run(_ctx(tmp_path, up))
     empty = tmp_path / "none"
     empty.mkdir()

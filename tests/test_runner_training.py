@@ -11,9 +11,10 @@ import torch
 from evidence.config import config_from_dict
 from evidence.errors import ConfigError, UserError
 from evidence.model import load_trained
-from evidence.runners.base import StageContext
 from evidence.runners.training import TrainingRunner, effective_backbone_lr_mult
 from evidence.training.synthetic import QuadDataset
+
+from conftest import stage_context
 
 S = 32
 PROV = {"seed": 0, "config_sha256": "0" * 64, "code_version": "test", "software": {"python": "3"},
@@ -41,9 +42,7 @@ def _config(**training):
 
 
 def _ctx(tmp_path, cfg, name="a"):
-    return StageContext(runner="training", config=cfg, seed=0, out_dir=tmp_path / name / "out",
-                        work_dir=tmp_path / name / "work", upstream_dirs={}, input_hashes={},
-                        provenance_base=dict(PROV), device="cpu", quiet=True)
+    return stage_context(tmp_path, "training", cfg, name=name)
 
 
 def _hand_metrics(model, ds, mean_kp):
@@ -73,7 +72,7 @@ def test_runner_trains_evaluates_and_emits_items(tmp_path):
     assert ids == ["training.accuracy", "training.curve", "training.per_domain", "training.model",
                    "training.config"]
     acc = ctx.items[0]
-    assert acc["claims"] == ["CLM-KP"] and set(acc["objectives"]) == {"LM-05", "LM-09"}
+    assert acc["claims"] == [] and set(acc["objectives"]) == {"LM-05", "LM-09"}
     m = {k: v["value"] for k, v in acc["metrics"].items()}
 
     out = ctx.out_dir

@@ -119,11 +119,12 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
     return dest
 
 
-def _hash_tree(root: Path) -> dict[str, str]:
+def _hash_tree(root: Path, hashed: bool = True) -> dict[str, str]:
+    """Relative path -> sha256 of every file under ``root`` but the manifest (``""`` unless ``hashed``)."""
     out = {}
     for p in sorted(root.rglob("*")):
         if p.is_file() and p.relative_to(root).as_posix() != MANIFEST:
-            out[p.relative_to(root).as_posix()] = sha256_file(p)
+            out[p.relative_to(root).as_posix()] = sha256_file(p) if hashed else ""
     return out
 
 
@@ -210,6 +211,21 @@ def verify_bundle(root: str | Path) -> list[str]:
         elif present[rel] != listed[rel]:
             problems.append(f"changed: {rel} (sha256 {present[rel][:12]}..., manifest says {listed[rel][:12]}...)")
     return problems
+
+
+def foreign_files(root: str | Path) -> list[str]:
+    """Files under ``root`` that its manifest does not list (all of them without a readable one).
+
+    Paths relative to ``root``, sorted. The manifest itself and a render's scratch folder
+    (``RENDER_TMP_PREFIX``) are the bundle's own and never foreign.
+    """
+    root = Path(root)
+    try:
+        listed = set(read_manifest(root)["files"])
+    except BundleError:
+        listed = set()
+    return [rel for rel in _hash_tree(root, hashed=False)
+            if rel not in listed and rel != MANIFEST and not rel.startswith(RENDER_TMP_PREFIX)]
 
 
 def check_bundle(root: str | Path) -> tuple[list[str], Bundle | None]:

@@ -168,29 +168,9 @@ class RunwayCropDataset(_TorchDataset):
 
 # ----------------------------------------------------------------------------- data-stage artifact
 
-#: file the ``data`` stage writes into its artifact directory
-STAGE_FILE = "dataset.json"
-
-
-def read_stage_info(stage_dir: str | Path) -> dict:
-    """The ``dataset.json`` of a ``data`` stage directory (root, crop settings, domains, summary)."""
-    from ..fsutil import load_json
-
-    path = Path(stage_dir) / STAGE_FILE
-    if not path.is_file():
-        raise UserError(f"{path}: missing; run the 'data' stage first (add it to run.stages)")
-    info = load_json(path)
-    for key in ("root", "root_relative", "crop", "domains", "csv_sha256"):
-        if not isinstance(info, dict) or key not in info:
-            raise UserError(f"{path}: field {key!r} missing (written by an incompatible version?)")
-    return info
-
-
-def stage_dataset_root(stage_dir: str | Path, info: dict | None = None) -> Path:
-    """Dataset root recorded by the ``data`` stage (relative roots resolve against ``stage_dir``)."""
-    info = info or read_stage_info(stage_dir)
-    root = Path(info["root"])
-    return Path(stage_dir) / root if info["root_relative"] else root
+# the record itself is owned by evidence.artifacts.dataset_info (writer + checked reader)
+from ..artifacts.dataset_info import dataset_root as stage_dataset_root  # noqa: E402
+from ..artifacts.dataset_info import read_dataset_info as read_stage_info  # noqa: E402
 
 
 def load_stage_dataset(stage_dir: str | Path, verify: str = "header") -> LardDataset:

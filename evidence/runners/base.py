@@ -1,26 +1,60 @@
 """The one interface every analysis runner implements, and its stage context.
 
-A runner is a class with a ``name`` registered via :func:`register`. The pipeline
-(:mod:`evidence.pipeline`) gives it a :class:`StageContext`; the runner reads
-upstream stage artifacts with ``ctx.upstream(name)``, calls pure numerics, writes
-its own artifacts under ``ctx.out_dir`` and emits evidence items with
-``ctx.emit(...)`` and figures with ``ctx.save_figure(...)``.
+A runner is a :class:`Runner` subclass with a ``name``, registered with
+:func:`register`. It declares what it needs and what it produces:
 
-A stage re-runs only when its cache key changes: the runner name and ``version``,
-its config section, the seed, the keys of the stages it ``requires`` and the
-sha256 of the external files returned by ``input_files``.
+* ``requires``: the stages whose artifacts it reads (they run earlier);
+* ``config_class``: the ``@config_section`` dataclass of its settings (``ctx.section``);
+* ``emits``: the evidence item ids it may emit, each with the metric names it may
+  carry. Emitting anything else is an error, and a contract test checks every item and
+  metric that ``requirements_trace/claims.yaml`` cites against these declarations.
 
-Example::
+The pipeline (:mod:`evidence.pipeline`) gives ``run`` a :class:`StageContext`. The
+runner reads upstream artifacts through their owner module's reader (package
+:mod:`evidence.artifacts`), calls pure numerics, writes its own artifacts under
+``ctx.out_dir`` (``ctx.save_json``, ``ctx.save_npz``) and emits evidence items with
+``ctx.emit(...)`` and figures with ``ctx.save_figure(...)``. Which claims an item
+supports is said in ``claims.yaml`` alone, never by the runner.
+
+A stage re-runs only when its cache key changes: the runner name and ``version``, its
+config sections, the seed, the keys of the stages it ``requires`` and the sha256 of the
+external files returned by ``input_files``. The walk-through is
+``docs/writing-a-runner.md``; this example is executed by the test suite::
+
+    from dataclasses import dataclass, field
+
+    from evidence.artifacts.pool import read_pool
+    from evidence.runners.base import Runner, metric, pyplot, register
+    from evidence.sections import config_section
+
+
+    @config_section("token_norms")
+    @dataclass
+    class TokenNormsConfig:
+        bins: int = field(default=20, metadata={"min": 2, "max": 1000, "help": "histogram bins"})
+
 
     @register
-    class MyRunner(Runner):
-        name = "mine"
-        requires = ("data",)
+    class TokenNormsRunner(Runner):
+        name = "token_norms"
+        requires = ("embeddings",)
+        config_class = TokenNormsConfig
+        description = "norms of the pooled embedding tokens"
+        emits = {"token_norms.summary": ("mean_norm", "n_tokens")}
+
         def run(self, ctx):
-            stats = compute(np.load(ctx.upstream("data") / "x.npy"))
-            ctx.emit(id="mine.stats", title="...", summary="...",
-                     objectives=["DM-01"], claims=["CLM-KP-1"],
-                     metrics={"mean": metric(stats.mean(), "px", higher_is_better=False)})
+            pool = read_pool(ctx.upstream("embeddings"))
+            norms = (pool.Z.astype("float64") ** 2).sum(axis=1) ** 0.5
+            ctx.save_npz("norms.npz", norms=norms)
+            fig, ax = pyplot().subplots(figsize=(5, 3))
+            ax.hist(norms, bins=ctx.section.bins)
+            ax.set_xlabel("token norm")
+            ctx.emit(id="token_norms.summary", title="Token norms",
+                     summary=f"{norms.size} pooled tokens, mean norm {norms.mean():.3f}.",
+                     objectives=["EXP-03"],
+                     metrics={"mean_norm": metric(norms.mean(), ""),
+                              "n_tokens": metric(norms.size, "tokens")},
+                     figures=[ctx.save_figure(fig, "norms.svg", "Histogram of token norms.")])
 """
 
 from __future__ import annotations
@@ -68,18 +102,70 @@ class Runner(abc.ABC):
     requires: ClassVar[tuple[str, ...]] = ()
     #: one-line description shown by ``evidence runners``
     description: ClassVar[str] = ""
+    #: the ``@config_section`` dataclass of this runner's settings (None: it has none)
+    config_class: ClassVar[type | None] = None
+    #: further config sections whose values change this runner's output (cache key)
+    extra_sections: ClassVar[tuple[str, ...]] = ()
+    #: evidence item id -> the metric names that item may carry
+    emits: ClassVar[Mapping[str, tuple[str, ...]]] = {}
+
+    @classmethod
+    def section_name(cls) -> str | None:
+        """Name of this runner's own config section (None when it has no settings)."""
+        from ..sections import section_name
+
+        return section_name(cls.config_class) if cls.config_class is not None else None
 
     def input_files(self, config: "Config") -> Mapping[str, Path]:
         """External files (label -> path) whose sha256 enter the cache key and provenance."""
         return {}
 
     def config_sections(self, config: "Config") -> tuple[str, ...]:
-        """Config sections whose values enter the cache key (default: the runner's own)."""
-        return (self.name,) if self.name in config.sections else ()
+        """Config sections whose values enter the cache key: its own plus ``extra_sections``."""
+        own = self.section_name()
+        return tuple(s for s in ((own,) if own else ()) + tuple(self.extra_sections) if s in config.sections)
 
     @abc.abstractmethod
     def run(self, ctx: "StageContext") -> None:
         """Do the analysis: write artifacts to ``ctx.out_dir`` and emit items."""
+
+
+def declares_metric(declared: Sequence[str], name: str) -> bool:
+    """Whether metric ``name`` matches one of the ``declared`` names (``*`` patterns allowed)."""
+    import fnmatch
+
+    return any(name == d or ("*" in d and fnmatch.fnmatchcase(name, d)) for d in declared)
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (no display is ever needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def finite_or_none(x: Any) -> float | None:
+    """``float(x)``, or None when ``x`` is None, NaN or infinite (JSON has no NaN)."""
+    if x is None:
+        return None
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with numpy scalars / arrays made plain and every NaN / inf replaced by None."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, (str, bytes)):
+        return json_safe(obj.tolist())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
 
 
 # ----------------------------------------------------------------------------- item helpers
@@ -144,9 +230,16 @@ class StageContext:
     items: list[dict] = field(default_factory=list)
 
     @property
+    def runner_class(self) -> type[Runner] | None:
+        """The registered class of this stage's runner (None for an unregistered name)."""
+        return _REGISTRY.get(self.runner)
+
+    @property
     def section(self) -> Any:
         """This runner's config section (a dataclass instance), or None if it has none."""
-        return self.config.sections.get(self.runner)
+        cls = self.runner_class
+        name = cls.section_name() if cls is not None else self.runner
+        return self.config.sections.get(name) if name else None
 
     @property
     def figures_dir(self) -> Path:
@@ -172,7 +265,7 @@ class StageContext:
         return _progress(iterable, total, desc, every_s, self.log)
 
     def save_figure(self, fig: Any, filename: str, caption: str) -> dict:
-        """Save a matplotlib figure under ``figures/`` and return the item's figure entry."""
+        """Save a matplotlib figure under ``figures/`` (svg or png) and return its figure entry."""
         from ..bundle.items import figure_entry
 
         path = self.figures_dir / filename
@@ -181,15 +274,33 @@ class StageContext:
         # svg metadata carries a date by default; drop it so reruns give identical bytes
         meta = {"Date": None} if fmt == "svg" else {"Software": None}
         import matplotlib
-        import matplotlib.pyplot as plt
 
+        plt = pyplot()
         # SVG clip-path / glyph ids come from svg.hashsalt, a fresh uuid4 when unset:
         # a fixed salt makes the same figure the same bytes (and the same sha256)
         with matplotlib.rc_context({"svg.hashsalt": f"evidence:{filename}"}):
-            fig.savefig(path, format=fmt, bbox_inches="tight", metadata=meta, dpi=110)
+            from ..fsutil import atomic_path
 
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, format=fmt, bbox_inches="tight", metadata=meta, dpi=110)
         plt.close(fig)
         return figure_entry(self.out_dir, f"figures/{filename}", caption)
+
+    def save_json(self, filename: str, data: Any) -> Path:
+        """Write ``data`` as canonical JSON under ``out_dir`` atomically (NaN / inf become null)."""
+        from ..fsutil import write_json_atomic
+
+        path = self.out_dir / filename
+        write_json_atomic(path, json_safe(data))
+        return path
+
+    def save_npz(self, filename: str, **arrays: Any) -> Path:
+        """Write ``arrays`` as an uncompressed ``.npz`` under ``out_dir``, atomically, same bytes each run."""
+        from ..artifacts.npzio import write_npz
+
+        path = self.out_dir / filename
+        write_npz(path, arrays)
+        return path
 
     def add_figure_file(self, filename: str, caption: str) -> dict:
         """Figure entry for a file the runner wrote itself to ``figures_dir / filename``."""
@@ -198,7 +309,7 @@ class StageContext:
         return figure_entry(self.out_dir, f"figures/{filename}", caption)
 
     def emit(self, *, id: str, title: str, summary: str, objectives: Sequence[str],
-             claims: Sequence[str] = (), metrics: Mapping[str, dict] | None = None,
+             metrics: Mapping[str, dict] | None = None,
              tables: Sequence[dict] = (), figures: Sequence[dict] = (), text: str | None = None,
              method: str | None = None, inputs: Mapping[str, str] | None = None,
              started: str | None = None) -> dict:
@@ -206,17 +317,33 @@ class StageContext:
 
         ``method``: the method choices behind the numbers (shown as the item's method
         note in the dossier); ``text``: preformatted text (e.g. a config listing).
+        The claims an item supports come from ``claims.yaml`` when the bundle is
+        assembled. ``id`` and the metric names must be declared in the runner's ``emits``.
         """
         from ..bundle.items import build_item
 
+        self._check_declared(id, metrics or {})
         item = build_item(
             id=id, runner=self.runner, title=title, summary=summary, objectives=objectives,
-            claims=claims, metrics=metrics or {}, tables=tables, figures=figures, text=text, method=method,
+            claims=(), metrics=metrics or {}, tables=tables, figures=figures, text=text, method=method,
             provenance=dict(self.provenance_base, inputs={**self.input_hashes, **(inputs or {})},
                             started=started or self.provenance_base.get("started", "")),
         )
         self.items.append(item)
         return item
+
+    def _check_declared(self, item_id: str, metrics: Mapping[str, dict]) -> None:
+        cls = self.runner_class
+        if cls is None:
+            return
+        declared = cls.emits
+        if item_id not in declared:
+            raise RuntimeError(f"runner {self.runner!r} emitted item {item_id!r}, which its 'emits' does not "
+                               f"declare (declared: {', '.join(sorted(declared)) or 'none'})")
+        extra = sorted(m for m in metrics if not declares_metric(declared[item_id], m))
+        if extra:
+            raise RuntimeError(f"runner {self.runner!r}: item {item_id!r} carries undeclared metric(s) "
+                               f"{', '.join(extra)}; add them to {cls.__name__}.emits")
 
 
 def _progress(iterable, total, desc, every_s, log) -> Iterator:

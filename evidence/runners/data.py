@@ -24,17 +24,16 @@ from typing import Literal
 
 import numpy as np
 
-from ..config import MAX_SEED, config_section
-from ..data.dataset import STAGE_FILE, RunwayCropDataset, load_stage_dataset, stage_crop_dataset  # noqa: F401
+from ..config import MAX_SEED
+from ..sections import config_section
+from ..artifacts.dataset_info import write_dataset_info
+from ..data.dataset import RunwayCropDataset, load_stage_dataset, stage_crop_dataset  # noqa: F401
 from ..data.lard import DOMAINS, EXTRA_DOMAINS, SPLITS, LardDataset, Sample, find_csvs, load_lard
 from ..errors import UserError
 from ..fsutil import sha256_file, write_json_atomic
 from .base import Runner, metric, register, table
 
 __all__ = ["DataConfig", "DataRunner", "load_stage_dataset", "stage_crop_dataset"]
-
-CLAIMS = ["CLM-DATA"]
-
 
 @config_section("data")
 @dataclass
@@ -118,6 +117,19 @@ class DataRunner(Runner):
     name = "data"
     version = "1"
     description = "dataset composition, split independence, label sanity, crop statistics, samples"
+    config_class = DataConfig
+    emits = {
+        "data.composition": ("n_images", "n_runways", "n_domains", "empty_domain_split_cells",
+                             "min_images_per_domain_split", "images_excluded_other_domains"),
+        "data.split_independence": tuple(f"{kind}s_shared_{a}_{b}" for a, b in
+                                         (("train", "test"), ("train", "val"), ("val", "test"))
+                                         for kind in ("airport", "scenario", "image")),
+        "data.labels": ("n_runways", "frac_target_all_corners_inside", "runways_partly_outside",
+                        "runways_all_outside", "invalid_geometry", "threshold_above_far"),
+        "data.crops": ("median_downscale", "min_downscale", "frac_downscaled", "bogo_skipped",
+                       "inverse_skipped", "inverse_skipped_frac"),
+        "data.samples": ("n_crops_shown",),
+    }
 
     def input_files(self, config):
         cfg = config.section("data")
@@ -163,8 +175,8 @@ class DataRunner(Runner):
         chosen = [s for s in ds.samples if s.domain in cfg.domains]
         crop = {"size": cfg.crop_size, "patch": cfg.patch, "margin": cfg.margin, "strict": cfg.strict,
                 "seed": cfg.crop_seed}
-        write_json_atomic(ctx.out_dir / STAGE_FILE, {
-            "schema_version": 1, "source": cfg.source, "root": root_str, "root_relative": rel_root,
+        write_dataset_info(ctx.out_dir, {
+            "source": cfg.source, "root": root_str, "root_relative": rel_root,
             "csv_path": csv_path, "default_split": cfg.split, "type_map": dict(cfg.type_map),
             "domains": list(cfg.domains), "crop": crop, "csv_sha256": csv_sha, "summary": summary,
             "n_images_used": len(chosen),
@@ -207,7 +219,7 @@ class DataRunner(Runner):
                         "are not used. " if excluded else "")
                      + "The L/R/C columns count the cue of the target runway; ODD parameters are given as "
                        "recorded in the CSV (LARD units: distances in NM, height in ft, angles in degrees)."),
-            objectives=["DM-01", "DA-03"], claims=CLAIMS,
+            objectives=["DM-01", "DA-03"],
             metrics={
                 "n_images": metric(len(chosen), "images"),
                 "n_runways": metric(n_rw, "rows"),
@@ -272,7 +284,7 @@ class DataRunner(Runner):
                      "(one scenario = one approach) and the image file; the val split is compared too."
                      + (f" Images with no airport / scenario recorded (not compared): {missing['airport']} / "
                         f"{missing['scenario']}." if missing else "")),
-            objectives=["DM-06"], claims=CLAIMS, metrics=metrics,
+            objectives=["DM-06"], metrics=metrics,
             tables=[table("Shared between splits", ["splits", "kind", "shared", "examples"], rows),
                     table("Distinct values per split", ["split", "airports", "scenarios", "images"], counts)],
         )
@@ -316,7 +328,7 @@ class DataRunner(Runner):
                      f"Target runways fully inside: {frac_t:.1%}. Invalid geometry (area < 1 px^2 or crossing "
                      f"sides, i.e. corners out of order): {invalid}. Threshold edge above the far edge "
                      f"(suspect ordering for a forward camera): {tot['threshold_above_far']}."),
-            objectives=["DM-02-SL"], claims=CLAIMS,
+            objectives=["DM-02-SL"],
             metrics={
                 "n_runways": metric(tot["runways"], "rows"),
                 "frac_target_all_corners_inside": metric(frac_t, "", higher_is_better=True),
@@ -385,7 +397,7 @@ class DataRunner(Runner):
                      f"{tot['inverse_skipped_other_mode']}. Positions are drawn uniformly from the exact "
                      f"valid set (seeded per seed, epoch and row)." if sc.size else
                      "No runway box meets its image: no crop is possible."),
-            objectives=["DM-04"], claims=CLAIMS,
+            objectives=["DM-04"],
             metrics={
                 "median_downscale": metric(np.median(sc) if sc.size else None, "x"),
                 "min_downscale": metric(sc.min() if sc.size else None, "x"),
@@ -472,7 +484,7 @@ class DataRunner(Runner):
                      f"(downscale, crop, cue), corners overlaid, {len(figures)} domain(s). A reviewer can check "
                      "visually that labels sit on the runway corners, that inverse crops exclude the corners "
                      "and that the cue colour matches the designator suffix."),
-            objectives=["DM-02-SL", "DM-04"], claims=CLAIMS,
+            objectives=["DM-02-SL", "DM-04"],
             metrics={"n_crops_shown": metric(shown, "crops")},
             figures=figures,
         )

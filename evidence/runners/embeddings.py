@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..analysis.pooling import dictionary_pool_indices
-from ..config import config_section
+from ..artifacts.pool import Pool, write_pool
+from ..sections import config_section
 from ..errors import UserError
 from .base import Runner, metric, register, table
 
@@ -37,6 +38,8 @@ class EmbeddingsRunner(Runner):
     version = "1"
     requires = ("data", "training")
     description = "dictionary pool: CLS + top-alpha patch tokens of the trained model"
+    config_class = EmbeddingsConfig
+    emits = {"embeddings.pool": ("n_images", "n_tokens", "embed_dim")}
 
     def run(self, ctx):
         import torch
@@ -82,7 +85,7 @@ class EmbeddingsRunner(Runner):
         arrays = dict(Z=Zm, is_cls=np.array(is_cls), image=np.array(image, dtype=np.int64),
                       patch=np.array(patch, dtype=np.int64), domain=np.array(domain, dtype=np.int64),
                       row_ids=np.array(row_ids), domains=np.array(domains))
-        np.savez(ctx.out_dir / "pool.npz", **arrays)
+        write_pool(ctx.out_dir, Pool(**arrays))
 
         dom = arrays["domain"]
         rows = []
@@ -96,7 +99,7 @@ class EmbeddingsRunner(Runner):
             summary=(f"{len(row_ids)} BOGO crops of split(s) {', '.join(cfg.splits)} passed through the trained "
                      f"model; per image the CLS token and the {cfg.pool_patches} non-cue patch tokens with the "
                      f"largest summed soft-argmax weight were kept: {Zm.shape[0]} tokens of width {Zm.shape[1]}."),
-            objectives=["EXP-03", "HF-01"], claims=["CLM-DICT"],
+            objectives=["EXP-03", "HF-01"],
             metrics={"n_images": metric(len(row_ids), "images"), "n_tokens": metric(Zm.shape[0], "tokens"),
                      "embed_dim": metric(Zm.shape[1], "")},
             tables=[table("Pool per domain", ["domain", "images", "tokens", "mean token norm"], rows)],

@@ -20,10 +20,12 @@ from typing import Literal
 
 import numpy as np
 
-from ..config import config_section
+from ..artifacts.dictionary import write_dictionary
+from ..artifacts.pool import read_pool
+from ..sections import config_section
 from ..errors import UserError
-from ..fsutil import atomic_path, write_json_atomic
-from .base import Runner, metric, register, table
+from ..fsutil import write_json_atomic
+from .base import Runner, metric, pyplot, register, table
 
 
 @config_section("ksvd")
@@ -46,45 +48,6 @@ class KSVDConfig:
         return []
 
 
-_POOL_KEYS = ("Z", "is_cls", "image", "domain", "domains")
-
-
-def load_pool(path) -> dict[str, np.ndarray]:
-    """Read and check ``pool.npz``; raises UserError naming the file and the array."""
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except FileNotFoundError:
-        raise UserError(f"{path}: dictionary pool not found (did the embeddings stage run?)") from None
-    except (OSError, ValueError) as e:
-        raise UserError(f"{path}: cannot read as .npz: {e}") from None
-    missing = [k for k in _POOL_KEYS if k not in data]
-    if missing:
-        raise UserError(f"{path}: missing array(s) {', '.join(missing)}; expected {', '.join(_POOL_KEYS)}")
-    Z = data["Z"]
-    if Z.ndim != 2 or Z.dtype.kind != "f" or Z.shape[0] == 0:
-        raise UserError(f"{path}: Z: expected a non-empty float array [n, d], got {Z.dtype} {Z.shape}")
-    n = Z.shape[0]
-    for k in ("is_cls", "image", "domain"):
-        if data[k].shape != (n,):
-            raise UserError(f"{path}: {k}: expected shape [{n}] (one per row of Z), got {data[k].shape}")
-    if data["is_cls"].dtype != bool:
-        raise UserError(f"{path}: is_cls: expected a bool array, got {data['is_cls'].dtype}")
-    for k in ("image", "domain"):
-        if data[k].dtype.kind not in "iu":
-            raise UserError(f"{path}: {k}: expected integer ids, got {data[k].dtype}")
-    S = len(data["domains"])
-    if n and (data["domain"].min() < 0 or data["domain"].max() >= S):
-        raise UserError(f"{path}: domain: expected indices in [0, {S}) into 'domains', got range "
-                        f"[{int(data['domain'].min())}, {int(data['domain'].max())}]")
-    bad = ~np.isfinite(Z)
-    if bad.any():
-        r, c = np.argwhere(bad)[0]
-        raise UserError(f"{path}: Z: {int(bad.sum())} non-finite value(s), first at row {r}, column {c}")
-    data["Z"] = np.ascontiguousarray(Z, dtype=np.float32)
-    return data
-
-
 def holdout_split(image: np.ndarray, fraction: float, seed: int) -> np.ndarray:
     """Boolean mask [n] of tokens whose image is held out (seeded, at least one image each side)."""
     images = np.unique(image)
@@ -103,17 +66,18 @@ class KSVDRunner(Runner):
     version = "1"
     requires = ("embeddings",)
     description = "batched K-SVD dictionary on the embedding pool; held-out variance explained"
+    config_class = KSVDConfig
+    emits = {"ksvd.fit": ("variance_explained", "ve_cls", "ve_patch", "ve_train", "n_dead_atoms",
+                          "n_dead_atoms_heldout", "n_reseeded_atoms", "n_reseed_events", "n_atoms", "nnz",
+                          "n_train_tokens", "n_heldout_tokens", "final_batch_ve")}
 
     def run(self, ctx) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
         from ..sparse import KSVD, SparseInputError, residual_sq_norms, variance_explained
 
         cfg: KSVDConfig = ctx.section
+        pool = read_pool(ctx.upstream("embeddings"))
         pool_path = ctx.upstream("embeddings") / "pool.npz"
-        pool = load_pool(pool_path)
-        Z, is_cls, image = pool["Z"], pool["is_cls"], pool["image"]
+        Z, is_cls, image = pool.Z, pool.is_cls, pool.image
         held = holdout_split(image, cfg.holdout_fraction, ctx.seed)
         Ztr, Zho = Z[~held], Z[held]
         ctx.log(f"pool {Z.shape[0]} tokens x {Z.shape[1]}; fit on {Ztr.shape[0]}, hold out {Zho.shape[0]} "
@@ -153,12 +117,7 @@ class KSVDRunner(Runner):
         n_dead = int((usage == 0).sum())
         n_reseeded_atoms = int((model.reseed_counts_ > 0).sum())
 
-        with atomic_path(ctx.out_dir / "dictionary.npy") as tmp:
-            with open(tmp, "wb") as f:
-                np.save(f, D.astype(np.float32))
-        with atomic_path(ctx.out_dir / "holdout_images.npy") as tmp:
-            with open(tmp, "wb") as f:
-                np.save(f, np.unique(image[held]).astype(np.int64))
+        write_dictionary(ctx.out_dir, D, np.unique(image[held]))
         history = {
             "params": model.get_params(), "n_features": int(D.shape[0]),
             "n_train_tokens": int(Ztr.shape[0]), "n_heldout_tokens": int(Zho.shape[0]),
@@ -210,7 +169,6 @@ class KSVDRunner(Runner):
             title="Sparse dictionary (K-SVD): fit quality",
             summary=summary,
             objectives=["EXP-01", "EXP-02", "EXP-03", "HF-01"],
-            claims=["CLM-DICT"],
             metrics={
                 "variance_explained": metric(ve_ho, "", higher_is_better=True,
                                              description="held-out VE = 1 - ||Z - DX||^2 / ||Z - mean Z||^2"),
@@ -239,7 +197,7 @@ class KSVDRunner(Runner):
 
 
 def _fig_ve_curve(history, ve_ho, threshold):
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6.4, 3.4))
     x = np.arange(1, len(history) + 1)
@@ -259,7 +217,7 @@ def _fig_ve_curve(history, ve_ho, threshold):
 
 
 def _fig_usage(usage, n_dead):
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6.4, 3.2))
     bins = min(50, max(5, int(np.sqrt(usage.size))))
@@ -271,7 +229,7 @@ def _fig_usage(usage, n_dead):
 
 
 def _fig_errors(rel_err, is_cls, held):
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6.4, 3.2))
     data = [(rel_err[held & is_cls], "CLS"), (rel_err[held & ~is_cls], "patch")]

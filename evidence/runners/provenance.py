@@ -33,6 +33,7 @@ class ProvenanceRunner(Runner):
     name = "provenance"
     version = "1"
     description = "environment, software versions, resolved config and input hashes"
+    emits = {"provenance.environment": ("n_inputs", "unhashed_inputs", "seed"), "provenance.config": ()}
 
     def config_sections(self, config):
         # the config item shows every section, so any change must re-run this stage
@@ -62,7 +63,6 @@ class ProvenanceRunner(Runner):
                      + (f", {unhashed} missing." if unhashed else ".")
                      + " The config sha256 covers every section with defaults filled in."),
             objectives=["CM-01", "QA-01"],
-            claims=["CLM-CM"],
             metrics={
                 "n_inputs": metric(len(declared), "files"),
                 "unhashed_inputs": metric(unhashed, "files", higher_is_better=False,
@@ -83,7 +83,6 @@ class ProvenanceRunner(Runner):
             summary=(f"The configuration this bundle was produced with, defaults filled in "
                      f"(sha256 {cfg.sha256()}). Stages run: {', '.join(cfg.run.stages)}."),
             objectives=["CM-01", "LM-02"],
-            claims=["CLM-CM"],
             tables=[table("Config sections", ["section", "sha256"],
                           [[s, cfg.section_sha256(s)] for s in sorted(cfg.sections)])],
             text=text,

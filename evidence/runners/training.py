@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..config import config_section
+from ..sections import config_section
 from ..errors import UserError
 from ..fsutil import dumps_json, write_json_atomic
 from .base import Runner, metric, register, table
@@ -322,10 +322,18 @@ class TrainingRunner(Runner):
     version = "1"
     requires = ("data",)
     description = "train (or load) the ViT soft-argmax keypoint model; Table I accuracy"
-
-    def config_sections(self, config) -> tuple[str, ...]:
-        # the architecture and the training settings both change the result
-        return ("model", "training")
+    config_class = TrainingConfig
+    # the architecture changes the result as much as the training settings do
+    extra_sections = ("model",)
+    emits = {
+        "training.accuracy": ("test_mae_px", "test_median_px", "train_mae_px", "train_median_px",
+                              "baseline_test_mae_px", "baseline_test_median_px", "median_ratio_to_baseline",
+                              "test_p90_px", "n_test_samples", "n_train_samples"),
+        "training.curve": ("final_train_loss", "epochs", "train_seconds", "images_per_s", "final_curve_mae_px"),
+        "training.per_domain": ("median_px_*",),  # one per visual domain
+        "training.model": ("params_total", "params_backbone", "params_head", "embed_dim", "n_patches"),
+        "training.config": ("epochs", "lr", "batch_size"),
+    }
 
     def input_files(self, config) -> dict[str, Path]:
         out = {}
@@ -364,7 +372,7 @@ def emit_items(ctx, res: TrainingResult, started: str | None = None) -> None:
                  f"(train {tr['mae_px']:.2f} / {tr['median_px']:.2f} px). Always predicting the mean training "
                  f"keypoints gives a test median of {bt['median_px']:.2f} px; the model's median is "
                  f"{ratio:.1%} of it. Model: {origin}, {init}."),
-        objectives=["LM-05", "LM-09"], claims=["CLM-KP"], started=started,
+        objectives=["LM-05", "LM-09"], started=started,
         metrics={
             "test_mae_px": metric(te["mae_px"], "px", False, "mean Euclidean error over visible test keypoints"),
             "test_median_px": metric(te["median_px"], "px", False,
@@ -411,14 +419,14 @@ def emit_items(ctx, res: TrainingResult, started: str | None = None) -> None:
                  summary=(f"{len(h)} epochs in {res.seconds_train:.0f} s on {res.device}; train loss "
                           f"{h[0]['loss']:.4g} -> {h[-1]['loss']:.4g}. The per-epoch test-subset error is "
                           f"monitoring only; no model selection uses it (the final epoch is kept)."),
-                 objectives=["LM-05"], claims=["CLM-KP"], started=started, metrics=curve_metrics,
+                 objectives=["LM-05"], started=started, metrics=curve_metrics,
                  tables=[table("Per-epoch history", cols, rows)],
                  figures=[ctx.save_figure(curve_figure(h), "training_curve.svg",
                                           "Train loss (left) and test-subset keypoint error (right) per epoch.")])
     else:
         ctx.emit(id="training.curve", title="Learning curve",
                  summary=f"No learning curve: the model is a {origin}; its training history is not part of "
-                         f"this run.", objectives=["LM-05"], claims=["CLM-KP"], started=started)
+                         f"this run.", objectives=["LM-05"], started=started)
 
     pd_rows = [[r["domain"], r["n_samples_scored"], r["mae_px"], r["median_px"], r["p90_px"]]
                for r in ev["per_domain"]]
@@ -428,7 +436,7 @@ def emit_items(ctx, res: TrainingResult, started: str | None = None) -> None:
         id="training.per_domain", title="Keypoint error per visual domain (test)",
         summary=(f"Test error per domain over {len(pd_rows)} domain(s)"
                  + (f"; worst median {worst['median_px']:.2f} px on {worst['domain']}." if worst else ".")),
-        objectives=["LM-09"], claims=["CLM-KP"], started=started,
+        objectives=["LM-09"], started=started,
         metrics={f"median_px_{r['domain']}": metric(r["median_px"], "px", False) for r in ev["per_domain"]
                  if str(r["domain"]).replace("_", "").isalnum() and str(r["domain"]).islower()},
         tables=[table("Test error by domain", ["domain", "samples", "MAE px", "median px", "p90 px"], pd_rows),
@@ -445,7 +453,7 @@ def emit_items(ctx, res: TrainingResult, started: str | None = None) -> None:
                  f"{desc['n_patches']} patch tokens of width {desc['embed_dim']}; {desc['head']} "
                  f"(alpha = softmax over patches of W z_p; keypoint = alpha-weighted patch centres). "
                  f"{p['total']:,} parameters ({p['backbone']:,} backbone, {p['head']:,} head). {init}."),
-        objectives=["LM-01", "LM-15"], claims=["CLM-KP"], started=started,
+        objectives=["LM-01", "LM-15"], started=started,
         metrics={"params_total": metric(p["total"], "parameters"), "params_backbone": metric(p["backbone"], "parameters"),
                  "params_head": metric(p["head"], "parameters"), "embed_dim": metric(desc["embed_dim"], ""),
                  "n_patches": metric(desc["n_patches"], "tokens")},
@@ -473,7 +481,7 @@ def emit_items(ctx, res: TrainingResult, started: str | None = None) -> None:
                  f"{s['epochs']} epochs; grad-norm clip {s['grad_clip']:g}; batch {s['batch_size']}; seed "
                  f"{s['seed']}; device {res.device}" + ("" if res.trained else "; NOT used: training was skipped")
                  + "."),
-        objectives=["LM-02"], claims=["CLM-KP", "CLM-CM"], started=started,
+        objectives=["LM-02"], started=started,
         metrics={"epochs": metric(s["epochs"], "epochs"), "lr": metric(s["lr"], ""),
                  "batch_size": metric(s["batch_size"], "images")},
         tables=[table("Hyper-parameters", ["parameter", "value"],

@@ -1,0 +1,19 @@
+"""Stage artifacts that other stages read: one owner module each, with a writer and a
+validating reader.
+
+A consumer never opens another stage's files by hand; it calls the owner's reader,
+which checks keys, shapes, dtypes and finiteness and raises
+:class:`evidence.errors.ArtifactError` (exit 2) naming the file and what is wrong.
+
+=====================  ==============================  ==========================
+module                 file (in the stage directory)   written by stage
+=====================  ==============================  ==========================
+``dataset_info``       ``dataset.json``                ``data``
+``pool``               ``pool.npz``                    ``embeddings``
+``dictionary``         ``dictionary.npy``              ``ksvd``
+``codes``              ``codes.npz``, ``atom_stats.npz`` ``codes``
+=====================  ==============================  ==========================
+
+The trained model (``model.pt`` of the ``training`` stage) is owned by
+:mod:`evidence.model` (``save_trained`` / ``load_trained``).
+"""
