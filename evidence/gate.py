@@ -42,13 +42,13 @@ def junit_xml(results: list[CheckResult], suite: str = "evidence.gate", unverifi
     """JUnit XML with one ``<testcase>`` per check; failed error checks are ``<failure>``.
 
     ``unverified``: the bundle's mismatches with its manifest that ``--no-verify`` went
-    past; the suite's name, a ``bundle_verified`` property and a ``system-err`` say so.
+    past; the test suite's name, a ``bundle_verified`` property and a ``system-err`` say so.
     """
     n_fail = sum(r.blocking for r in results)
-    if unverified:
-        suite += " (UNVERIFIED bundle)"
     root = ET.Element("testsuites", name=suite, tests=str(len(results)), failures=str(n_fail), errors="0")
-    ts = ET.SubElement(root, "testsuite", name=suite, tests=str(len(results)), failures=str(n_fail),
+    # the outer name stays as it is: the CLI recognises a previous gate's report by it
+    ts = ET.SubElement(root, "testsuite", name=suite + (" (UNVERIFIED bundle)" if unverified else ""),
+                       tests=str(len(results)), failures=str(n_fail),
                        errors="0", skipped="0", time="0")
     ET.SubElement(ET.SubElement(ts, "properties"), "property", name="bundle_verified",
                   value="false" if unverified else "true")

@@ -23,11 +23,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .bundle.store import now_iso, write_bundle
+from .bundle.store import foreign_files, now_iso, write_bundle
 from .config import Config, sha256_of_data
 from .errors import UserError
 from .fsutil import load_json, replace_dir, sha256_file, write_json_atomic
 from .provenance import code_version, software_versions
+from .runlock import LOCK_FILE, run_lock
 from .runners.base import Runner, StageContext, registry
 from .trace import Trace, load_trace
 
@@ -124,6 +125,13 @@ def run_pipeline(config: Config, out: str | Path, force: bool = False, render: b
     """
     out = Path(out)
     log = (lambda m: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    # one run per folder: a second run would rename stage folders under the first one's feet
+    with run_lock(out):  # a stale lock's take-over is reported even with quiet
+        return _run_locked(config, out, force, render, pdf, quiet, stages, log)
+
+
+def _run_locked(config: Config, out: Path, force: bool, render: bool, pdf: bool, quiet: bool,
+                stages: list[str] | None, log) -> tuple[Path, list[StageStatus]]:
     cfg_sha = config.sha256()
     run_file = out / "run.json"
     if run_file.exists():
@@ -132,8 +140,9 @@ def run_pipeline(config: Config, out: str | Path, force: bool = False, render: b
             raise UserError(f"{out}: holds a run of another config (sha256 {str(prev.get('config_sha256'))[:12]}..., "
                             f"this one {cfg_sha[:12]}...); pass --force to reuse the folder "
                             f"(unchanged stages stay cached) or choose another --out")
-    elif out.exists() and any(out.iterdir()) and not force:
+    elif out.exists() and any(p.name != LOCK_FILE for p in out.iterdir()) and not force:
         raise UserError(f"{out}: exists and is not an evidence run folder; pass --force or choose another --out")
+    check_bundle_replaceable(out / "bundle", force)  # now, not after hours of stages
 
     trace = config_trace(config)
     device = resolve_device(config.run.device)
@@ -173,7 +182,7 @@ def run_pipeline(config: Config, out: str | Path, force: bool = False, render: b
         record()
     record()
 
-    bundle = assemble(config, trace, out, [r.name for r in runners])
+    bundle = assemble(config, trace, out, [r.name for r in runners], force=force)
     log(f"bundle: {bundle}")
     if render:
         from .render import render_bundle
@@ -223,8 +232,28 @@ def _run_stage(runner: Runner, config: Config, trace: Trace, out: Path, key: str
     return len(ids)
 
 
-def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str]) -> Path:
-    """Collect the items and figures of the completed stages into ``OUT/bundle``."""
+def check_bundle_replaceable(dest: Path, force: bool) -> None:
+    """Refuse to replace bundle folder ``dest`` holding files its manifest does not list, unless ``force``.
+
+    A previous run's own files (items, figures, the dossier and junit.xml it recorded)
+    are replaced freely; anything else was put there by someone and is named.
+    """
+    foreign = foreign_files(dest) if dest.is_dir() else []
+    if foreign and not force:
+        shown = ", ".join(foreign[:10]) + (f" and {len(foreign) - 10} more" if len(foreign) > 10 else "")
+        raise UserError(f"{dest}: holds {len(foreign)} file(s) the bundle does not list: {shown}; "
+                        f"move them out of the bundle folder (it is replaced by every run) or pass --force "
+                        f"to replace it anyway")
+
+
+def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str], force: bool = False) -> Path:
+    """Collect the items and figures of the completed stages into ``OUT/bundle``.
+
+    The previous bundle is replaced, but not when it holds files its manifest does not
+    list (someone put them there): those are named and kept, unless ``force``.
+    """
+    dest = out / "bundle"
+    check_bundle_replaceable(dest, force)
     items, roots = [], {}
     for name in stage_names:
         sdir = out / "stages" / name
@@ -233,5 +262,5 @@ def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str]) ->
             items.append(item)
             roots[item["id"]] = sdir
     project = {k: v for k, v in vars(config.project).items()}
-    return write_bundle(out / "bundle", items, roots, trace, config.sha256(), config.run.seed, force=True,
+    return write_bundle(dest, items, roots, trace, config.sha256(), config.run.seed, force=True,
                         extra={"project": project, "stages": stage_names})

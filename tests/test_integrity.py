@@ -213,3 +213,12 @@ def test_table_cells_checked_without_the_schema_validator():
     bad["tables"][0]["rows"][2] = "not a row"
     with pytest.raises(BundleError, match=r"tables\[0\].rows\[2\]: expected array"):
         validate_item(bad)
+
+
+def test_gate_again_after_an_unverified_gate(tmp_path):
+    root = _bundle(tmp_path)
+    _raise_metric(root, 0.99)
+    assert main(["gate", str(root), "--no-verify"]) == 1  # default checks: items absent
+    assert "UNVERIFIED" in ET.parse(root / "junit.xml").getroot().find("testsuite").get("name")
+    # its own report is recognised as a gate's and replaced without --force
+    assert main(["gate", str(root), "--no-verify"]) == 1
