@@ -3,6 +3,7 @@
 from ._checks import AnalysisInputError
 from .content_style import (CVSplit, SplitStability, activation_rates, bootstrap_class_agreement, cv_split,
                             near_threshold, per_image_matrix)
+from .monitors import KNNCosineMonitor, MahalanobisMonitor, ledoit_wolf_shrinkage, softargmax_entropy
 from .ooms import PathPoint, fit_constrained_l1_logreg, kkt_violation, lambda_path, predict_proba
 from .qualification import (PlantedLogreg, PlantedRates, PlantedReliance, auroc_pairwise, planted_cv_rates,
                             planted_logreg, planted_reliance_problem, precision_recall, sample_counts, spearman)
@@ -15,6 +16,7 @@ __all__ = [
     "cv_split", "near_threshold", "per_image_matrix",
     "ShareInterval", "bootstrap_content_share", "content_share", "cumulative_reliance", "head_norms",
     "reconstruct", "reliance_scores",
+    "KNNCosineMonitor", "MahalanobisMonitor", "ledoit_wolf_shrinkage", "softargmax_entropy",
     "PathPoint", "fit_constrained_l1_logreg", "kkt_violation", "lambda_path", "predict_proba",
     "PlantedLogreg", "PlantedRates", "PlantedReliance", "auroc_pairwise", "planted_cv_rates", "planted_logreg",
     "planted_reliance_problem", "precision_recall", "sample_counts", "spearman",
