@@ -7,9 +7,9 @@ from .monitors import KNNCosineMonitor, MahalanobisMonitor, ledoit_wolf_shrinkag
 from .ooms import PathPoint, fit_constrained_l1_logreg, kkt_violation, lambda_path, predict_proba
 from .qualification import (PlantedLogreg, PlantedRates, PlantedReliance, auroc_pairwise, planted_cv_rates,
                             planted_logreg, planted_reliance_problem, precision_recall, sample_counts, spearman)
-from .roc import AurocInterval, RetentionPoint, auroc, bootstrap_auroc_ci, detection_rate_at_retention, roc_curve
 from .reliance import (ShareInterval, bootstrap_content_share, content_share, cumulative_reliance, head_norms,
                        reconstruct, reliance_scores)
+from .roc import AurocInterval, RetentionPoint, auroc, bootstrap_auroc_ci, detection_rate_at_retention, roc_curve
 
 __all__ = [
     "AnalysisInputError", "CVSplit", "SplitStability", "activation_rates", "bootstrap_class_agreement",

@@ -89,21 +89,30 @@ def bootstrap_auroc_ci(scores, labels, B: int = 1000, seed=0, level: float = 0.9
 
     Positives and negatives are resampled with replacement separately (each keeps its
     count), ``B`` times, from a numpy Generator seeded with ``seed``; the interval is the
-    ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of the resampled AUROCs.
+    ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of the resampled AUROCs. Each
+    resample costs O(n) (no sort); memory O(chunk * n_distinct_scores).
     """
     s, y = _scores_labels(scores, labels)
     B = check_int(B, "B", min_value=1)
     level = check_fraction(level, "level")
     chunk = check_int(chunk, "chunk", min_value=1)
     rng = as_generator(seed)
-    pos, neg = s[y], s[~y]
-    lab = np.r_[np.ones(pos.size), np.zeros(neg.size)]
+    # a resample's AUROC only needs how many times each distinct score was drawn per class:
+    # with negatives' multiplicities summed below each score, it is one dot product, no sort
+    values, inverse = np.unique(s, return_inverse=True)
+    U = values.size
+    u_pos, u_neg = inverse[y], inverse[~y]
+    n_pos, n_neg = u_pos.size, u_neg.size
     aucs = np.empty(B)
     for start in range(0, B, chunk):
         b = min(chunk, B - start)
-        sample = np.concatenate([pos[rng.integers(0, pos.size, size=(b, pos.size))],
-                                 neg[rng.integers(0, neg.size, size=(b, neg.size))]], axis=1)
-        aucs[start:start + b] = _auc_from_ranks(rankdata(sample, axis=1), lab[None, :])
+        off = (np.arange(b) * U)[:, None]
+        w_pos = np.bincount((u_pos[rng.integers(0, n_pos, size=(b, n_pos))] + off).ravel(),
+                            minlength=b * U).reshape(b, U)
+        w_neg = np.bincount((u_neg[rng.integers(0, n_neg, size=(b, n_neg))] + off).ravel(),
+                            minlength=b * U).reshape(b, U)
+        below = np.cumsum(w_neg, axis=1) - w_neg
+        aucs[start:start + b] = np.einsum("bu,bu->b", w_pos, below + 0.5 * w_neg) / (n_pos * n_neg)
     lo, hi = np.quantile(aucs, [(1 - level) / 2, (1 + level) / 2])
     return AurocInterval(float(_auc_from_ranks(rankdata(s), y)), float(lo), float(hi), level, B)
 
