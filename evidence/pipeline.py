@@ -25,6 +25,7 @@ from pathlib import Path
 
 from .bundle.store import foreign_files, now_iso, write_bundle
 from .config import Config, sha256_of_data
+from .devices import resolve_device
 from .errors import UserError
 from .fsutil import load_json, replace_dir, sha256_file, write_json_atomic
 from .provenance import code_version, software_versions
@@ -42,18 +43,6 @@ class StageStatus:
     cached: bool
     seconds: float
     n_items: int
-
-
-def resolve_device(requested: str) -> str:
-    """``auto`` -> ``cuda`` when available, else ``cpu``; ``cuda`` without a GPU is an error."""
-    import torch
-
-    if requested == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if requested == "cuda" and not torch.cuda.is_available():
-        raise UserError("run.device: 'cuda' requested but torch sees no CUDA device "
-                        "(install a CUDA build of torch, or use 'auto' / 'cpu')")
-    return requested
 
 
 def seed_everything(seed: int) -> None:

@@ -62,7 +62,6 @@ from __future__ import annotations
 import abc
 import math
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Iterable, Iterator, Mapping, Sequence
@@ -262,7 +261,9 @@ class StageContext:
     def progress(self, iterable: Iterable, total: int | None = None, desc: str = "",
                  every_s: float = 2.0) -> Iterator:
         """Wrap ``iterable``, printing count, rate and ETA at most every ``every_s`` seconds."""
-        return _progress(iterable, total, desc, every_s, self.log)
+        from ..progress import track
+
+        return track(iterable, total, desc, every_s, self.log)
 
     def save_figure(self, fig: Any, filename: str, caption: str) -> dict:
         """Save a matplotlib figure under ``figures/`` (svg or png) and return its figure entry."""
@@ -344,23 +345,3 @@ class StageContext:
         if extra:
             raise RuntimeError(f"runner {self.runner!r}: item {item_id!r} carries undeclared metric(s) "
                                f"{', '.join(extra)}; add them to {cls.__name__}.emits")
-
-
-def _progress(iterable, total, desc, every_s, log) -> Iterator:
-    if total is None:
-        try:
-            total = len(iterable)  # type: ignore[arg-type]
-        except TypeError:
-            total = None
-    start = last = time.monotonic()
-    n = 0
-    for x in iterable:
-        yield x
-        n += 1
-        now = time.monotonic()
-        if now - last >= every_s or (total is not None and n == total):
-            last = now
-            rate = n / max(now - start, 1e-9)
-            eta = f", ETA {(total - n) / rate:.0f}s" if total and rate > 0 else ""
-            of = f"/{total}" if total else ""
-            log(f"{desc} {n}{of} ({rate:.1f}/s{eta})")

@@ -25,6 +25,7 @@ from typing import Literal
 import numpy as np
 
 from ..config import MAX_SEED
+from ..progress import throttled
 from ..sections import config_section
 from ..artifacts.dataset_info import write_dataset_info
 from ..data.dataset import RunwayCropDataset, load_stage_dataset, stage_crop_dataset  # noqa: F401
@@ -88,21 +89,6 @@ class DataConfig:
         return out
 
 
-def _throttled(log, every_s: float = 5.0):
-    """A progress callback passing on the first, the final and at most one line per ``every_s``."""
-    import time
-
-    last = [None]
-
-    def cb(msg: str) -> None:
-        now = time.monotonic()
-        if last[0] is None or now - last[0] >= every_s or msg.startswith("done"):
-            last[0] = now
-            log(msg)
-
-    return cb
-
-
 def _lard_root(path: Path) -> tuple[Path, str | None]:
     """(dataset root, CSV name relative to it or None when the path is a directory)."""
     return (path, None) if path.is_dir() else (path.parent, path.name)
@@ -159,7 +145,7 @@ class DataRunner(Runner):
             # the stage directory is fresh scratch owned by this stage: replacing is safe
             generate_dataset(root, cfg.images_per_domain, cfg.synth_seed, size=tuple(cfg.synth_size),
                              split_fractions=tuple(cfg.split_fractions), force=True,
-                             progress=_throttled(ctx.log))
+                             progress=throttled(ctx.log))
             ds = load_lard(root, verify="header")
             rel_root, root_str, csv_path = True, "dataset", None
         else:

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..analysis.pooling import dictionary_pool_indices
 from ..artifacts.pool import Pool, write_pool
 from ..sections import config_section
 from ..errors import UserError
@@ -43,6 +42,8 @@ class EmbeddingsRunner(Runner):
 
     def run(self, ctx):
         import torch
+
+        from ..analysis.pooling import dictionary_pool_indices
 
         from ..data.dataset import load_stage_dataset, stage_crop_dataset
         from ..model import load_trained

@@ -93,14 +93,10 @@ class MaterializedDataset(Dataset):
 
 
 def resolve_device(device: str) -> torch.device:
-    """``auto`` -> cuda if available else cpu; ``cuda`` without a GPU raises UserError."""
-    from ..errors import UserError
+    """``run.device`` -> a ``torch.device`` (see :func:`evidence.devices.resolve_device`)."""
+    from ..devices import resolve_device as resolve
 
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise UserError("run.device: 'cuda' requested but no CUDA device is available (use auto or cpu)")
-    return torch.device(device)
+    return torch.device(resolve(device))
 
 
 def _amp_dtype(device: torch.device, amp: bool) -> torch.dtype | None:
