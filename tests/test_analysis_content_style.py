@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from evidence.analysis import AnalysisInputError
-from evidence.analysis.content_style import (activation_rates, bootstrap_class_agreement, cv_split,
+from evidence.analysis.content_style import (activation_rates, bootstrap_class_agreement, cv_split, domain_rates,
                                              near_threshold, per_image_matrix)
 from evidence.errors import UserError
 
@@ -136,3 +136,9 @@ def test_bootstrap_errors():
         bootstrap_class_agreement(counts, np.zeros_like(n_p), dom)
     with pytest.raises(AnalysisInputError, match="domain 1 has no images"):
         bootstrap_class_agreement(counts, n_p, np.where(dom == 1, 2, dom))
+
+
+def test_domain_rates_from_per_image_counts():
+    counts = np.array([[1, 0], [3, 2], [0, 4]])  # 3 images x 2 atoms
+    rates = domain_rates(counts, n_patches=[10, 10, 20], domain=[0, 0, 1])
+    np.testing.assert_allclose(rates, [[4 / 20, 0 / 20], [2 / 20, 4 / 20]])

@@ -4,7 +4,7 @@ import pytest
 from evidence.analysis import AnalysisInputError
 from evidence.analysis.content_style import cv_split
 from evidence.analysis.reliance import (bootstrap_content_share, content_share, cumulative_reliance, head_norms,
-                                        reconstruct, reliance_scores)
+                                        mean_abs_per_atom, reconstruct, reliance_scores)
 
 
 def _tiny():
@@ -119,3 +119,8 @@ def test_bootstrap_content_share_needs_exactly_one_split_source():
         bootstrap_content_share(abs_sums, n_p, dom, np.ones(8))
     with pytest.raises(AnalysisInputError, match="exactly one"):
         bootstrap_content_share(abs_sums, n_p, dom, np.ones(8), counts=counts, contentful=np.ones(8, bool))
+
+
+def test_mean_abs_counts_unused_patches_as_zero():
+    abs_sums = np.array([[2.0, 0.0], [1.0, 3.0]])  # two images, summed |x| per atom
+    np.testing.assert_allclose(mean_abs_per_atom(abs_sums, [4, 6]), [0.3, 0.3])

@@ -190,6 +190,18 @@ class DomainBlocks:
         return out
 
 
+def domain_rates(counts, n_patches, domain) -> np.ndarray:
+    """Activation rates [K, S] from per-image counts [n_images, K] (sparse or dense).
+
+    ``n_patches`` [n_images] (non-cue) patches per image, ``domain`` [n_images] ids
+    0..S-1: rate = the domain's summed counts / the domain's summed patches.
+    """
+    n_p, dom, S = as_image_table(n_patches, domain)
+    m = as_per_image(counts, "counts", n_p.shape[0])
+    sums = DomainBlocks(m, dom, S).sums(np.ones((1, n_p.size)))[0]
+    return activation_rates(sums, np.bincount(dom, weights=n_p, minlength=S))
+
+
 def _classes(rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Class codes [B, K] and thresholds [B] for a stack of rate tables [B, K, S] (no checks)."""
     cv = _cv(rates)
@@ -226,9 +238,8 @@ def bootstrap_class_agreement(counts, n_patches, domain, *, B: int = 200, seed=0
     min_agreement = check_fraction(min_agreement, "min_agreement")
     if S < 2:
         raise AnalysisInputError("domain: the split needs images of at least two domains")
-    tot = np.bincount(dom, weights=n_p, minlength=S)
     blocks = DomainBlocks(m, dom, S)
-    full = cv_split(activation_rates(blocks.sums(np.ones((1, n_p.size)))[0], tot))
+    full = cv_split(domain_rates(m, n_p, dom))
     ref = _class_codes(full)
     rng = as_generator(seed)
     agree = np.zeros(m.shape[1])

@@ -62,6 +62,20 @@ def reliance_scores(W, D, mean_abs) -> np.ndarray:
     return norms * m
 
 
+def mean_abs_per_atom(abs_sums, n_patches) -> np.ndarray:
+    """``E|x_j|`` [K] over all patches: summed |x_j| over images / total patches.
+
+    ``abs_sums`` [n_images, K] (sparse or dense) per-image sums of |x_j| over the image's
+    (non-cue) patches; ``n_patches`` [n_images]. Patches where atom ``j`` is unused count
+    as zeros, which is what the reliance score needs.
+    """
+    n_p = as_real(n_patches, "n_patches", ndim=1, shape_doc="[n_images]")
+    if (n_p <= 0).any():
+        raise AnalysisInputError("n_patches: every image needs at least one patch")
+    a = as_per_image(abs_sums, "abs_sums", n_p.shape[0])
+    return np.asarray(a.sum(0)).ravel() / n_p.sum()
+
+
 def content_share(scores, contentful) -> float:
     """``sum(scores[contentful]) / sum(scores)``: the share of reliance carried by contentful atoms.
 
