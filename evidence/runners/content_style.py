@@ -1,0 +1,317 @@
+"""``content_style`` runner: split the dictionary's atoms into contentful and stylistic, and test the split.
+
+Reads ``atom_stats.npz`` and ``codes.npz`` of the ``codes`` stage
+(:mod:`evidence.artifacts.codes`). The split uses the streamed per-domain activation
+counts of the statistics split (``AtomStats``); its fragility is measured by
+resampling that split's images with replacement within each domain, from the stored
+per-token codes (docs/method.md, "Content vs style").
+
+Artifacts: ``classes.npz`` (:mod:`evidence.artifacts.classes`, read by the reliance,
+gallery and monitor runners) and ``bootstrap.npz`` (the median CV of every resample).
+Evidence item ``content_style.split``: class counts, the threshold, the CV histogram,
+the per-atom table, the atoms near the threshold and the stable fraction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..artifacts.classes import AtomClasses, write_classes
+from ..artifacts.codes import AtomStats, Codes, read_atom_stats, read_codes
+from ..errors import ArtifactError, UserError
+from ..sections import config_section
+from .base import Runner, metric, pyplot, register, table
+
+#: tokens merged per step when building the per-image tables (bounds the temporary copies)
+_CHUNK_TOKENS = 1 << 20
+
+
+@config_section("content_style")
+@dataclass
+class ContentStyleConfig:
+    n_bootstrap: int = field(default=200, metadata={"min": 1, "max": 100_000,
+                                                    "help": "bootstrap resamples of the images (B)"})
+    seed_offset: int = field(default=1, metadata={"min": 0, "max": 2**31 - 1,
+                                                  "help": "bootstrap stream: numpy Generator seeded with "
+                                                          "[run.seed, seed_offset]"})
+    near_width: float = field(default=0.05, metadata={"gt": 0, "max": 1,
+                                                      "help": "relative width of the band around the threshold "
+                                                              "whose atoms are reported as near it"})
+    stable_agreement: float = field(default=0.95, metadata={"gt": 0, "max": 1,
+                                                            "help": "share of resamples an atom must keep its "
+                                                                    "class in to count as stable"})
+    stable_fraction_required: float = field(default=0.80, metadata={"min": 0, "max": 1,
+                                                                    "help": "stable fraction the CLM-CS check asks "
+                                                                            "for (requirements_trace/claims.yaml); "
+                                                                            "used for the summary's wording"})
+
+
+class ImageTables(NamedTuple):
+    """Per-image tables of one split, built from the stored codes.
+
+    counts [n, K] CSR float64: tokens of image i whose code uses atom j; abs_sums [n, K]
+    CSR float64: sum of |x_j| over image i's tokens; n_patches [n] int64: coded (non-cue)
+    tokens per image; domain [n] int64: index into ``Codes.domains``; images [n]: index
+    into ``Codes.row_ids``.
+    """
+
+    counts: sp.csr_matrix
+    abs_sums: sp.csr_matrix
+    n_patches: np.ndarray
+    domain: np.ndarray
+    images: np.ndarray
+
+
+def per_image_tables(codes: Codes, split: str, chunk_tokens: int = _CHUNK_TOKENS) -> ImageTables:
+    """Per-image activation counts and |x| sums over the tokens of ``split`` (see :class:`ImageTables`).
+
+    An atom picked twice in one code (matching pursuit may) is merged first, so a token
+    counts once per atom, as in the streamed statistics. Works in chunks of
+    ``chunk_tokens`` tokens.
+    """
+    from ..analysis.content_style import per_image_matrix
+    from ..sparse import merge_duplicates
+
+    img_mask = codes.image_mask(split)
+    images = np.flatnonzero(img_mask)
+    if images.size == 0:
+        raise ArtifactError(f"codes: split {split!r} has no images")
+    n, K = images.size, codes.n_atoms
+    remap = np.full(codes.n_images, -1, dtype=np.int64)
+    remap[images] = np.arange(n)
+    tok = np.flatnonzero(img_mask[codes.image])
+    n_patches = np.bincount(remap[codes.image[tok]], minlength=n).astype(np.int64)
+    if (n_patches == 0).any():
+        i = images[int(np.argmax(n_patches == 0))]
+        raise ArtifactError(f"codes: image {str(codes.row_ids[i])!r} of split {split!r} has no coded tokens")
+    counts = sp.csr_matrix((n, K), dtype=np.float64)
+    abs_sums = sp.csr_matrix((n, K), dtype=np.float64)
+    for start in range(0, tok.size, chunk_tokens):
+        t = tok[start:start + chunk_tokens]
+        idx, val = merge_duplicates(codes.idx[t], codes.val[t].astype(np.float32), K)
+        nz = val != 0
+        rows = np.broadcast_to(remap[codes.image[t]][:, None], idx.shape)[nz]
+        counts = counts + per_image_matrix(rows, idx[nz], n, K)
+        abs_sums = abs_sums + per_image_matrix(rows, idx[nz], n, K, np.abs(val[nz]).astype(np.float64))
+    return ImageTables(counts.tocsr(), abs_sums.tocsr(), n_patches,
+                       codes.image_domain[images].astype(np.int64), images)
+
+
+def check_consistent(stats: AtomStats, codes: Codes, tables: ImageTables, where: str) -> int:
+    """Check that the codes and the streamed statistics describe the same tokens.
+
+    Raises ArtifactError when the domains, atom count or tokens per domain differ.
+    Returns the number of (atom, domain) activation counts that differ, which can be
+    non-zero only where a coefficient was rounded to 0 when the codes were stored.
+    """
+    if [str(s) for s in stats.domains] != [str(s) for s in codes.domains]:
+        raise ArtifactError(f"{where}: atom_stats.npz and codes.npz list different domains: "
+                            f"{stats.domains.tolist()} vs {codes.domains.tolist()}")
+    if stats.n_atoms != codes.n_atoms:
+        raise ArtifactError(f"{where}: atom_stats.npz has {stats.n_atoms} atoms, codes.npz {codes.n_atoms}")
+    S = stats.domains.shape[0]
+    tok = np.bincount(tables.domain, weights=tables.n_patches, minlength=S).astype(np.int64)
+    if not np.array_equal(tok, stats.n_tokens):
+        raise ArtifactError(f"{where}: atom_stats.npz counts {stats.n_tokens.tolist()} tokens per domain on split "
+                            f"{stats.stats_split!r}, codes.npz {tok.tolist()}: the two files are not from one run")
+    dom = sp.csr_matrix((np.ones(tables.domain.size), (tables.domain, np.arange(tables.domain.size))),
+                        shape=(S, tables.domain.size))
+    per_domain = np.asarray((dom @ tables.counts).todense()).T  # [K, S]
+    return int((per_domain != stats.counts).sum())
+
+
+def stats_rates(stats: AtomStats, where: str) -> np.ndarray:
+    """Activation rates [K, S] of the statistics split; UserError naming a domain without tokens."""
+    empty = np.flatnonzero(stats.n_tokens == 0)
+    if empty.size:
+        raise UserError(f"{where}: domain {str(stats.domains[empty[0]])!r} has no tokens on split "
+                        f"{stats.stats_split!r}, so its activation rates are undefined; the content/style split "
+                        f"needs every domain in the statistics split (codes.stats_split)")
+    return stats.rates()
+
+
+def bootstrap_rng(seed: int, offset: int) -> np.random.Generator:
+    """The bootstrap's numpy Generator: seeded with ``[seed, offset]`` (independent of other streams)."""
+    return np.random.default_rng([int(seed), int(offset)])
+
+
+@register
+class ContentStyleRunner(Runner):
+    name = "content_style"
+    version = "1"
+    requires = ("codes",)
+    description = "content / style split of the atoms by cross-domain CV, with an image bootstrap of its stability"
+    config_class = ContentStyleConfig
+    emits = {"content_style.split": (
+        "n_atoms", "n_active", "n_contentful", "n_stylistic", "n_inactive", "threshold", "threshold_ci_low",
+        "threshold_ci_high", "n_near_threshold", "stable_fraction", "mean_agreement", "n_resamples",
+        "n_images", "n_tokens", "min_images_per_domain", "n_count_mismatches")}
+
+    def run(self, ctx) -> None:
+        from ..analysis.content_style import bootstrap_class_agreement, cv_split, near_threshold
+
+        cfg: ContentStyleConfig = ctx.section
+        codes_dir = ctx.upstream("codes")
+        stats = read_atom_stats(codes_dir)
+        codes = read_codes(codes_dir)
+        split_name = stats.stats_split
+        rates = stats_rates(stats, str(codes_dir / "atom_stats.npz"))
+        tables = per_image_tables(codes, split_name)
+        mismatches = check_consistent(stats, codes, tables, str(codes_dir))
+        split = cv_split(rates)
+        ctx.log(f"{split.active.sum()} active atoms of {rates.shape[0]}; threshold {split.threshold:.4f}; "
+                f"bootstrap B={cfg.n_bootstrap} over {tables.images.size} images")
+        stab = bootstrap_class_agreement(tables.counts, tables.n_patches, tables.domain, B=cfg.n_bootstrap,
+                                         seed=bootstrap_rng(ctx.seed, cfg.seed_offset),
+                                         min_agreement=cfg.stable_agreement)
+        # the bootstrap's reference split comes from the stored codes; it can differ from the
+        # streamed one only through storage rounding, and then that atom's agreement is suspect
+        differ = int(((stab.full.contentful != split.contentful) | (stab.full.active != split.active)).sum())
+        agreement = np.where(split.active, np.nan_to_num(stab.agreement, nan=0.0), np.nan)
+        classes = AtomClasses(cv=split.cv, active=split.active, contentful=split.contentful, agreement=agreement,
+                              rates=rates, threshold=split.threshold, min_agreement=cfg.stable_agreement,
+                              n_resamples=cfg.n_bootstrap, stats_split=split_name, domains=stats.domains)
+        write_classes(ctx.out_dir, classes)
+        ctx.save_npz("bootstrap.npz", thresholds=stab.thresholds)
+        near = near_threshold(split.cv, split.threshold, cfg.near_width)
+        _emit(ctx, cfg, classes, stats, tables, near, stab.thresholds, mismatches, differ)
+
+
+def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables: ImageTables,
+          near: np.ndarray, thresholds: np.ndarray, mismatches: int, differ: int) -> None:
+    K, S = c.rates.shape
+    domains = [str(s) for s in c.domains]
+    n_act, n_con, n_sty = int(c.active.sum()), int(c.contentful.sum()), int(c.stylistic.sum())
+    stable = c.stable
+    stable_fraction = float(stable.sum() / n_act)
+    mean_agree = float(np.nanmean(c.agreement))
+    t_lo, t_hi = (float(v) for v in np.quantile(thresholds, [0.025, 0.975]))
+    n_img, n_tok = int(stats.n_images.sum()), int(stats.n_tokens.sum())
+    min_img = int(stats.n_images.min())
+    labels = c.labels()
+
+    figs = [
+        ctx.save_figure(_fig_cv_hist(c, near, cfg.near_width), "cv_histogram.svg",
+                        f"Cross-domain CV of the activation rates of the {n_act} active atoms (split "
+                        f"{c.stats_split!r}); dashed: the median, the class threshold (contentful below, "
+                        f"stylistic at or above); shaded: within {cfg.near_width:.0%} of it."),
+        ctx.save_figure(_fig_agreement(c), "cv_agreement.svg",
+                        f"Bootstrap class agreement of every active atom against its CV ({c.n_resamples} resamples "
+                        f"of the images within domains); dotted: the stable level {c.min_agreement:.2f}, "
+                        f"dashed: the threshold."),
+    ]
+    class_rows = []
+    for name, mask in (("contentful", c.contentful), ("stylistic", c.stylistic), ("inactive", c.inactive)):
+        a = c.agreement[mask]
+        class_rows.append([name, int(mask.sum()), float(mask.sum() / K),
+                           float(a.mean()) if mask.any() and name != "inactive" else None,
+                           int(stable[mask].sum()) if name != "inactive" else None])
+    size_rows = [[d, int(stats.n_images[s]), int(stats.n_tokens[s])] for s, d in enumerate(domains)]
+    size_rows.append(["all", n_img, n_tok])
+    atom_rows = [[j, *[float(c.rates[j, s]) for s in range(S)], float(c.cv[j]), str(labels[j]),
+                  float(c.agreement[j]), bool(near[j])] for j in range(K)]
+
+    ok = stable_fraction >= cfg.stable_fraction_required
+    verdict = (f"This meets the project's requirement of {cfg.stable_fraction_required:.2f}: at this sample size "
+               f"the class of most atoms does not hinge on which images were drawn."
+               if ok else
+               f"This does NOT meet the project's requirement of {cfg.stable_fraction_required:.2f}: for "
+               f"{n_act - int(stable.sum())} active atoms the class depends on which images were drawn, so "
+               f"conclusions drawn from individual atoms' classes are not reliable at this sample size "
+               f"({n_img} images, as few as {min_img} in one domain).")
+    summary = (
+        f"Over {n_img} images ({n_tok} non-cue patch tokens) of split {c.stats_split!r} in {S} domains, "
+        f"{n_act} of the {K} atoms are active: {n_con} contentful and {n_sty} stylistic, split at the median CV "
+        f"{c.threshold:.4f} (95% bootstrap range of the median {t_lo:.4f} to {t_hi:.4f}); {K - n_act} atom(s) are "
+        f"never active and belong to neither class. {int(near.sum())} atom(s) lie within {cfg.near_width:.0%} of "
+        f"the threshold. Resampling the images {c.n_resamples} times within domains, "
+        f"{stable_fraction:.1%} of the active atoms keep their class in at least {c.min_agreement:.0%} of the "
+        f"resamples (mean agreement {mean_agree:.3f}). {verdict}")
+    if mismatches or differ:
+        summary += (f" The stored codes and the streamed statistics disagree on {mismatches} activation count(s) "
+                    f"(coefficients rounded to zero on storage), changing the class of {differ} atom(s) in the "
+                    f"bootstrap's reference split.")
+    method = (
+        f"Activation rate of atom j on domain s = tokens of s whose code uses j / tokens of s, over the non-cue "
+        f"patch tokens of split {c.stats_split!r} (streamed counts of the codes stage). CV = population standard "
+        f"deviation (ddof 0) / mean of the {S} rates. Atoms with zero rate everywhere are inactive and excluded. "
+        f"Threshold = median CV over the active atoms; contentful iff CV < threshold (strict, so an atom at the "
+        f"median is stylistic). Stability: {c.n_resamples} bootstrap resamples drawing every domain's images with "
+        f"replacement (each domain keeps its image count), from the stored per-token codes (a repeated atom in one "
+        f"code counted once); the split is recomputed in each resample (its own median) and an atom agrees when it "
+        f"keeps its class (falling inactive is a disagreement). Stable = agreement >= {c.min_agreement:.2f}; "
+        f"stable fraction over the active atoms. Near the threshold = |CV - threshold| <= {cfg.near_width:g} x "
+        f"threshold. Seed: numpy Generator from [run seed {ctx.seed}, offset {cfg.seed_offset}]. "
+        f"See docs/method.md, Content vs style.")
+    ctx.emit(
+        id="content_style.split",
+        title="Content vs style: split of the atoms and its stability",
+        summary=summary,
+        objectives=["HF-01", "EXP-01", "EXP-02", "EXP-03", "LM-12"],
+        metrics={
+            "n_atoms": metric(K, "atoms"),
+            "n_active": metric(n_act, "atoms"),
+            "n_contentful": metric(n_con, "atoms"),
+            "n_stylistic": metric(n_sty, "atoms"),
+            "n_inactive": metric(K - n_act, "atoms", description="atoms never active on the split"),
+            "threshold": metric(c.threshold, "", description="median cross-domain CV over the active atoms"),
+            "threshold_ci_low": metric(t_lo, "", description="2.5th percentile of the resampled medians"),
+            "threshold_ci_high": metric(t_hi, "", description="97.5th percentile of the resampled medians"),
+            "n_near_threshold": metric(int(near.sum()), "atoms", higher_is_better=False,
+                                       description=f"atoms with |CV - threshold| <= {cfg.near_width:g} x threshold"),
+            "stable_fraction": metric(stable_fraction, "", higher_is_better=True,
+                                      description=f"share of active atoms keeping their class in >= "
+                                                  f"{c.min_agreement:.0%} of the resamples"),
+            "mean_agreement": metric(mean_agree, "", higher_is_better=True),
+            "n_resamples": metric(c.n_resamples, "resamples"),
+            "n_images": metric(n_img, "images"),
+            "n_tokens": metric(n_tok, "tokens"),
+            "min_images_per_domain": metric(min_img, "images", higher_is_better=True),
+            "n_count_mismatches": metric(mismatches, "", higher_is_better=False,
+                                         description="(atom, domain) counts differing between codes and statistics"),
+        },
+        tables=[
+            table("Atoms per class", ["class", "atoms", "share of atoms", "mean agreement", "stable atoms"],
+                  class_rows),
+            table("Sample size", ["domain", "images", "tokens"], size_rows),
+            table("Per-atom rates, CV and class",
+                  ["atom", *[f"rate {d}" for d in domains], "CV", "class", "agreement", "near threshold"],
+                  atom_rows, note="Agreement: share of bootstrap resamples in which the atom keeps its class."),
+        ],
+        figures=figs,
+        method=method,
+    )
+
+
+def _fig_cv_hist(c: AtomClasses, near: np.ndarray, width: float):
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    cv = c.cv[c.active]
+    bins = np.histogram_bin_edges(cv, bins=min(40, max(8, int(np.sqrt(cv.size)))))
+    ax.hist(c.cv[c.contentful], bins=bins, color="C0", label=f"contentful ({int(c.contentful.sum())})")
+    ax.hist(c.cv[c.stylistic], bins=bins, color="C1", label=f"stylistic ({int(c.stylistic.sum())})")
+    ax.axvspan(c.threshold * (1 - width), c.threshold * (1 + width), color="0.85", zorder=0,
+               label=f"within {width:.0%} ({int(near.sum())})")
+    ax.axvline(c.threshold, color="k", ls="--", lw=1.2, label=f"median {c.threshold:.3f}")
+    ax.set_xlabel("CV of the activation rate across domains")
+    ax.set_ylabel("atoms")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def _fig_agreement(c: AtomClasses):
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    for mask, colour, name in ((c.contentful, "C0", "contentful"), (c.stylistic, "C1", "stylistic")):
+        ax.scatter(c.cv[mask], c.agreement[mask], s=8, color=colour, label=name, alpha=0.7)
+    ax.axhline(c.min_agreement, color="k", ls=":", lw=1)
+    ax.axvline(c.threshold, color="k", ls="--", lw=1)
+    ax.set_xlabel("CV of the activation rate across domains")
+    ax.set_ylabel("class agreement")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=7, loc="lower right")
+    return fig

@@ -1,0 +1,243 @@
+"""``reliance`` runner: how much of the keypoint head's reliance falls on contentful atoms.
+
+Reads the head ``W`` [4, d] of the trained model (``training``), the dictionary ``D``
+[d, K] (``ksvd``), the per-atom mean |x_j| over the statistics split and the stored
+codes (``codes``), and the atom classes (``content_style``). Atom j's reliance score is
+``||W d_j||_2 * E|x_j|`` and the content share is the contentful atoms' part of the total
+(docs/method.md, "Head reliance"). The share's interval resamples the images within
+domains and recomputes the content/style split in every resample.
+
+Artifacts: ``reliance.npz`` (scores, norms, mean |x|, rank order, cumulative share,
+bootstrap shares). Evidence item ``reliance.split``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..artifacts.classes import AtomClasses, read_classes
+from ..artifacts.codes import AtomStats, read_atom_stats, read_codes
+from ..artifacts.dictionary import read_dictionary
+from ..errors import ArtifactError
+from ..sections import config_section
+from .base import Runner, metric, pyplot, register, table
+from .content_style import bootstrap_rng, check_consistent, per_image_tables
+
+_COLOURS = {"contentful": "C0", "stylistic": "C1", "inactive": "0.6"}
+
+
+@config_section("reliance")
+@dataclass
+class RelianceConfig:
+    n_bootstrap: int = field(default=200, metadata={"min": 1, "max": 100_000,
+                                                    "help": "bootstrap resamples of the images (B)"})
+    seed_offset: int = field(default=2, metadata={"min": 0, "max": 2**31 - 1,
+                                                  "help": "bootstrap stream: numpy Generator seeded with "
+                                                          "[run.seed, seed_offset]"})
+    level: float = field(default=0.95, metadata={"gt": 0, "lt": 1, "help": "level of the percentile interval"})
+    top_n: int = field(default=20, metadata={"min": 1, "max": 100_000, "help": "atoms in the top-atoms table"})
+    share_required: float = field(default=0.75, metadata={"min": 0, "max": 1,
+                                                          "help": "content share the CLM-REL check asks for "
+                                                                  "(requirements_trace/claims.yaml); used for the "
+                                                                  "summary's wording"})
+
+
+def head_weights(model_path) -> np.ndarray:
+    """The keypoint head's ``W`` [4, d] float64 from a trained ``model.pt``."""
+    from ..model import load_trained
+
+    model, _ = load_trained(model_path, map_location="cpu")
+    return model.head.W.detach().cpu().double().numpy()
+
+
+def check_shapes(W: np.ndarray, D: np.ndarray, stats: AtomStats, classes: AtomClasses) -> None:
+    """ArtifactError when the head, dictionary, statistics and classes do not belong together."""
+    if W.shape[1] != D.shape[0]:
+        raise ArtifactError(f"the trained head works on d = {W.shape[1]} features but the ksvd dictionary atoms "
+                            f"have d = {D.shape[0]}: the dictionary was not fitted on this model's tokens")
+    if not D.shape[1] == stats.n_atoms == classes.n_atoms:
+        raise ArtifactError(f"atom counts disagree: dictionary K = {D.shape[1]}, codes statistics K = "
+                            f"{stats.n_atoms}, content_style classes K = {classes.n_atoms}; re-run the stages "
+                            f"after ksvd")
+    if classes.stats_split != stats.stats_split or classes.domains.tolist() != stats.domains.tolist():
+        raise ArtifactError(f"content_style classified atoms on split {classes.stats_split!r} with domains "
+                            f"{classes.domains.tolist()}, the codes statistics are on {stats.stats_split!r} with "
+                            f"{stats.domains.tolist()}; re-run content_style")
+
+
+@register
+class RelianceRunner(Runner):
+    name = "reliance"
+    version = "1"
+    requires = ("training", "ksvd", "codes", "content_style")
+    description = "head reliance per atom (||W d_j|| E|x_j|) and the share carried by contentful atoms"
+    config_class = RelianceConfig
+    emits = {"reliance.split": (
+        "content_share", "content_share_ci_low", "content_share_ci_high", "content_share_fixed_split_ci_low",
+        "content_share_fixed_split_ci_high", "style_share", "n_contentful", "n_stylistic", "n_inactive",
+        "top_atom_share", "n_atoms_half", "n_atoms_90", "n_resamples", "n_images", "n_tokens")}
+
+    def run(self, ctx) -> None:
+        from ..analysis.reliance import (bootstrap_content_share, content_share, cumulative_reliance, head_norms,
+                                         reliance_scores)
+
+        cfg: RelianceConfig = ctx.section
+        codes_dir = ctx.upstream("codes")
+        W = head_weights(ctx.upstream("training") / "model.pt")
+        D = read_dictionary(ctx.upstream("ksvd")).astype(np.float64)
+        stats = read_atom_stats(codes_dir)
+        classes = read_classes(ctx.upstream("content_style"))
+        check_shapes(W, D, stats, classes)
+        if stats.n_tokens.sum() == 0:
+            raise ArtifactError(f"{codes_dir}: the statistics split {stats.stats_split!r} has no tokens")
+        mean_abs = stats.mean_abs()
+        norms = head_norms(W, D)
+        scores = reliance_scores(W, D, mean_abs)
+        share = content_share(scores, classes.contentful)
+        order, cum = cumulative_reliance(scores)
+
+        codes = read_codes(codes_dir)
+        tables = per_image_tables(codes, stats.stats_split)
+        check_consistent(stats, codes, tables, str(codes_dir))
+        ctx.log(f"content share {share:.4f}; bootstrap B={cfg.n_bootstrap} over {tables.images.size} images")
+        common = dict(B=cfg.n_bootstrap, level=cfg.level)
+        boot = bootstrap_content_share(tables.abs_sums, tables.n_patches, tables.domain, norms,
+                                       counts=tables.counts, seed=bootstrap_rng(ctx.seed, cfg.seed_offset), **common)
+        # same resamples (same seed), split held fixed: separates the split's fragility from E|x|'s noise
+        fixed = bootstrap_content_share(tables.abs_sums, tables.n_patches, tables.domain, norms,
+                                        contentful=classes.contentful,
+                                        seed=bootstrap_rng(ctx.seed, cfg.seed_offset), **common)
+        ctx.save_npz("reliance.npz", scores=scores, norms=norms, mean_abs=mean_abs, order=order, cumulative=cum,
+                     bootstrap_shares=boot.samples, bootstrap_shares_fixed_split=fixed.samples)
+        _emit(ctx, cfg, classes, stats, scores, norms, mean_abs, share, order, cum, boot, fixed)
+
+
+def _emit(ctx, cfg: RelianceConfig, c: AtomClasses, stats: AtomStats, scores, norms, mean_abs, share, order, cum,
+          boot, fixed) -> None:
+    K = scores.size
+    total = float(scores.sum())
+    labels = c.labels()
+    n_img, n_tok = int(stats.n_images.sum()), int(stats.n_tokens.sum())
+    n_half = int(np.searchsorted(cum, 0.5 - 1e-12) + 1)
+    n_90 = int(np.searchsorted(cum, 0.9 - 1e-12) + 1)
+    pct = f"{cfg.level:.0%}"
+
+    class_rows = []
+    for name, mask, lo, hi in (("contentful", c.contentful, boot.low, boot.high),
+                               ("stylistic", c.stylistic, 1 - boot.high, 1 - boot.low),
+                               ("inactive", c.inactive, None, None)):
+        n = int(mask.sum())
+        class_rows.append([name, n, float(scores[mask].sum() / total), lo, hi,
+                           float(scores[mask].mean()) if n else None])
+    class_rows.append(["all", K, 1.0, None, None, float(scores.mean())])
+    rank_of = np.empty(K, dtype=np.int64)
+    rank_of[order] = np.arange(1, K + 1)
+    rates = stats.counts.sum(1) / stats.n_tokens.sum()
+    top_rows = [[int(rank_of[j]), int(j), str(labels[j]), float(scores[j]), float(scores[j] / total),
+                 float(cum[rank_of[j] - 1]), float(norms[j]), float(mean_abs[j]), float(rates[j]), float(c.cv[j]),
+                 float(c.agreement[j])] for j in order[:cfg.top_n]]
+    top_labels = labels[order[:cfg.top_n]]
+
+    meets = share >= cfg.share_required
+    straddles = boot.low <= cfg.share_required <= boot.high
+    if meets:
+        verdict = (f"This meets the {cfg.share_required:.2f} that claim CLM-REL asks for: most of the head's "
+                   f"linear readout of the tokens draws on atoms whose usage is about the same in every visual "
+                   f"domain.")
+    else:
+        verdict = (f"This does NOT meet the {cfg.share_required:.2f} that claim CLM-REL asks for: "
+                   f"{1 - share:.1%} of the head's reliance sits on stylistic atoms, whose usage varies with the "
+                   f"visual domain, so this evidence does not support the claim that the predictions are driven "
+                   f"by runway content rather than by the domain.")
+    if straddles:
+        verdict += (f" The {pct} interval contains the threshold, so at this sample size the verdict is not "
+                    f"settled either way.")
+    summary = (
+        f"Over {n_img} images ({n_tok} non-cue patch tokens) of split {c.stats_split!r}, the keypoint head places "
+        f"a share {share:.3f} of its total reliance score on the {int(c.contentful.sum())} contentful atoms "
+        f"({pct} bootstrap interval {boot.low:.3f} to {boot.high:.3f}, the content/style split recomputed in each "
+        f"of {boot.samples.size} resamples; {fixed.low:.3f} to {fixed.high:.3f} with the split held fixed) and "
+        f"{1 - share:.3f} on the {int(c.stylistic.sum())} stylistic atoms. {verdict} The top atom carries "
+        f"{scores[order[0]] / total:.1%} of the total; {n_half} atoms carry half of it and {n_90} carry 90%; "
+        f"{int((top_labels == 'contentful').sum())} of the top {top_labels.size} atoms are contentful. The score "
+        f"is a linear proxy (head alignment times mean coefficient); the ablation item tests reliance directly.")
+    method = (
+        f"Score of atom j = ||W d_j||_2 x E|x_j|: W the head's [4, d] weight (bias-free), d_j the unit-norm "
+        f"dictionary atom, E|x_j| the mean |coefficient| over all non-cue patch tokens of split {c.stats_split!r}, "
+        f"tokens where the atom is unused counting as 0 (streamed sums of the codes stage). Content share = sum of "
+        f"the contentful atoms' scores / sum of all scores, with the classes of the content_style stage (inactive "
+        f"atoms score 0). Interval: {boot.samples.size} bootstrap resamples drawing each domain's images with "
+        f"replacement (each domain keeps its image count), E|x_j| and the content/style split (median CV, strict <) "
+        f"recomputed from the resampled images' stored codes, head and dictionary fixed; {pct} percentile interval. "
+        f"So the interval includes the split's own fragility; the fixed-split interval (same resamples) shows the "
+        f"part due to E|x_j| alone. Seed: numpy Generator from [run seed {ctx.seed}, offset {cfg.seed_offset}]. "
+        f"See docs/method.md, Head reliance.")
+    if abs(boot.estimate - share) > 1e-6:
+        method += (f" The share recomputed from the stored codes is {boot.estimate:.6f} (storage rounding of the "
+                   f"coefficients), against {share:.6f} from the streamed statistics.")
+    figs = [ctx.save_figure(_fig_cumulative(scores, order, labels, share, cfg.top_n), "reliance_cumulative.svg",
+                            f"Cumulative share of the head's reliance against the atoms ranked by score, stacked by "
+                            f"class (contentful / stylistic); the line on top is the total. Markers: the class of "
+                            f"each of the top {min(cfg.top_n, K)} atoms.")]
+    ctx.emit(
+        id="reliance.split",
+        title="Head reliance: share on contentful atoms",
+        summary=summary,
+        objectives=["HF-01", "EXP-03", "LM-12", "LM-13"],
+        metrics={
+            "content_share": metric(share, "", higher_is_better=True,
+                                    description="share of the total reliance score on contentful atoms"),
+            "content_share_ci_low": metric(boot.low, "", description=f"{pct} bootstrap interval, split recomputed"),
+            "content_share_ci_high": metric(boot.high, "", description=f"{pct} bootstrap interval, split recomputed"),
+            "content_share_fixed_split_ci_low": metric(fixed.low, "", description="same, split held fixed"),
+            "content_share_fixed_split_ci_high": metric(fixed.high, "", description="same, split held fixed"),
+            "style_share": metric(1 - share, "", higher_is_better=False),
+            "n_contentful": metric(int(c.contentful.sum()), "atoms"),
+            "n_stylistic": metric(int(c.stylistic.sum()), "atoms"),
+            "n_inactive": metric(int(c.inactive.sum()), "atoms"),
+            "top_atom_share": metric(float(scores[order[0]] / total), ""),
+            "n_atoms_half": metric(n_half, "atoms", description="fewest atoms carrying half of the total score"),
+            "n_atoms_90": metric(n_90, "atoms", description="fewest atoms carrying 90% of the total score"),
+            "n_resamples": metric(int(boot.samples.size), "resamples"),
+            "n_images": metric(n_img, "images"),
+            "n_tokens": metric(n_tok, "tokens"),
+        },
+        tables=[
+            table("Reliance by class (layout of the paper's Table II)",
+                  ["class", "atoms", "share of reliance", f"{pct} low", f"{pct} high", "mean score"], class_rows,
+                  note="Interval: bootstrap over images with the split recomputed; the stylistic interval is the "
+                       "complement of the contentful one (the two shares add to 1)."),
+            table(f"Top {len(top_rows)} atoms by reliance score",
+                  ["rank", "atom", "class", "score", "share", "cumulative", "||W d_j||", "E|x_j|", "activation rate",
+                   "CV", "agreement"], top_rows,
+                  note="Activation rate over all domains; agreement: the class's bootstrap agreement "
+                       "(content_style stage)."),
+        ],
+        figures=figs,
+        method=method,
+    )
+
+
+def _fig_cumulative(scores, order, labels, share, top_n):
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    s = scores[order] / scores.sum()
+    lab = labels[order]
+    rank = np.arange(1, s.size + 1)
+    content = np.cumsum(np.where(lab == "contentful", s, 0.0))
+    style = np.cumsum(np.where(lab == "stylistic", s, 0.0))
+    ax.stackplot(rank, content, style, colors=[_COLOURS["contentful"], _COLOURS["stylistic"]], alpha=0.55,
+                 labels=["contentful", "stylistic"], step="post")
+    ax.step(rank, content + style, where="post", color="k", lw=1, label="total")
+    n = min(top_n, s.size)
+    ax.scatter(rank[:n], (content + style)[:n], c=[_COLOURS[str(v)] for v in lab[:n]], s=14, zorder=3,
+               edgecolors="k", linewidths=0.4)
+    ax.axhline(share, color=_COLOURS["contentful"], ls="--", lw=1, label=f"content share {share:.3f}")
+    ax.set_xscale("log")
+    ax.set_xlabel("atoms ranked by reliance score")
+    ax.set_ylabel("cumulative share of reliance")
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=7, loc="upper left")
+    return fig
