@@ -5,7 +5,7 @@ the same on every visual domain (low coefficient of variation across domains) is
 *contentful*; one whose rate depends on the domain is *stylistic*. The threshold is
 the median CV over the atoms that fire at all, so by construction about half of the
 active atoms land in each class; the bootstrap here measures how stable that
-assignment is when the evaluation images are resampled (docs/method.md, content vs
+assignment is when the evaluation images are resampled (docs/method.md, Content vs
 style).
 
 Conventions:

@@ -11,7 +11,7 @@ of summed log-loss and its effect depends on the sample count; ``lam / n`` is th
 per-sample equivalent. Under ``beta >= 0`` the L1 term is linear, so the problem is
 smooth with box constraints and L-BFGS-B with the analytic gradient solves it. The
 constraints say: an atom can only vote *for* in-scope by firing, and with no atom
-firing the monitor leans towards out-of-scope (docs/method.md, OOMS detector).
+firing the monitor leans towards out-of-scope (docs/method.md, OOMS monitor).
 
 Per sample, with ``z = b + a . beta`` and ``BCE = softplus(z) - y z``
 (``softplus(z) = log(1 + e^z)``, evaluated with ``np.logaddexp`` so huge margins do

@@ -4,7 +4,7 @@ Pure numerics (arrays in, arrays out; no I/O). The head's logits are ``W z`` wit
 ``W`` [4, d]; an atom ``d_j`` entering a token with coefficient ``x_j`` moves them by
 ``x_j W d_j``. Atom ``j``'s reliance score is therefore ``||W d_j||_2 * E|x_j|``, the
 expectation taken over every (non-cue) patch of the evaluation split, zeros included
-(docs/method.md, head reliance). The content share is the part of the total score
+(docs/method.md, Head reliance). The content share is the part of the total score
 carried by contentful atoms.
 """
 
