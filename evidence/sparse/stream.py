@@ -12,7 +12,9 @@ per token. The encoder keeps, per atom ``j`` and domain ``s``:
   patch id and domain; ties keep the earlier token;
 * optionally the codes themselves (``store_codes``), in stream order, with
   ``uint16`` indices / ``float16`` values as a storage option (k + k numbers per
-  token; statistics always use the float32 coefficients before storage rounding).
+  token; statistics always use the float32 coefficients before storage rounding);
+* optionally (``track_fit``) the sums needed for the stream's variance explained
+  (``sum ||z||^2``, ``sum z``, ``sum ||z - D x||^2`` in float64), without the tokens.
 
 Memory is the statistics (O(n_domains * K + K * top_k)), one input chunk and the
 stored codes; nothing else grows with the number of tokens.
@@ -53,12 +55,15 @@ class StreamingEncoder:
         block_tokens: tokens per code-storage block. Set it to the expected number of
             tokens to keep the codes in one array from the start (pages are committed
             only as they fill), so :meth:`codes` needs no consolidation copy.
+        track_fit: accumulate the reconstruction sums of :meth:`variance_explained`
+            (one extra gather-and-add of k atoms per token).
     """
 
     def __init__(self, dictionary, nnz: int, domains: Sequence[str] | int = 1, *, coder: str = "mp",
                  top_k: int = 4, top_by: str = "value", store_codes: bool = False,
                  index_dtype: str = "int64", value_dtype: str = "float32",
-                 chunk_size: int = DEFAULT_CHUNK, block_tokens: int = 1 << 18) -> None:
+                 chunk_size: int = DEFAULT_CHUNK, block_tokens: int = 1 << 18,
+                 track_fit: bool = False) -> None:
         D = as_dictionary(dictionary, "dictionary", dtype=np.float32)
         self.d, self.K = D.shape
         self.nnz = check_int(nnz, "nnz", min_value=1, max_value=self.K)
@@ -106,6 +111,11 @@ class StreamingEncoder:
         self._blocks: list[tuple[np.ndarray, np.ndarray]] = []
         self._block_fill = 0
         self._finalized = False
+        self.track_fit = bool(track_fit)
+        self.sum_sq = 0.0  # sum ||z||^2 (track_fit)
+        self.sum_z = np.zeros(self.d, dtype=np.float64)  # sum z (track_fit)
+        self.residual_sq = 0.0  # sum ||z - D x||^2 (track_fit)
+        self._Dt = np.ascontiguousarray(self.dictionary.T) if self.track_fit else None
 
     # ------------------------------------------------------------------ input
     def update(self, Z, *, domain, image, patch) -> None:
@@ -204,7 +214,18 @@ class StreamingEncoder:
             self._update_top(idx, val, ids)
         if self.store_codes:
             self._store(idx, val)
+        if self.track_fit:
+            self._track(Z, idx, val)
         self.n_tokens += m
+
+    def _track(self, Z: np.ndarray, idx: np.ndarray, val: np.ndarray) -> None:
+        z = Z.astype(np.float64)
+        r = z.copy()
+        for t in range(idx.shape[1]):
+            r -= val[:, t, None].astype(np.float64) * self._Dt[idx[:, t]]
+        self.sum_sq += float(np.einsum("ij,ij->", z, z))
+        self.sum_z += z.sum(axis=0)
+        self.residual_sq += float(np.einsum("ij,ij->", r, r))
 
     def _update_top(self, idx: np.ndarray, val: np.ndarray, ids: np.ndarray) -> None:
         m, k = idx.shape
@@ -307,6 +328,20 @@ class StreamingEncoder:
     def mean_abs(self) -> np.ndarray:
         """``E|x_j|`` over every token of the stream, [K] float64 (NaN if no tokens)."""
         return self.abs_sum / self.n_tokens if self.n_tokens else np.full(self.K, np.nan)
+
+    def variance_explained(self) -> float:
+        """``1 - sum ||z - D x||^2 / sum ||z - mean z||^2`` over the stream (needs ``track_fit``).
+
+        The same quantity as :func:`evidence.sparse.variance_explained` on all the
+        stream's tokens, from float64 running sums; NaN when the tokens have no variance.
+        """
+        if not self.track_fit:
+            raise SparseInputError("variance_explained: this encoder was created with track_fit=False")
+        if not self._finalized:
+            raise SparseInputError("variance_explained: call finalize() (or consume()) first")
+        n = self.n_tokens
+        total = self.sum_sq - (float(self.sum_z @ self.sum_z) / n if n else 0.0)
+        return 1.0 - self.residual_sq / total if total > 0 else float("nan")
 
     def statistics(self) -> dict[str, np.ndarray]:
         """All statistics as plain arrays (e.g. for ``np.savez``)."""
