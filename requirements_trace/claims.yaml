@@ -59,7 +59,11 @@ claims:
       (domain-invariant) and stylistic (domain-specific) atoms, and the split is stable.
     objectives: [EXP-03, HF-01, LM-12]
     evidence: [content_style.split, gallery.atoms]
-    checks: []
+    checks:
+      - metric: content_style.split.stable_fraction
+        ">=": 0.80
+        severity: warning
+        source: project requirement
 
   - id: CLM-REL
     title: The keypoint head relies on content atoms

@@ -1,0 +1,192 @@
+"""The content_style runner on a planted codes stage: classes recovered, numbers against a direct computation."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from conftest import stage_context
+from planted_codes import CONTENT, INACTIVE, STYLE, planted_codes, stats_of, write_codes_stage
+from evidence.artifacts.classes import AtomClasses, read_classes, write_classes
+from evidence.artifacts.codes import write_atom_stats
+from evidence.artifacts.npzio import write_npz
+from evidence.errors import ArtifactError, UserError
+from evidence.runners.content_style import ContentStyleConfig, ContentStyleRunner, per_image_tables
+from evidence.trace import load_trace
+
+
+def _run(tmp_path, codes_dir, **section):
+    cfg = {"run": {"stages": ["content_style"]}, "content_style": {"n_bootstrap": 60, **section}}
+    ctx = stage_context(tmp_path, "content_style", cfg, upstream={"codes": codes_dir})
+    ContentStyleRunner().run(ctx)
+    (item,) = ctx.items
+    return ctx, item
+
+
+def _values(item):
+    return {k: v["value"] for k, v in item["metrics"].items()}
+
+
+@pytest.fixture(scope="module")
+def planted(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cs")
+    codes, stats = write_codes_stage(tmp / "codes")
+    ctx, item = _run(tmp, tmp / "codes")
+    return codes, stats, ctx, item
+
+
+def test_planted_classes_are_recovered_and_stable(planted):
+    _, _, ctx, item = planted
+    c = read_classes(ctx.out_dir)
+    np.testing.assert_array_equal(np.flatnonzero(c.contentful), CONTENT)
+    np.testing.assert_array_equal(np.flatnonzero(c.stylistic), STYLE)
+    np.testing.assert_array_equal(np.flatnonzero(c.inactive), INACTIVE)
+    m = _values(item)
+    assert (m["n_contentful"], m["n_stylistic"], m["n_inactive"], m["n_active"]) == (6, 6, 2, 12)
+    # the planted gap between the two groups is wide: every atom keeps its class
+    assert m["stable_fraction"] == 1.0 and "meets the project's requirement" in item["summary"]
+    assert (m["n_images"], m["n_tokens"], m["min_images_per_domain"]) == (120, 1800, 30)
+    assert "120 images (1800 non-cue patch tokens)" in item["summary"]
+
+
+def test_numbers_match_a_direct_computation(planted):
+    codes, _, ctx, item = planted
+    oracle = stats_of(codes)  # brute force from dense codes
+    rates = oracle.counts / oracle.n_tokens[None, :]
+    active = rates.max(1) > 0
+    mean = rates.mean(1)
+    cv = np.full(rates.shape[0], np.nan)
+    cv[active] = np.sqrt(((rates[active] - mean[active, None]) ** 2).mean(1)) / mean[active]  # population std
+    thr = np.median(cv[active])
+    c = read_classes(ctx.out_dir)
+    np.testing.assert_allclose(c.cv, cv, rtol=1e-12)
+    assert c.threshold == pytest.approx(thr, rel=1e-12)
+    np.testing.assert_array_equal(c.contentful, active & (cv < thr))
+    m = _values(item)
+    assert m["threshold"] == pytest.approx(thr, rel=1e-12)
+    assert m["n_near_threshold"] == int((np.abs(cv[active] - thr) <= 0.05 * thr).sum())
+    # the activation counts rebuilt from the stored codes (an atom picked twice merged) equal the oracle's
+    assert m["n_count_mismatches"] == 0
+    assert m["stable_fraction"] == pytest.approx(np.mean(c.agreement[active] >= 0.95))
+    per_atom = next(t for t in item["tables"] if t["title"].startswith("Per-atom"))
+    assert per_atom["columns"][1:5] == ["rate day", "rate dusk", "rate night", "rate fog"]
+    assert len(per_atom["rows"]) == 14
+    row = per_atom["rows"][7]
+    assert row[0] == 7 and row[1:5] == pytest.approx(list(rates[7])) and row[6] == "stylistic"
+    assert per_atom["rows"][12][5] is None and per_atom["rows"][12][6] == "inactive"
+    assert [f["path"] for f in item["figures"]] == ["figures/cv_histogram.svg", "figures/cv_agreement.svg"]
+    for f in item["figures"]:
+        assert (ctx.out_dir / f["path"]).is_file()
+    assert "population standard deviation" in item["method"] and "strict" in item["method"]
+
+
+def test_per_image_tables_equal_dense_codes(planted):
+    codes = planted[0]
+    t = per_image_tables(codes, "test", chunk_tokens=97)  # several chunks, one ending mid-image
+    X = codes.dense(codes.for_split("test")).astype(np.float64)
+    img = codes.image[codes.for_split("test")]
+    for i in (0, 1, 57):
+        rows = X[img == t.images[i]]
+        np.testing.assert_array_equal(t.counts[i].toarray()[0], (rows != 0).sum(0))
+        np.testing.assert_allclose(t.abs_sums[i].toarray()[0], np.abs(rows).sum(0), rtol=1e-6)
+        assert t.n_patches[i] == 15 and t.domain[i] == codes.image_domain[t.images[i]]
+
+
+def test_small_sample_of_similar_atoms_is_reported_unstable(tmp_path):
+    """Two images per domain, and domain-specific atoms only mildly so: classes flip between resamples."""
+    codes = planted_codes(images_per_domain=(2, 2, 2, 2), seed=3)
+    # every atom used about equally: the split is decided by noise
+    rng = np.random.default_rng(1)
+    n = codes.idx.shape[0]
+    codes = dataclasses.replace(codes, idx=np.stack([rng.choice(12, 3, replace=False) for _ in range(n)]))
+    write_codes_stage(tmp_path / "codes", codes)
+    _, item = _run(tmp_path, tmp_path / "codes")
+    m = _values(item)
+    assert m["stable_fraction"] < 0.8
+    assert "does NOT meet the project's requirement of 0.80" in item["summary"]
+    assert "as few as 2 in one domain" in item["summary"]
+
+
+def test_same_seed_same_bytes_and_offset_changes_the_resamples(tmp_path, planted):
+    codes_dir = planted[2].upstream("codes")
+    a, _ = _run(tmp_path / "a", codes_dir)
+    b, _ = _run(tmp_path / "b", codes_dir)
+    c, _ = _run(tmp_path / "c", codes_dir, seed_offset=99)
+    for name in ("classes.npz", "bootstrap.npz"):
+        assert (a.out_dir / name).read_bytes() == (b.out_dir / name).read_bytes()
+    assert (a.out_dir / "bootstrap.npz").read_bytes() != (c.out_dir / "bootstrap.npz").read_bytes()
+
+
+def test_codes_and_statistics_from_different_runs_are_refused(tmp_path):
+    codes, stats = write_codes_stage(tmp_path / "codes")
+    write_atom_stats(tmp_path / "codes", dataclasses.replace(stats, n_tokens=stats.n_tokens + 1,
+                                                             counts=stats.counts))
+    with pytest.raises(ArtifactError, match="not from one run"):
+        _run(tmp_path, tmp_path / "codes")
+
+
+def test_domain_without_tokens_is_a_user_error(tmp_path):
+    codes, stats = write_codes_stage(tmp_path / "codes")
+    z = np.array([0, 1, 1, 1])
+    write_atom_stats(tmp_path / "codes", dataclasses.replace(stats, n_tokens=stats.n_tokens * z,
+                                                             counts=stats.counts * z, abs_sums=stats.abs_sums * z,
+                                                             n_images=stats.n_images * z))
+    with pytest.raises(UserError, match="domain 'day' has no tokens on split 'test'"):
+        _run(tmp_path, tmp_path / "codes")
+
+
+def test_required_stable_fraction_matches_the_claims_file():
+    checks = [c for c in load_trace().default_checks() if c.metric == "content_style.split.stable_fraction"]
+    assert [(c.op, c.threshold, c.severity) for c in checks] == [(">=", ContentStyleConfig().stable_fraction_required,
+                                                                  "warning")]
+
+
+# ----------------------------------------------------------------------------- the classes artifact
+
+
+def _classes() -> AtomClasses:
+    rates = np.array([[0.2, 0.2], [0.1, 0.3], [0.0, 0.0], [0.3, 0.25]])
+    cv = np.array([0.0, 0.5, np.nan, 1 / 11])
+    thr = float(np.median(cv[[0, 1, 3]]))
+    return AtomClasses(cv=cv, active=np.array([True, True, False, True]),
+                       contentful=np.array([True, False, False, False]), agreement=np.array([1.0, 0.9, np.nan, 0.5]),
+                       rates=rates, threshold=thr, min_agreement=0.95, n_resamples=10, stats_split="test",
+                       domains=np.array(["day", "night"]))
+
+
+def test_classes_round_trip(tmp_path):
+    c = _classes()
+    write_classes(tmp_path / "stage", c)  # the directory is created
+    r = read_classes(tmp_path / "stage")
+    for f in dataclasses.fields(AtomClasses):
+        np.testing.assert_array_equal(getattr(r, f.name), getattr(c, f.name))
+    assert r.labels().tolist() == ["contentful", "stylistic", "inactive", "stylistic"]
+    assert r.stable.tolist() == [True, False, False, False] and r.n_atoms == 4
+    assert read_classes(tmp_path / "stage" / "classes.npz").threshold == c.threshold
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"contentful": np.array([True, False, False, True])}, "contentful: expected exactly the active atoms"),
+    ({"cv": np.array([0.0, 0.5, 0.1, 1 / 11])}, "cv: expected a finite CV exactly on active atoms"),
+    ({"active": np.array([True, True, True, True])}, "active: expected True exactly where a rate is positive"),
+    ({"agreement": np.array([1.0, 1.5, np.nan, 0.5])}, "agreement: expected a share in"),
+    ({"agreement": np.array([1.0, 0.9, 0.0, 0.5])}, "agreement: expected NaN on inactive atoms"),
+    ({"rates": np.ones((4, 3))}, "rates: expected shape"),
+])
+def test_malformed_classes_are_refused(tmp_path, change, message):
+    with pytest.raises(ArtifactError, match=message):
+        write_classes(tmp_path, dataclasses.replace(_classes(), **change))
+    # the reader checks the same things on a file written by hand
+    c = _classes()
+    arrays = {f.name: np.asarray(getattr(c, f.name)) for f in dataclasses.fields(AtomClasses)}
+    arrays.update(change)
+    write_npz(tmp_path / "classes.npz", arrays)
+    with pytest.raises(ArtifactError, match=message):
+        read_classes(tmp_path)
+
+
+def test_missing_classes_file_names_the_stage(tmp_path):
+    with pytest.raises(ArtifactError, match="did the content_style stage run"):
+        read_classes(tmp_path)
