@@ -1,7 +1,11 @@
-"""Benchmark: render a 30-item, 20-figure bundle to HTML and PDF.
+"""Benchmark: render a 30-item, 20-figure bundle to HTML and PDF; then one huge table.
 
 Target (issue 2): under 15 s on the 2-core reference machine. Prints the time of each
-phase and the ratio to the target. Run: ``.venv/bin/python benchmarks/render.py``.
+phase and the ratio to the target. Second part (issue 14): a bundle whose one item
+holds a 1.2 M-row table renders in seconds, because the dossier shows the first
+``--max-rows`` rows only (target: under 15 s for HTML + PDF, verification and reading
+the 90 MB item file included). Run: ``.venv/bin/python benchmarks/render.py``
+(``--skip-huge`` for the first part only).
 """
 
 from __future__ import annotations
@@ -58,6 +62,40 @@ def make_bundle(tmp: Path, n_items: int = 30, n_figures: int = 20) -> Path:
     return write_bundle(tmp / "bundle", items, {it["id"]: stage for it in items}, trace, "0" * 64, 0)
 
 
+def huge_table_bundle(tmp: Path, n_rows: int = 1_200_000) -> Path:
+    """A bundle with one item whose table has ``n_rows`` rows of 4 cells."""
+    trace = load_trace()
+    claim = next(iter(trace.claims.values()))
+    rows = [[r, r * 0.25, f"crop-{r:07d}", r % 2 == 0] for r in range(n_rows)]
+    item = build_item(id="bench.huge", runner="bench", title="A huge table", summary="One row per crop.",
+                      objectives=list(claim.objectives[:1]), claims=[claim.id], metrics={},
+                      tables=[{"title": "Every crop", "columns": ["i", "score", "crop", "even"], "rows": rows}],
+                      figures=[], provenance=dict(PROV))
+    return write_bundle(tmp / "huge", [item], {"bench.huge": tmp}, trace, "0" * 64, 0)
+
+
+def bench_huge(n_rows: int = 1_200_000) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        root = huge_table_bundle(Path(d), n_rows)
+        t_write = time.perf_counter() - t0
+        size = (root / "items" / "bench.huge.json").stat().st_size
+        t0 = time.perf_counter()
+        render_bundle(root, pdf=False)
+        t_html = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rep = render_bundle(root, pdf=True, force=True)
+        t_both = time.perf_counter() - t0
+        pages = len(__import__("pypdf").PdfReader(rep.pdf).pages)
+        html_mb = (root / "dossier.html").stat().st_size / 1e6
+    print(f"render benchmark: one item with a {n_rows:,}-row table ({size / 1e6:.0f} MB item file, "
+          f"assembled in {t_write:.1f} s)")
+    print(f"  HTML only          {t_html:6.2f} s   ({html_mb:.2f} MB dossier.html)")
+    print(f"  HTML + PDF         {t_both:6.2f} s   ({pages} pages)")
+    print(f"  target             {TARGET_S:6.2f} s   ratio to target {t_both / TARGET_S:.2f} "
+          f"({'OK' if t_both < TARGET_S else 'TOO SLOW'})")
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         root = make_bundle(Path(d))
@@ -73,6 +111,8 @@ def main() -> None:
     print(f"  HTML + PDF         {t_both:6.2f} s   ({pages} pages)")
     print(f"  target             {TARGET_S:6.2f} s   ratio to target {t_both / TARGET_S:.2f} "
           f"({'OK' if t_both < TARGET_S else 'TOO SLOW'})")
+    if "--skip-huge" not in sys.argv:
+        bench_huge()
 
 
 if __name__ == "__main__":
