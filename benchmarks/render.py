@@ -74,43 +74,41 @@ def huge_table_bundle(tmp: Path, n_rows: int = 1_200_000) -> Path:
     return write_bundle(tmp / "huge", [item], {"bench.huge": tmp}, trace, "0" * 64, 0)
 
 
-def bench_huge(n_rows: int = 1_200_000) -> None:
-    with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
-        root = huge_table_bundle(Path(d), n_rows)
-        t_write = time.perf_counter() - t0
-        size = (root / "items" / "bench.huge.json").stat().st_size
-        t0 = time.perf_counter()
-        render_bundle(root, pdf=False)
-        t_html = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rep = render_bundle(root, pdf=True, force=True)
-        t_both = time.perf_counter() - t0
-        pages = len(__import__("pypdf").PdfReader(rep.pdf).pages)
-        html_mb = (root / "dossier.html").stat().st_size / 1e6
-    print(f"render benchmark: one item with a {n_rows:,}-row table ({size / 1e6:.0f} MB item file, "
-          f"assembled in {t_write:.1f} s)")
+def time_renders(root: Path) -> tuple[float, float, int, float]:
+    """Seconds to render ``root`` HTML only, then HTML + PDF; PDF pages; dossier.html MB."""
+    t0 = time.perf_counter()
+    render_bundle(root, pdf=False)
+    t_html = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rep = render_bundle(root, pdf=True, force=True)
+    t_both = time.perf_counter() - t0
+    pages = len(__import__("pypdf").PdfReader(rep.pdf).pages)
+    return t_html, t_both, pages, (root / "dossier.html").stat().st_size / 1e6
+
+
+def report(title: str, t_html: float, t_both: float, pages: int, html_mb: float) -> None:
+    print(title)
     print(f"  HTML only          {t_html:6.2f} s   ({html_mb:.2f} MB dossier.html)")
     print(f"  HTML + PDF         {t_both:6.2f} s   ({pages} pages)")
     print(f"  target             {TARGET_S:6.2f} s   ratio to target {t_both / TARGET_S:.2f} "
           f"({'OK' if t_both < TARGET_S else 'TOO SLOW'})")
 
 
+def bench_huge(n_rows: int = 1_200_000) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        root = huge_table_bundle(Path(d), n_rows)
+        t_write = time.perf_counter() - t0
+        size = (root / "items" / "bench.huge.json").stat().st_size
+        times = time_renders(root)
+    report(f"render benchmark: one item with a {n_rows:,}-row table ({size / 1e6:.0f} MB item file, "
+           f"assembled in {t_write:.1f} s)", *times)
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as d:
-        root = make_bundle(Path(d))
-        t0 = time.perf_counter()
-        render_bundle(root, pdf=False)
-        t_html = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rep = render_bundle(root, pdf=True, force=True)
-        t_both = time.perf_counter() - t0
-        pages = len(__import__("pypdf").PdfReader(rep.pdf).pages)
-    print("render benchmark: 30 items, 20 figures (10 SVG, 10 PNG)")
-    print(f"  HTML only          {t_html:6.2f} s")
-    print(f"  HTML + PDF         {t_both:6.2f} s   ({pages} pages)")
-    print(f"  target             {TARGET_S:6.2f} s   ratio to target {t_both / TARGET_S:.2f} "
-          f"({'OK' if t_both < TARGET_S else 'TOO SLOW'})")
+        times = time_renders(make_bundle(Path(d)))
+    report("render benchmark: 30 items, 20 figures (10 SVG, 10 PNG)", *times)
     if "--skip-huge" not in sys.argv:
         bench_huge()
 
