@@ -14,6 +14,7 @@ bootstrap shares). Evidence item ``reliance.split``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -67,6 +68,29 @@ def check_shapes(W: np.ndarray, D: np.ndarray, stats: AtomStats, classes: AtomCl
                             f"{stats.domains.tolist()}; re-run content_style")
 
 
+class RelianceInputs(NamedTuple):
+    """What a reliance score needs, read from the upstream stages and checked to belong together.
+
+    W [4, d] float64 head weights; D [d, K] float64 dictionary; stats: the codes stage's
+    AtomStats; classes: the content_style stage's AtomClasses.
+    """
+
+    W: np.ndarray
+    D: np.ndarray
+    stats: AtomStats
+    classes: AtomClasses
+
+
+def read_reliance_inputs(ctx) -> RelianceInputs:
+    """Head, dictionary, statistics and classes of a run's training / ksvd / codes / content_style stages."""
+    W = head_weights(ctx.upstream("training") / "model.pt")
+    D = read_dictionary(ctx.upstream("ksvd")).astype(np.float64)
+    stats = read_atom_stats(ctx.upstream("codes"))
+    classes = read_classes(ctx.upstream("content_style"))
+    check_shapes(W, D, stats, classes)
+    return RelianceInputs(W, D, stats, classes)
+
+
 @register
 class RelianceRunner(Runner):
     name = "reliance"
@@ -85,11 +109,7 @@ class RelianceRunner(Runner):
 
         cfg: RelianceConfig = ctx.section
         codes_dir = ctx.upstream("codes")
-        W = head_weights(ctx.upstream("training") / "model.pt")
-        D = read_dictionary(ctx.upstream("ksvd")).astype(np.float64)
-        stats = read_atom_stats(codes_dir)
-        classes = read_classes(ctx.upstream("content_style"))
-        check_shapes(W, D, stats, classes)
+        W, D, stats, classes = read_reliance_inputs(ctx)
         if stats.n_tokens.sum() == 0:
             raise ArtifactError(f"{codes_dir}: the statistics split {stats.stats_split!r} has no tokens")
         mean_abs = stats.mean_abs()
