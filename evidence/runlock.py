@@ -78,7 +78,8 @@ def acquire(out: Path, log: Callable[[str], None] | None = None) -> dict:
                                 f"wait for it to finish, or if that run is gone, delete {path}") from None
             if pid_alive(holder["pid"]):
                 raise UserError(f"{out}: in use by another evidence run ({_holder_text(holder)}); "
-                                f"wait for it to finish or choose another --out") from None
+                                f"wait for it to finish or choose another --out (if that process is not "
+                                f"an evidence run, delete {path})") from None
             if _take_over(path, raw):
                 log(f"{out}: taking over the lock of a run that is no longer running ({_holder_text(holder)})")
             continue

@@ -222,3 +222,13 @@ def test_gate_again_after_an_unverified_gate(tmp_path):
     assert "UNVERIFIED" in ET.parse(root / "junit.xml").getroot().find("testsuite").get("name")
     # its own report is recognised as a gate's and replaced without --force
     assert main(["gate", str(root), "--no-verify"]) == 1
+
+
+def test_listed_files_under_a_scratch_like_name_are_not_removed(tmp_path):
+    root = _bundle(tmp_path)
+    kept = root / ".render-notes" / "a.txt"
+    kept.parent.mkdir()
+    kept.write_text("listed")
+    add_to_manifest(root, [".render-notes/a.txt"])
+    render_bundle(root, pdf=False)
+    assert kept.read_text() == "listed" and verify_bundle(root) == []

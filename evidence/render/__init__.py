@@ -79,9 +79,7 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
     root = Path(root)
     if max_rows < 1:
         raise UserError(f"--max-rows: expected a positive number of rows, got {max_rows}")
-    for stale in root.glob(RENDER_TMP_PREFIX + "*"):
-        # scratch of a render killed before it could clean up: ours, never listed in a manifest
-        shutil.rmtree(stale, ignore_errors=True)
+    _remove_stale_scratch(root)
     bundle, problems = require_verified(root, no_verify, action="render")
     html_path, pdf_path = root / HTML_NAME, root / PDF_NAME
     existing = [p for p in (html_path, pdf_path) if p.exists()]
@@ -106,6 +104,17 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return report
+
+
+def _remove_stale_scratch(root: Path) -> None:
+    """Delete scratch folders of renders killed before they could clean up (never listed files)."""
+    try:
+        listed = read_manifest(root)["files"]
+    except UserError:
+        return  # not a bundle: require_verified says so
+    for stale in root.glob(RENDER_TMP_PREFIX + "*"):
+        if stale.is_dir() and not any(rel.startswith(stale.name + "/") for rel in listed):
+            shutil.rmtree(stale, ignore_errors=True)
 
 
 def write_pdf(html: str, root: Path, dest: Path, fetcher: BundleFetcher, bundle_id: str) -> None:
