@@ -2,7 +2,7 @@
 
 ``codes.npz`` holds one row per coded token. Only non-cue patch tokens are coded:
 patch 0 is the cue patch (:data:`evidence.analysis.pooling.CUE_PATCH`) and never
-appears (see docs/method.md, "Codes").
+appears (see docs/method.md, "Codes used downstream").
 
 ================  ===============  ====================================================
 array             dtype            shape / meaning
