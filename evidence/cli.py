@@ -105,10 +105,12 @@ def _cmd_config(a) -> int:
 
 
 def _check_plan(cfg) -> None:
-    """What ``run`` would refuse before its first stage: stage names, order, repeats, input files."""
-    from .pipeline import plan
+    """What ``run`` would refuse before its first stage: the trace files, stage names, order,
+    repeats and input files."""
+    from .pipeline import config_trace, plan
 
     try:
+        config_trace(cfg)
         for runner in plan(cfg):
             for label, path in sorted(runner.input_files(cfg).items()):
                 if not Path(path).is_file():

@@ -73,10 +73,9 @@ def read_trace_file(ref: str, base: Path | None = None) -> tuple[str, str]:
     p = Path(ref).expanduser()
     if not p.is_absolute() and base is not None:
         p = base / p
-    try:
-        return p.read_text("utf-8"), str(p)
-    except OSError as e:
-        raise TraceError(f"{p}: cannot read trace file: {e.strerror or e}") from None
+    from .config import read_yaml_text
+
+    return read_yaml_text(p, "trace file", TraceError), str(p)
 
 
 def _yaml(text: str, origin: str) -> Any:
@@ -84,6 +83,8 @@ def _yaml(text: str, origin: str) -> Any:
         return yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise TraceError(f"{origin}: not valid YAML: {e}") from None
+    except RecursionError:  # the YAML composer recurses once per nesting level
+        raise TraceError(f"{origin}: YAML nested too deeply") from None
 
 
 def parse_catalogue(text: str, origin: str) -> tuple[dict, list[str], dict[str, Objective]]:

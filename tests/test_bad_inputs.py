@@ -86,6 +86,10 @@ def test_non_utf8_config_policy_and_item_are_named(tmp_path, capsys):
     cfg.write_bytes(b"run:\n  seed: 0\nproject:\n  title: caf\xe9\n")
     err = _refused(capsys, cfg, "config", cfg)
     assert "line 4" in err and "UTF-8" in err
+    claims = tmp_path / "claims.yaml"
+    claims.write_bytes(b"claims: caf\xe9\n")
+    cfg.write_text("trace:\n  claims: claims.yaml\n")
+    assert "UTF-8" in _refused(capsys, claims, "config", cfg)
 
     root = _bundle(tmp_path)
     pol = tmp_path / "p.yaml"
@@ -265,6 +269,7 @@ def test_values_that_cannot_be_meant_fail_with_the_limit_named(tmp_path, capsys,
     ("run:\n  stages: [data]\ndata:\n  source: lard\n  path: no/such/dataset\n", "no/such/dataset"),
     ("run:\n  stages: [data, training]\nmodel:\n  pretrained: missing.pth\n", "missing.pth"),
     ("run:\n  stages: [data, training]\ntraining:\n  checkpoint: gone.pt\n", "gone.pt"),
+    ("trace:\n  claims: no-claims.yaml\n", "no-claims.yaml"),
 ])
 def test_config_catches_what_run_would_reject(tmp_path, capsys, yaml_text, expected):
     cfg = tmp_path / "c.yaml"
@@ -386,7 +391,8 @@ def test_sweep_policy(tmp_path, capsys):
     assert 2 in codes and len(codes) >= 2, codes  # the damage reaches more than one outcome
 
 
-@pytest.mark.parametrize("target, seed", [("items/ksvd.fit.json", 3), ("manifest.json", 4)])
+@pytest.mark.parametrize("target, seed", [("items/ksvd.fit.json", 3), ("manifest.json", 4),
+                                          ("trace/claims.yaml", 5)])
 def test_sweep_bundle_file(tmp_path, capsys, target, seed):
     root = _bundle(tmp_path)
     junit, tar = tmp_path / "out" / "junit.xml", tmp_path / "out" / "b.tar.gz"

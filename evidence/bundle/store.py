@@ -187,7 +187,9 @@ def read_bundle_trace(root: Path) -> Trace:
         if not p.is_file():
             # judging a bundle against another argument than its own would be silent and wrong
             raise BundleError(f"{p}: missing; a bundle carries the catalogue and claims it was traced to")
-    return trace_from_texts(cat.read_text("utf-8"), cl.read_text("utf-8"),
+    from ..config import read_yaml_text
+
+    return trace_from_texts(read_yaml_text(cat, "trace file", BundleError), read_yaml_text(cl, "trace file", BundleError),
                             f"{root}/{TRACE_CATALOGUE}", f"{root}/{TRACE_CLAIMS}")
 
 
