@@ -26,7 +26,7 @@ def _cmd_run(a) -> int:
     from .pipeline import run_pipeline
 
     cfg = load_config(a.config)
-    _check_output(a.out, "--out", want_dir=True)
+    check_output_path(a.out, "--out", want_dir=True)
     bundle, statuses = run_pipeline(cfg, a.out, force=a.force, render=not a.no_render, pdf=not a.no_pdf,
                                     quiet=a.quiet)
     ran = sum(not s.cached for s in statuses)
@@ -82,7 +82,7 @@ def _cmd_pack(a) -> int:
     from .bundle.store import pack_bundle, read_manifest
 
     out = Path(a.out) if a.out else Path(f"{read_manifest(Path(a.bundle))['bundle_id']}.tar.gz")
-    _check_output(out, "--out", want_dir=False)
+    check_output_path(out, "--out", want_dir=False)
     pack_bundle(a.bundle, out, force=a.force)
     print(out)
     return 0
@@ -119,7 +119,7 @@ def _check_plan(cfg) -> None:
         raise UserError(f"{cfg.source}: {e}") from None
 
 
-def _check_output(path: str | Path, flag: str, want_dir: bool) -> None:
+def check_output_path(path: str | Path, flag: str, want_dir: bool) -> None:
     """Refuse an output path that cannot be written as the kind asked for (before any work is done)."""
     path = Path(path)
     if want_dir and path.exists() and not path.is_dir():
@@ -141,7 +141,7 @@ _GATE_JUNIT = re.compile(rb'^(<\?xml[^>]*\?>\s*)?<testsuites\b[^>]*\bname="evide
 
 def _check_junit_target(path: Path, force: bool) -> None:
     """Refuse a ``--junit`` that is a folder, or an existing file not written by a previous gate."""
-    _check_output(path, "--junit", want_dir=False)
+    check_output_path(path, "--junit", want_dir=False)
     if path.is_file() and not force:
         with open(path, "rb") as f:
             head = f.read(4096)

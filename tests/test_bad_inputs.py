@@ -207,6 +207,8 @@ def test_outputs_of_the_wrong_kind(tmp_path, capsys):
     a_file.write_text("keep me")
     _refused(capsys, a_file, "run", cfg, "--out", a_file, "--no-render")
     _refused(capsys, a_file, "run", cfg, "--out", a_file / "sub", "--no-render")
+    _refused(capsys, a_file, "train", cfg, "--out", a_file)
+    _refused(capsys, a_file, "data", "synth", "--out", a_file, "--images-per-domain", 3, "--seed", 0)
     assert a_file.read_text() == "keep me"
 
     root = _bundle(tmp_path)

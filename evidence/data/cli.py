@@ -92,8 +92,9 @@ def cmd_synth(args) -> int:
                             f"got {args.images_per_domain}")
         if not 0 <= args.seed <= MAX_SEED:
             raise UserError(f"--seed: expected an integer from 0 to {MAX_SEED}, got {args.seed}")
-        if args.out.exists() and not args.out.is_dir():
-            raise UserError(f"--out {args.out}: exists and is not a directory")
+        from ..cli import check_output_path
+
+        check_output_path(args.out, "--out", want_dir=True)
         summary = generate_dataset(args.out, args.images_per_domain, args.seed, size=size,
                                    force=args.force, progress=terminal_progress())
     except UserError as e:

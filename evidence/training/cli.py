@@ -73,7 +73,10 @@ def cmd_train(a) -> int:
     from ..fsutil import load_json
     from ..pipeline import run_pipeline
 
+    from ..cli import check_output_path
+
     cfg = load_config(a.config)
+    check_output_path(a.out, "--out", want_dir=True)
     stages = training_stages(list(cfg.run.stages))
     run_pipeline(cfg, a.out, force=a.force, render=False, pdf=False, quiet=a.quiet, stages=stages)
     m = load_json(Path(a.out) / "stages" / "training" / "metrics.json")
