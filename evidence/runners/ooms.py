@@ -1,0 +1,510 @@
+"""``ooms`` runner: the out-of-model-scope monitor, its lambda frontier, the usual alternatives, the exportable monitor.
+
+Samples (docs/method.md, OOMS monitor): for every row of ``ooms.split`` (default
+``test``) the BOGO crop (in scope, label 1) and the inverse-BOGO crop (out of scope,
+label 0); a row without an inverse crop is left out and counted, never silently. The
+rows, not the crops, are split ``train_fraction`` / rest with a seeded permutation,
+so both crops of a row fall on one side and the split is exactly stratified (one
+crop of each label per row).
+
+Features per crop: the pooled summary ``s`` (:func:`evidence.analysis.pooling.pooled_summary`),
+its sparse code at the dictionary's ``k`` (``ksvd.nnz``, ``ksvd.coder``) and the binary
+support ``a`` of that code; the artifact is ``ooms_features.npz``
+(:mod:`evidence.artifacts.ooms_features`).
+
+Fit: :func:`evidence.analysis.ooms.lambda_path` over ``ooms.lambdas`` plus the
+reference lambda (summed BCE; ``lambda_ref_per_sample`` sets it per training sample
+instead). Every lambda's monitor is scored on the evaluation part with
+:mod:`evidence.analysis.monitor_score` (the code the exported monitor uses).
+
+Items: ``ooms.frontier`` (the sweep), ``ooms.comparison`` (Mahalanobis, k-NN cosine and
+soft-argmax entropy against the atom monitor on the same split), ``ooms.monitor`` (the
+monitor at the reference lambda, with what ``evidence monitor export`` needs: its atoms,
+weights, intercept, the in-scope calibration scores and, in the provenance inputs, the
+sha256 of the checkpoint and dictionary it belongs to).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Union
+
+import numpy as np
+
+from ..errors import UserError
+from ..sections import config_section
+from .base import Runner, metric, pyplot, register, table
+
+#: the paper's reference penalty, in the summed-BCE convention
+DEFAULT_LAMBDA_REF = 300.0
+#: provenance input labels carrying the hashes the exported monitor is bound to
+CHECKPOINT_INPUT, DICTIONARY_INPUT = "monitor_checkpoint_sha256", "monitor_dictionary_sha256"
+MONITOR_ITEM = "ooms.monitor"
+ATOMS_TABLE, CALIBRATION_TABLE = "Monitor atoms", "In-scope calibration scores"
+
+
+@config_section("ooms")
+@dataclass
+class OomsConfig:
+    split: str = field(default="test", metadata={"help": "split whose rows give the in- and out-of-scope crops"})
+    lambdas: list[float] = field(
+        default_factory=lambda: [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0],
+        metadata={"min": 0, "max": 1e12, "min_len": 1,
+                  "help": "penalties of the sweep (summed-BCE convention); the reference lambda is added"})
+    lambda_ref: float | None = field(default=None, metadata={
+        "min": 0, "max": 1e12,
+        "help": "reference penalty, summed BCE (default 300 unless lambda_ref_per_sample is set)"})
+    lambda_ref_per_sample: float | None = field(default=None, metadata={
+        "min": 0, "max": 1e6, "help": "reference penalty per training sample (lambda_ref = this x n_train)"})
+    train_fraction: float = field(default=0.7, metadata={"gt": 0, "lt": 1, "help": "share of rows used to fit"})
+    bootstrap: int = field(default=1000, metadata={"min": 1, "max": 1_000_000,
+                                                   "help": "bootstrap resamples of every AUROC interval"})
+    retention: float = field(default=0.95, metadata={"gt": 0, "lt": 1,
+                                                     "help": "in-scope share kept by the reported thresholds"})
+    knn_k: int = field(default=5, metadata={"min": 1, "max": 100_000, "help": "neighbours of the k-NN monitor"})
+    shrinkage: Union[float, Literal["ledoit-wolf"]] = field(default="ledoit-wolf", metadata={
+        "min": 0, "max": 1, "help": "Mahalanobis covariance shrinkage: 'ledoit-wolf' or a number in [0, 1]"})
+    select_tol: float = field(default=1e-8, metadata={"gt": 0, "max": 1, "help": "beta above this is selected"})
+    max_images: int = field(default=0, metadata={"min": 0, "max": 100_000_000,
+                                                 "help": "cap on rows of the split (0 = all); 2 crops each"})
+    batch_size: int = field(default=64, metadata={"min": 2, "max": 65_536, "help": "crops per forward pass"})
+
+    def validate(self) -> list[str]:
+        if self.lambda_ref is not None and self.lambda_ref_per_sample is not None:
+            return ["lambda_ref_per_sample: set either lambda_ref (summed BCE) or lambda_ref_per_sample, not both"]
+        return []
+
+
+def forward_features(model, x, D: np.ndarray, k: int, coder: str = "mp"):
+    """Monitor features of a batch of model-input crops ``x`` [B, 3, S, S] (normalised).
+
+    Returns ``(s float32 [B, d], idx [B, k], val [B, k], entropy_score float64 [B])``:
+    the pooled summary, its sparse code against ``D`` [d, K] and minus the mean
+    soft-argmax entropy of the head (docs/method.md, OOMS monitor).
+    """
+    import torch
+
+    from ..analysis.monitors import softargmax_entropy
+    from ..analysis.pooling import pooled_summary
+    from ..sparse import sparse_encode
+
+    with torch.inference_mode():
+        out = model(x)
+        s = pooled_summary(out.patches.float(), out.alpha.float())
+    s = s.cpu().numpy().astype(np.float32)
+    idx, val = sparse_encode(s, D, k, coder)
+    return s, idx, val, softargmax_entropy(out.alpha.double().cpu().numpy())
+
+
+def _evenly(n: int, cap: int) -> np.ndarray:
+    if cap == 0 or cap >= n:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, cap).round().astype(int))
+
+
+def _fmt_ci(ci) -> str:
+    return f"{ci.estimate:.3f} [{ci.low:.3f}, {ci.high:.3f}]"
+
+
+@register
+class OomsRunner(Runner):
+    name = "ooms"
+    version = "1"
+    requires = ("data", "training", "ksvd", "content_style")
+    description = "out-of-model-scope monitor: lambda frontier, comparison monitors, exportable monitor"
+    config_class = OomsConfig
+    extra_sections = ("ksvd",)  # k and the coder of the codes
+    emits = {
+        "ooms.frontier": ("auroc_at_lambda_ref", "auroc_at_lambda_ref_low", "auroc_at_lambda_ref_high",
+                          "n_selected_at_lambda_ref", "content_fraction_at_lambda_ref", "lambda_ref",
+                          "lambda_ref_per_sample", "n_train", "n_eval", "n_rows", "n_rows_without_inverse",
+                          "n_rows_without_bogo", "best_auroc", "n_selected_at_best_auroc", "lambda_at_best_auroc",
+                          "max_kkt_violation_per_sample", "n_lambdas"),
+        "ooms.comparison": ("auroc_*", "detection_rate_*", "n_eval", "n_train_in_scope", "retention"),
+        MONITOR_ITEM: ("b", "k", "n_atoms", "n_selected", "lambda", "lambda_per_sample", "retention",
+                       "threshold_at_retention", "detection_rate_at_retention", "auroc", "n_calibration"),
+    }
+
+    # ------------------------------------------------------------------ features
+    def run(self, ctx) -> None:
+        from ..artifacts.dictionary import read_dictionary
+        from ..artifacts.ooms_features import write_features
+
+        cfg: OomsConfig = ctx.section
+        D = read_dictionary(ctx.upstream("ksvd"))
+        k, coder = int(ctx.config.ksvd.nnz), str(ctx.config.ksvd.coder)
+        if k > D.shape[1]:
+            raise UserError(f"ksvd.nnz: k={k} exceeds the dictionary's K={D.shape[1]} atoms "
+                            f"({ctx.upstream('ksvd')}); was the ksvd stage run with this config?")
+        feats = self._features(ctx, cfg, D, k, coder)
+        write_features(ctx.out_dir, feats)
+        classes, classes_note = self._classes(ctx, D.shape[1])
+        fit = self._sweep(ctx, cfg, feats, classes)
+        self._emit_frontier(ctx, cfg, feats, fit, classes_note)
+        self._emit_comparison(ctx, cfg, feats, fit)
+        self._emit_monitor(ctx, cfg, feats, fit, k, coder)
+
+    def _features(self, ctx, cfg: OomsConfig, D, k, coder):
+        import torch
+
+        from ..artifacts.ooms_features import OomsFeatures
+        from ..data.dataset import load_stage_dataset, stage_crop_dataset
+        from ..model import load_trained
+
+        model, _ = load_trained(ctx.upstream("training") / "model.pt", map_location=ctx.device)
+        model.to(ctx.device)
+        dataset = load_stage_dataset(ctx.upstream("data"))
+        ds_in = stage_crop_dataset(ctx.upstream("data"), cfg.split, mode="bogo", dataset=dataset)
+        ds_out = stage_crop_dataset(ctx.upstream("data"), cfg.split, mode="inverse", dataset=dataset)
+        inverse_of = {s.sample_id: i for i, s in enumerate(ds_out.samples)}
+        paired = [i for i, s in enumerate(ds_in.samples) if s.sample_id in inverse_of]
+        n_no_inverse = len(ds_in) - len(paired)
+        rows = [paired[i] for i in _evenly(len(paired), cfg.max_images)]
+        if len(rows) < 4:
+            raise UserError(
+                f"ooms.split: split {cfg.split!r} has {len(rows)} row(s) with both a BOGO and an inverse crop "
+                f"({len(ds_in)} BOGO crops, {n_no_inverse} without an inverse crop, {ds_in.skipped} without a "
+                f"BOGO crop); the monitor needs at least 4 to fit and evaluate")
+        if D.shape[0] != model.head.W.shape[1]:
+            raise UserError(f"{ctx.upstream('ksvd')}: the dictionary has atoms of width {D.shape[0]}, the model's "
+                            f"tokens have width {model.head.W.shape[1]}; rerun the ksvd stage")
+        n_rows = len(rows)
+        n_fit = min(max(int(round(cfg.train_fraction * n_rows)), 2), n_rows - 2)
+        rng = np.random.default_rng(np.random.SeedSequence([int(ctx.seed), 0x00_0005]))
+        train_row = np.zeros(n_rows, dtype=bool)
+        train_row[rng.permutation(n_rows)[:n_fit]] = True
+
+        # one sample list, two crops per row (in scope first), forwarded in fixed batches
+        samples = [(ds, i, lab, r) for r, bi in enumerate(rows)
+                   for ds, i, lab in ((ds_in, bi, 1), (ds_out, inverse_of[ds_in.samples[bi].sample_id], 0))]
+        parts = []
+        starts = range(0, len(samples), cfg.batch_size)
+        for st in ctx.progress(starts, total=len(starts), desc=f"{cfg.split} batches (BOGO + inverse)"):
+            batch = [ds[i] for ds, i, _, _ in samples[st:st + cfg.batch_size]]
+            x = torch.stack([b["image"] for b in batch]).to(ctx.device)
+            s, idx, val, ent = forward_features(model, x, D, k, coder)
+            parts.append((s, idx, val, ent, np.array([int(b["domain"]) for b in batch])))
+        s, idx, val, ent, dom = (np.concatenate(p) for p in zip(*parts))
+        row = np.array([r for _, _, _, r in samples])
+        return OomsFeatures(
+            s=s, idx=idx.astype(np.int32), val=val.astype(np.float32), label=np.array([lab for *_, lab, _ in samples]),
+            is_train=train_row[row], row=row, domain=dom, entropy_score=ent,
+            row_ids=np.array([ds_in.samples[i].sample_id for i in rows]), domains=np.array(list(ds_in.domains)),
+            n_atoms=D.shape[1], split=cfg.split, n_no_inverse=n_no_inverse, n_no_bogo=ds_in.skipped)
+
+    @staticmethod
+    def _classes(ctx, K: int):
+        """Atom classes of the content_style stage, or (None, why not)."""
+        try:
+            from ..artifacts.classes import read_classes
+        except ImportError:
+            return None, "the content/style split's artifact module (evidence.artifacts.classes) is not installed"
+        classes = read_classes(ctx.upstream("content_style"))
+        if classes.n_atoms != K:
+            raise UserError(f"{ctx.upstream('content_style')}: the content/style split has {classes.n_atoms} atoms, "
+                            f"the dictionary {K}; rerun the content_style stage")
+        return classes, None
+
+    # ------------------------------------------------------------------ fit and sweep
+    def _sweep(self, ctx, cfg: OomsConfig, f, classes) -> dict:
+        from ..analysis.monitor_score import p_ims
+        from ..analysis.ooms import lambda_path
+        from ..analysis.roc import bootstrap_auroc_ci
+
+        A = f.support()
+        y = f.label.astype(bool)
+        tr, ev = f.is_train, ~f.is_train
+        n_train = int(tr.sum())
+        lam_ref = (cfg.lambda_ref_per_sample * n_train if cfg.lambda_ref_per_sample is not None
+                   else cfg.lambda_ref if cfg.lambda_ref is not None else DEFAULT_LAMBDA_REF)
+        lams = sorted(set(float(v) for v in cfg.lambdas) | {float(lam_ref)})
+        ctx.log(f"fitting {len(lams)} penalties on {n_train} samples ({A.shape[1]} atoms)")
+        path = lambda_path(A[tr], y[tr], lams, tol=cfg.select_tol)
+        points = []
+        for pt in path:
+            atoms = np.flatnonzero(pt.info["selected"])
+            p = p_ims(A[ev], atoms, pt.beta[atoms], pt.b)
+            ci = bootstrap_auroc_ci(p, y[ev], B=cfg.bootstrap, seed=int(ctx.seed))
+            cf = (float(classes.contentful[atoms].mean()) if classes is not None and atoms.size else None)
+            points.append({"lam": pt.lam, "b": pt.b, "atoms": atoms, "beta": pt.beta[atoms], "ci": ci,
+                           "p_eval": p, "content_fraction": cf, "info": pt.info})
+        ref = next(q for q in points if q["lam"] == float(lam_ref))
+        return {"points": points, "ref": ref, "lam_ref": float(lam_ref), "n_train": n_train,
+                "n_eval": int(ev.sum()), "A": A, "y": y, "classes": classes}
+
+    # ------------------------------------------------------------------ evidence: frontier
+    def _emit_frontier(self, ctx, cfg, f, fit, classes_note) -> None:
+        pts, ref, n_train, n_eval = fit["points"], fit["ref"], fit["n_train"], fit["n_eval"]
+        lam_ref = fit["lam_ref"]
+        classes = fit["classes"]
+        best = max(pts, key=lambda q: (q["ci"].estimate, -q["atoms"].size))
+        rows = [[q["lam"], q["lam"] / n_train, int(q["atoms"].size), q["ci"].estimate, q["ci"].low, q["ci"].high,
+                 q["content_fraction"], q["info"]["kkt_violation_per_sample"], bool(q["info"]["success"]),
+                 q["lam"] == lam_ref] for q in pts]
+        labels = classes.labels() if classes is not None else None
+        order = np.argsort(-ref["beta"], kind="stable")
+        atom_rows = [[int(ref["atoms"][i]), float(ref["beta"][i]),
+                      str(labels[ref["atoms"][i]]) if labels is not None else None] for i in order]
+
+        figs = [self._fig_frontier(ctx, pts, lam_ref), self._fig_content(ctx, pts, lam_ref, n_train, classes_note)]
+        n_ref = int(ref["atoms"].size)
+        check = self._check_text(ctx, ref["ci"].estimate)
+        if n_ref == 0:
+            ref_text = (f"At the reference lambda = {lam_ref:g} (summed BCE; {lam_ref / n_train:.4g} per training "
+                        f"sample) the monitor selects no atom at this sample size ({n_train} training samples): "
+                        f"the penalty outweighs what any atom gains in log-likelihood, every evaluation sample "
+                        f"gets the same p_IMS and the AUROC is {_fmt_ci(ref['ci'])}, no better than chance.")
+        else:
+            ref_text = (f"At the reference lambda = {lam_ref:g} (summed BCE; {lam_ref / n_train:.4g} per training "
+                        f"sample) the monitor selects {n_ref} atom(s) and its evaluation AUROC is "
+                        f"{_fmt_ci(ref['ci'])}.")
+        cf_ref = ref["content_fraction"]
+        if classes is None:
+            cf_text = f"the content fraction is unavailable: {classes_note}"
+        elif n_ref == 0:
+            cf_text = "no atom is selected, so there is no content fraction"
+        else:
+            cf_text = f"{cf_ref:.0%} of the selected atoms are contentful"
+        summary = (f"{f.n} crops of split {f.split!r}: the BOGO (in scope) and inverse-BOGO (out of scope) crop of "
+                   f"{len(f.row_ids)} rows, split by row into {n_train} training and {n_eval} evaluation samples "
+                   f"({f.n_no_inverse} row(s) without an inverse crop and {f.n_no_bogo} without a BOGO crop "
+                   f"were left out). {ref_text} {check} Along the sweep of {len(pts)} penalties the best "
+                   f"evaluation AUROC is {_fmt_ci(best['ci'])} at lambda = {best['lam']:g} "
+                   f"({best['lam'] / n_train:.4g} per sample) with {best['atoms'].size} atom(s); at the reference "
+                   f"lambda {cf_text}.")
+        max_kkt = max(q["info"]["kkt_violation_per_sample"] for q in pts)
+        ctx.emit(
+            id="ooms.frontier",
+            title="Out-of-model-scope monitor: the lambda frontier",
+            summary=summary,
+            objectives=["EXP-05", "EXP-06", "EXP-07", "DA-02", "IMP-08"],
+            metrics={
+                "auroc_at_lambda_ref": metric(ref["ci"].estimate, "", True,
+                                              "evaluation AUROC of the monitor at the reference lambda"),
+                "auroc_at_lambda_ref_low": metric(ref["ci"].low, "", True, "bootstrap 95% interval, low end"),
+                "auroc_at_lambda_ref_high": metric(ref["ci"].high, "", True, "bootstrap 95% interval, high end"),
+                "n_selected_at_lambda_ref": metric(n_ref, "atoms"),
+                "content_fraction_at_lambda_ref": metric(cf_ref, "", True,
+                                                         "share of the selected atoms that are contentful"),
+                "lambda_ref": metric(lam_ref, "summed log-loss", description="reference penalty, summed BCE"),
+                "lambda_ref_per_sample": metric(lam_ref / n_train, "log-loss per sample",
+                                                description="lambda_ref / n_train"),
+                "n_train": metric(n_train, "samples"), "n_eval": metric(n_eval, "samples"),
+                "n_rows": metric(len(f.row_ids), "rows"),
+                "n_rows_without_inverse": metric(f.n_no_inverse, "rows"),
+                "n_rows_without_bogo": metric(f.n_no_bogo, "rows"),
+                "best_auroc": metric(best["ci"].estimate, "", True), "n_selected_at_best_auroc":
+                    metric(int(best["atoms"].size), "atoms"), "lambda_at_best_auroc": metric(best["lam"], ""),
+                "max_kkt_violation_per_sample": metric(max_kkt, "log-loss per sample per unit weight", False),
+                "n_lambdas": metric(len(pts), ""),
+            },
+            tables=[
+                table("Lambda sweep", ["lambda (summed BCE)", "lambda / n_train", "atoms selected", "AUROC",
+                                       "95% low", "95% high", "content fraction", "KKT violation / n",
+                                       "optimizer converged", "reference"], rows,
+                      note="Every lambda's monitor is fitted on the training samples and scored on the evaluation "
+                           "samples; the content fraction is empty where no atom is selected."),
+                table("Selected atoms at the reference lambda", ["atom", "beta", "class"], atom_rows,
+                      note=None if atom_rows else "No atom is selected at the reference lambda."),
+            ],
+            figures=figs,
+            method=(f"docs/method.md, OOMS monitor. Sign-constrained L1 logistic regression (b <= 0, beta >= 0) "
+                    f"on the binary support of the pooled summary's code, BCE summed over the {n_train} training "
+                    f"samples, L-BFGS-B warm-started along the lambda path from the largest lambda; an atom is "
+                    f"selected when beta > {cfg.select_tol:g}. AUROC from average ranks (ties one half) with a "
+                    f"stratified percentile bootstrap of {cfg.bootstrap} resamples; rows split "
+                    f"{cfg.train_fraction:.0%} / {1 - cfg.train_fraction:.0%} with the run seed."),
+        )
+
+    @staticmethod
+    def _check_text(ctx, value: float) -> str:
+        """The claims' default check on the headline AUROC, in words (empty when the trace has none)."""
+        try:
+            from ..pipeline import config_trace
+
+            checks = [c for c in config_trace(ctx.config).default_checks()
+                      if c.metric == "ooms.frontier.auroc_at_lambda_ref"]
+        except (UserError, AttributeError, TypeError):
+            return ""
+        if not checks:
+            return ""
+        c = checks[0]
+        ops = {">=": value >= c.threshold, ">": value > c.threshold, "<=": value <= c.threshold,
+               "<": value < c.threshold, "==": value == c.threshold}
+        ok = ops.get(c.op)
+        return (f"The claim's check asks AUROC {c.op} {c.threshold:g}"
+                f"{' (source: ' + c.source + ')' if c.source else ''}: {'met' if ok else 'not met'}.")
+
+    def _fig_frontier(self, ctx, pts, lam_ref) -> dict:
+        plt = pyplot()
+        fig, ax = plt.subplots(figsize=(5.5, 3.6))
+        n = np.array([q["atoms"].size for q in pts])
+        a = np.array([q["ci"].estimate for q in pts])
+        lo = np.array([q["ci"].low for q in pts])
+        hi = np.array([q["ci"].high for q in pts])
+        ax.errorbar(n, a, yerr=[a - lo, hi - a], fmt="o-", color="#1f4e79", capsize=3, lw=1.2, ms=4,
+                    label="evaluation AUROC (95% bootstrap)")
+        r = [q["lam"] for q in pts].index(lam_ref)
+        ax.plot([n[r]], [a[r]], "s", color="#c0392b", ms=8, label=f"reference lambda = {lam_ref:g}")
+        ax.axhline(0.5, color="0.6", lw=0.8, ls=":")
+        ax.set_xlabel("atoms selected")
+        ax.set_ylabel("AUROC")
+        ax.set_ylim(0.4, 1.01)
+        ax.legend(fontsize=8, loc="lower right")
+        return ctx.save_figure(fig, "ooms_frontier.svg",
+                               "Evaluation AUROC of the atom monitor against the number of atoms it selects, one "
+                               "point per lambda of the sweep; bars are 95% bootstrap intervals.")
+
+    def _fig_content(self, ctx, pts, lam_ref, n_train, classes_note) -> dict:
+        plt = pyplot()
+        fig, ax = plt.subplots(figsize=(5.5, 3.4))
+        lam = np.array([q["lam"] for q in pts])
+        cf = np.array([np.nan if q["content_fraction"] is None else q["content_fraction"] for q in pts])
+        pos = lam > 0
+        ax.plot(lam[pos], cf[pos], "o-", color="#2e7d32", ms=4)
+        ax.set_xscale("log")
+        ax.axvline(lam_ref, color="#c0392b", lw=1, ls="--", label=f"reference lambda = {lam_ref:g}")
+        ax.set_xlabel("lambda (summed BCE)")
+        ax.set_ylabel("content fraction of selected atoms")
+        ax.set_ylim(-0.02, 1.02)
+        top = ax.secondary_xaxis("top", functions=(lambda v: v / n_train, lambda v: v * n_train))
+        top.set_xlabel("lambda / n_train")
+        ax.legend(fontsize=8)
+        cap = ("Share of the selected atoms that are contentful (content/style split) against lambda; no point "
+               "where no atom is selected.")
+        if classes_note:
+            cap += f" Empty: {classes_note}."
+        return ctx.save_figure(fig, "ooms_content_fraction.svg", cap)
+
+    # ------------------------------------------------------------------ evidence: comparison
+    def _emit_comparison(self, ctx, cfg, f, fit) -> None:
+        from ..analysis.monitors import KNNCosineMonitor, MahalanobisMonitor
+        from ..analysis.roc import bootstrap_auroc_ci, detection_rate_at_retention, roc_curve
+
+        y = fit["y"]
+        ev = ~f.is_train
+        train_in = f.is_train & y
+        s = f.s.astype(np.float64)
+        n_in = int(train_in.sum())
+        k_nn = min(cfg.knn_k, n_in)
+        maha = MahalanobisMonitor(cfg.shrinkage).fit(s[train_in])
+        scores = {
+            "atom": ("atom monitor (lambda_ref)", fit["ref"]["p_eval"]),
+            "mahalanobis": ("Mahalanobis distance of s", maha.score(s[ev])),
+            "knn": ("k-NN cosine distance of s", KNNCosineMonitor(k_nn).fit(s[train_in]).score(s[ev])),
+            "entropy": ("soft-argmax entropy", f.entropy_score[ev]),
+        }
+        ye = y[ev]
+        rows, metrics, cis = [], {}, {}
+        plt = pyplot()
+        fig, ax = plt.subplots(figsize=(5, 4.2))
+        for key, (label, sc) in scores.items():
+            ci = bootstrap_auroc_ci(sc, ye, B=cfg.bootstrap, seed=int(ctx.seed))
+            det = detection_rate_at_retention(sc[ye], sc[~ye], cfg.retention)
+            cis[key] = ci
+            rows.append([label, ci.estimate, ci.low, ci.high, det.detection_rate,
+                         f"shrinkage {maha.shrinkage_:.3g}" if key == "mahalanobis" else
+                         f"k = {k_nn}" if key == "knn" else f"{int(fit['ref']['atoms'].size)} atom(s)"
+                         if key == "atom" else "no fit"])
+            metrics[f"auroc_{key}"] = metric(ci.estimate, "", True, f"evaluation AUROC, {label}")
+            metrics[f"auroc_{key}_low"] = metric(ci.low, "", True, "bootstrap 95% interval, low end")
+            metrics[f"auroc_{key}_high"] = metric(ci.high, "", True, "bootstrap 95% interval, high end")
+            metrics[f"detection_rate_{key}"] = metric(
+                det.detection_rate, "", True, f"out-of-scope share flagged at {cfg.retention:.0%} in-scope retention")
+            fpr, tpr, _ = roc_curve(sc, ye)
+            # out-of-scope flagged (x) against in-scope kept (y): the ROC with in scope as the positive class
+            ax.plot(fpr, tpr, lw=2.2 if key == "atom" else 1.3, label=f"{label}: {ci.estimate:.3f}")
+        ax.plot([0, 1], [0, 1], color="0.7", lw=0.8, ls=":")
+        ax.set_xlabel("out-of-scope samples accepted (false positive rate)")
+        ax.set_ylabel("in-scope samples accepted (true positive rate)")
+        ax.legend(fontsize=7, loc="lower right")
+        fig_entry = ctx.save_figure(fig, "ooms_roc.svg",
+                                    "ROC curves of every monitor on the same evaluation samples (in scope = positive; "
+                                    "AUROC in the legend).")
+        atom = cis["atom"]
+        verdicts = []
+        for key in ("mahalanobis", "knn", "entropy"):
+            o = cis[key]
+            name = scores[key][0]
+            if atom.low > o.high:
+                verdicts.append(f"better than {name} ({o.estimate:.3f})")
+            elif atom.high < o.low:
+                verdicts.append(f"worse than {name} ({o.estimate:.3f})")
+            else:
+                verdicts.append(f"not distinguishable from {name} ({o.estimate:.3f}; the intervals overlap)")
+        n_ref = int(fit["ref"]["atoms"].size)
+        summary = (f"On the same {int(ev.sum())} evaluation samples ({int(ye.sum())} in scope, {int((~ye).sum())} out "
+                   f"of scope; the distance monitors fitted on the {n_in} in-scope training samples) the atom monitor "
+                   f"at the reference lambda ({n_ref} atom(s)) has AUROC {_fmt_ci(atom)}: it is "
+                   + "; ".join(verdicts) + f". At {cfg.retention:.0%} in-scope retention it flags "
+                   f"{rows[0][4]:.0%} of the out-of-scope samples, against "
+                   + ", ".join(f"{r[4]:.0%} ({r[0]})" for r in rows[1:]) + ".")
+        metrics.update(n_eval=metric(int(ev.sum()), "samples"), n_train_in_scope=metric(n_in, "samples"),
+                       retention=metric(cfg.retention, ""))
+        ctx.emit(
+            id="ooms.comparison",
+            title="Out-of-model-scope monitors compared",
+            summary=summary,
+            objectives=["EXP-05", "EXP-06", "EXP-07", "DA-02", "IMP-08"],
+            metrics=metrics,
+            tables=[table("Monitors on the evaluation samples",
+                          ["monitor", "AUROC", "95% low", "95% high",
+                           f"out-of-scope detected at {cfg.retention:.0%} retention", "setting"], rows,
+                          note="Scores oriented so that higher means more in scope (distances and entropy negated); "
+                               "the threshold keeps the given share of the in-scope evaluation samples.")],
+            figures=[fig_entry],
+            method=(f"docs/method.md, OOMS monitor (baseline monitors). Mahalanobis distance with "
+                    f"{'Ledoit-Wolf' if cfg.shrinkage == 'ledoit-wolf' else 'fixed'} shrinkage and the mean cosine "
+                    f"distance to the {k_nn} nearest neighbours (k = min(ooms.knn_k, in-scope training samples)), "
+                    f"both of the pooled summary s and fitted on in-scope training samples only; the entropy of the "
+                    f"head's soft-argmax weights needs no fit. Same AUROC and bootstrap ({cfg.bootstrap} "
+                    f"resamples) for all."),
+        )
+
+    # ------------------------------------------------------------------ evidence: the exportable monitor
+    def _emit_monitor(self, ctx, cfg, f, fit, k, coder) -> None:
+        from ..analysis.roc import detection_rate_at_retention
+        from ..artifacts.dictionary import FILENAME as DICT_FILE
+        from ..fsutil import sha256_file
+
+        ref = fit["ref"]
+        ye = fit["y"][~f.is_train]
+        p = ref["p_eval"]
+        det = detection_rate_at_retention(p[ye], p[~ye], cfg.retention)
+        values, counts = np.unique(p[ye], return_counts=True)
+        n_sel = int(ref["atoms"].size)
+        hashes = {CHECKPOINT_INPUT: sha256_file(ctx.upstream("training") / "model.pt"),
+                  DICTIONARY_INPUT: sha256_file(ctx.upstream("ksvd") / DICT_FILE)}
+        ctx.emit(
+            id=MONITOR_ITEM,
+            title="Exportable runtime monitor",
+            summary=(f"The atom monitor at the reference lambda = {fit['lam_ref']:g}: intercept b = {ref['b']:.4g} "
+                     f"and {n_sel} selected atom(s) of K = {f.n_atoms}, on codes with k = {k} ({coder}). A crop is "
+                     f"flagged out of scope when p_IMS < {det.threshold:.6g}, the threshold that keeps "
+                     f"{cfg.retention:.0%} of the {int(ye.sum())} in-scope evaluation samples; it flags "
+                     f"{det.detection_rate:.0%} of the {int((~ye).sum())} out-of-scope ones. "
+                     f"'evidence monitor export' writes it as monitor.json, bound by sha256 to the checkpoint and "
+                     f"dictionary recorded in this item's provenance."),
+            objectives=["IMP-08", "EXP-08"],
+            metrics={"b": metric(ref["b"], "logit"), "k": metric(k, "atoms per code"),
+                     "n_atoms": metric(int(f.n_atoms), "atoms"), "n_selected": metric(n_sel, "atoms"),
+                     "lambda": metric(fit["lam_ref"], "summed log-loss"),
+                     "lambda_per_sample": metric(fit["lam_ref"] / fit["n_train"], "log-loss per sample"),
+                     "retention": metric(cfg.retention, ""),
+                     "threshold_at_retention": metric(det.threshold, "p_IMS"),
+                     "detection_rate_at_retention": metric(det.detection_rate, "", True),
+                     "auroc": metric(ref["ci"].estimate, "", True),
+                     "n_calibration": metric(int(ye.sum()), "samples",
+                                             description="in-scope evaluation samples behind the threshold")},
+            tables=[table(ATOMS_TABLE, ["atom", "beta"],
+                          [[int(a), float(b)] for a, b in zip(ref["atoms"], ref["beta"])],
+                          note=f"The monitor's logit is b + the sum of beta over the listed atoms that fire "
+                               f"(coder {coder})."),
+                    table(CALIBRATION_TABLE, ["p_IMS", "in-scope samples"],
+                          [[float(v), int(c)] for v, c in zip(values, counts)],
+                          note="Distinct p_IMS of the in-scope evaluation samples (ascending); the export derives "
+                               "the threshold for any retention from them.")],
+            inputs=hashes,
+            method=("docs/method.md, OOMS monitor. The threshold is the order statistic of the in-scope evaluation "
+                    "scores that keeps the retention share (ties kept); scores computed in float64 in atom order."),
+        )

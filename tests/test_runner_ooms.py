@@ -1,0 +1,185 @@
+"""The ``ooms`` runner and the exported monitor on a tiny real pipeline.
+
+Synthetic data, a small random ViT, a random unit-norm dictionary and a content/style
+split from random rates. Oracles: a direct forward pass and matching pursuit of the
+same crops, scikit-learn's AUROC, an independent fit of the same problem, the exported
+monitor re-scoring the saved features, and ``evidence monitor score`` on the crops
+written as PNG files.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from sklearn.metrics import roc_auc_score
+
+from evidence.analysis.content_style import cv_split
+from evidence.analysis.monitor_score import failed_atoms, p_ims, support_from_codes, threshold_from_counts
+from evidence.analysis.ooms import fit_constrained_l1_logreg
+from evidence.analysis.pooling import pooled_summary
+from evidence.artifacts.classes import AtomClasses, read_classes, write_classes
+from evidence.artifacts.dictionary import write_dictionary
+from evidence.artifacts.ooms_features import read_features, write_features
+from evidence.bundle.store import write_bundle
+from evidence.cli import main
+from evidence.config import config_from_dict
+from evidence.data.dataset import load_stage_dataset, stage_crop_dataset
+from evidence.errors import ArtifactError, ConfigError
+from evidence.model import build_model, load_trained
+from evidence.runners.data import DataRunner
+from evidence.runners.ooms import OomsRunner
+from evidence.sparse import matching_pursuit
+from evidence.trace import load_trace
+
+from _tiny_pipeline import D_MODEL, MODEL_CONFIG, save_model
+from conftest import stage_context
+
+K, NNZ = 10, 2
+DATA = {"source": "synth", "images_per_domain": 6, "synth_size": [96, 64], "crop_size": 42, "patch": 14,
+        "margin": 4, "samples_per_domain": 1}
+OOMS = {"split": "train", "lambdas": [0.0, 0.1, 1.0, 1000.0], "lambda_ref": 0.5, "bootstrap": 50, "knn_k": 3,
+        "batch_size": 6}
+
+
+def _config(**ooms):
+    return config_from_dict({"run": {"stages": ["data", "training", "ksvd", "content_style", "ooms"]}, "data": DATA,
+                             "ksvd": {"n_atoms": K, "nnz": NNZ}, "ooms": {**OOMS, **ooms}})
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ooms_pipeline")
+    ctx = stage_context(tmp, "data", _config())
+    ctx.out_dir.mkdir(parents=True)
+    DataRunner().run(ctx)
+    dirs = {"data": ctx.out_dir}
+    for name in ("training", "ksvd", "content_style"):
+        dirs[name] = tmp / name
+        dirs[name].mkdir()
+    save_model(dirs["training"], build_model(MODEL_CONFIG, generator=torch.Generator().manual_seed(1)))
+    rng = np.random.default_rng(0)
+    D = rng.normal(size=(D_MODEL, K))
+    D = (D / np.linalg.norm(D, axis=0)).astype(np.float32)
+    write_dictionary(dirs["ksvd"], D, np.array([0]))
+    domains = list(stage_crop_dataset(dirs["data"], "train").domains)
+    rates = rng.uniform(0.05, 0.6, size=(K, len(domains)))
+    split = cv_split(rates)
+    write_classes(dirs["content_style"], AtomClasses(
+        cv=split.cv, active=split.active, contentful=split.contentful, agreement=np.ones(K), rates=rates,
+        threshold=split.threshold, min_agreement=0.95, n_resamples=10, stats_split="test", domains=np.array(domains)))
+    return {"dirs": dirs, "D": D, "tmp": tmp}
+
+
+def _run(tmp_path, pipeline, name="ooms", **ooms):
+    ctx = stage_context(tmp_path, "ooms", _config(**ooms), pipeline["dirs"], name=name)
+    ctx.out_dir.mkdir(parents=True)
+    OomsRunner().run(ctx)
+    return ctx
+
+
+@pytest.fixture(scope="module")
+def ran(pipeline, tmp_path_factory):
+    ctx = _run(tmp_path_factory.mktemp("ooms_run"), pipeline)
+    return {"ctx": ctx, "items": {it["id"]: it for it in ctx.items}, "features": read_features(ctx.out_dir)}
+
+
+def test_features_match_a_direct_forward_pass(pipeline, ran):
+    f = ran["features"]
+    data = pipeline["dirs"]["data"]
+    ds = load_stage_dataset(data)
+    bogo, inverse = (stage_crop_dataset(data, "train", mode=m, dataset=ds) for m in ("bogo", "inverse"))
+    assert f.n == 2 * len(bogo) and f.n_no_inverse == 0 and list(f.row_ids) == [s.sample_id for s in bogo.samples]
+    assert (np.bincount(f.row, minlength=len(f.row_ids)) == 2).all()
+    model, _ = load_trained(pipeline["dirs"]["training"] / "model.pt")
+    for r in (0, len(f.row_ids) - 1):
+        for crops, label in ((bogo, 1), (inverse, 0)):
+            i = [s.sample_id for s in crops.samples].index(f.row_ids[r])
+            with torch.no_grad():
+                out = model(crops[i]["image"][None])
+            s = pooled_summary(out.patches, out.alpha).numpy()
+            j = int(np.flatnonzero((f.row == r) & (f.label == label))[0])
+            np.testing.assert_allclose(f.s[j], s[0], rtol=1e-5, atol=1e-6)
+            idx, val = matching_pursuit(s, pipeline["D"], NNZ)
+            assert support_from_codes(idx, val, K)[0].tolist() == f.support()[j].tolist()
+    # the split is by row: both crops on one side, 70 / 30 of the rows
+    n_rows = len(f.row_ids)
+    assert int(f.is_train.sum()) == 2 * round(0.7 * n_rows)
+
+
+def test_items_validate_and_the_sweep_agrees_with_independent_oracles(ran):
+    trace = load_trace()
+    from evidence.bundle.items import validate_item
+
+    for it in ran["items"].values():
+        validate_item(it, objectives=trace.objectives, claims=trace.claims)
+    assert set(ran["items"]) == {"ooms.frontier", "ooms.comparison", "ooms.monitor"}
+    fr = ran["items"]["ooms.frontier"]
+    f = ran["features"]
+    m = fr["metrics"]
+    n_train = int(f.is_train.sum())
+    assert m["n_train"]["value"] == n_train and m["n_eval"]["value"] == f.n - n_train
+    assert m["lambda_ref"]["value"] == 0.5 and m["lambda_ref_per_sample"]["value"] == pytest.approx(0.5 / n_train)
+    sweep = fr["tables"][0]["rows"]
+    assert [r[0] for r in sweep] == [0.0, 0.1, 0.5, 1.0, 1000.0]  # the reference lambda joins the grid
+    assert [r[-1] for r in sweep] == [False, False, True, False, False]
+    assert sweep[-1][2] == 0 and sweep[-1][3] == 0.5  # a huge penalty selects nothing: chance
+    A, y, tr = f.support(), f.label.astype(bool), f.is_train
+    # an independent cold-start fit at the reference lambda gives the same atoms and AUROC
+    b, beta, info = fit_constrained_l1_logreg(A[tr], y[tr], 0.5)
+    atoms = np.flatnonzero(info["selected"])
+    assert m["n_selected_at_lambda_ref"]["value"] == atoms.size
+    score = b + A[~tr].astype(float) @ beta
+    assert m["auroc_at_lambda_ref"]["value"] == pytest.approx(roc_auc_score(y[~tr], score), abs=1e-9)
+    classes = read_classes(ran["ctx"].upstream("content_style"))
+    if atoms.size:
+        assert m["content_fraction_at_lambda_ref"]["value"] == pytest.approx(classes.contentful[atoms].mean())
+    sel = fr["tables"][1]["rows"]
+    assert sorted(r[0] for r in sel) == atoms.tolist()
+    assert all(r[2] == classes.labels()[r[0]] for r in sel)
+    assert len(fr["figures"]) == 2
+
+
+def test_comparison_uses_the_same_split_and_auroc(ran):
+    from evidence.analysis.monitors import MahalanobisMonitor
+
+    c = ran["items"]["ooms.comparison"]["metrics"]
+    f = ran["features"]
+    y, tr = f.label.astype(bool), f.is_train
+    s = f.s.astype(np.float64)
+    maha = MahalanobisMonitor().fit(s[tr & y]).score(s[~tr])
+    assert c["auroc_mahalanobis"]["value"] == pytest.approx(roc_auc_score(y[~tr], maha), abs=1e-12)
+    assert c["auroc_entropy"]["value"] == pytest.approx(roc_auc_score(y[~tr], f.entropy_score[~tr]), abs=1e-12)
+    assert c["auroc_atom"]["value"] == ran["items"]["ooms.frontier"]["metrics"]["auroc_at_lambda_ref"]["value"]
+    for key in ("atom", "mahalanobis", "knn", "entropy"):
+        assert c[f"auroc_{key}_low"]["value"] <= c[f"auroc_{key}"]["value"] <= c[f"auroc_{key}_high"]["value"]
+        assert 0 <= c[f"detection_rate_{key}"]["value"] <= 1
+
+
+def test_lambda_ref_per_sample_and_the_two_conventions(tmp_path, pipeline):
+    with pytest.raises(ConfigError, match="not both"):
+        _config(lambda_ref=300.0, lambda_ref_per_sample=0.1)
+    ctx = _run(tmp_path, pipeline, lambda_ref=None, lambda_ref_per_sample=0.25)
+    m = ctx.items[0]["metrics"]
+    n_train = m["n_train"]["value"]
+    assert m["lambda_ref"]["value"] == pytest.approx(0.25 * n_train)
+    assert m["lambda_ref_per_sample"]["value"] == pytest.approx(0.25)
+
+
+def test_features_reader_refuses_a_broken_artifact(tmp_path, ran):
+    f = ran["features"]
+    from dataclasses import replace
+
+    with pytest.raises(ArtifactError, match="different sides"):
+        bad = f.is_train.copy()
+        bad[np.flatnonzero(f.row == 0)[0]] ^= True
+        write_features(tmp_path, replace(f, is_train=bad))
+    with pytest.raises(ArtifactError, match="one in-scope and one out-of-scope"):
+        write_features(tmp_path, replace(f, label=np.ones_like(f.label)))
+    path = write_features(tmp_path, f)
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(ArtifactError, match="truncated or corrupt"):
+        read_features(tmp_path)
