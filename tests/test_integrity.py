@@ -156,7 +156,7 @@ def test_stale_render_scratch_is_named_and_removed_by_the_next_render(tmp_path):
     scratch = root / ".render-abc123"
     scratch.mkdir()
     (scratch / "dossier.pdf").write_bytes(b"half a pdf")
-    assert any("interrupted render" in p for p in verify_bundle(root))
+    assert any("killed render" in p for p in verify_bundle(root))
     render_bundle(root, pdf=False)
     assert not scratch.exists() and verify_bundle(root) == []
 
@@ -232,3 +232,37 @@ def test_listed_files_under_a_scratch_like_name_are_not_removed(tmp_path):
     add_to_manifest(root, [".render-notes/a.txt"])
     render_bundle(root, pdf=False)
     assert kept.read_text() == "listed" and verify_bundle(root) == []
+
+
+KILL_DURING_COMMIT = """
+import os, sys
+from pathlib import Path
+from evidence import render
+root = Path(sys.argv[1])
+real = os.replace
+def killed(src, dst):
+    if Path(dst) == root / "manifest.json":  # the new HTML is in place, the manifest is not
+        os._exit(9)
+    return real(src, dst)
+render.os.replace = killed
+render.render_bundle(root, pdf=False, force=True, max_rows=3)
+"""
+
+
+@pytest.mark.parametrize("first", [True, False])
+def test_render_killed_during_its_commit_is_rolled_back_by_the_next_render(tmp_path, first):
+    import subprocess
+    import sys
+
+    root = _bundle(tmp_path)
+    if not first:
+        render_bundle(root, pdf=False)
+    before = {p: (root / p).read_bytes() for p in ("dossier.html", "manifest.json") if (root / p).exists()}
+    proc = subprocess.run([sys.executable, "-c", KILL_DURING_COMMIT, str(root)], capture_output=True)
+    assert proc.returncode == 9, proc.stderr.decode()
+    assert any(p.startswith("extra: .render-") for p in verify_bundle(root))  # named as a render's leftover
+    render_mod._remove_stale_scratch(root)  # what the next render does first
+    assert verify_bundle(root) == []
+    assert {p: (root / p).read_bytes() for p in ("dossier.html", "manifest.json") if (root / p).exists()} == before
+    render_bundle(root, pdf=False, force=True)
+    assert verify_bundle(root) == []

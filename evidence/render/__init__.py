@@ -74,7 +74,8 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
 
     Both files and the new manifest are written to a scratch folder first and moved into
     place together at the end (see :func:`_commit`): an interrupted render leaves the
-    previous dossier and manifest as they were.
+    previous dossier and manifest as they were. What a render killed outright left
+    behind is cleaned up (rolled back) first, see :func:`_remove_stale_scratch`.
     """
     root = Path(root)
     if max_rows < 1:
@@ -107,14 +108,29 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
 
 
 def _remove_stale_scratch(root: Path) -> None:
-    """Delete scratch folders of renders killed before they could clean up (never listed files)."""
+    """Clean up after renders killed (SIGKILL, power loss) before they could do it themselves.
+
+    A scratch folder still holding the new manifest belongs to a render killed before
+    its commit finished: the files it had already moved are put back from their
+    ``.previous`` copies (or removed when they are new), as :func:`_commit`'s own roll
+    back would have done. Then the folder is deleted. Folders the manifest lists files
+    in are not scratch and are left alone.
+    """
     try:
         listed = read_manifest(root)["files"]
     except UserError:
         return  # not a bundle: require_verified says so
     for stale in root.glob(RENDER_TMP_PREFIX + "*"):
-        if stale.is_dir() and not any(rel.startswith(stale.name + "/") for rel in listed):
-            shutil.rmtree(stale, ignore_errors=True)
+        if not stale.is_dir() or any(rel.startswith(stale.name + "/") for rel in listed):
+            continue
+        if (stale / MANIFEST).is_file():  # the commit had not reached the manifest
+            for name in (HTML_NAME, PDF_NAME):
+                bak, dst = stale / f"{name}.previous", root / name
+                if bak.is_file():
+                    os.replace(bak, dst)
+                elif not (stale / name).exists() and name not in listed and dst.exists():
+                    dst.unlink()  # moved in by the killed render, not there before it
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def write_pdf(html: str, root: Path, dest: Path, fetcher: BundleFetcher, bundle_id: str) -> None:
