@@ -9,7 +9,7 @@ project:
   dataset: procedural LARDv2-format approaches, four visual domains
 run:
   seed: 0
-  stages: [provenance, data, training, embeddings, ksvd]
+  stages: [provenance, qualification, data, training, embeddings, ksvd]
   device: cpu
   threads: 1            # 1 compute thread + 1 DataLoader worker keeps both cores busy without stalls
 data:

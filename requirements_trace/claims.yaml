@@ -12,6 +12,49 @@ goal:
     outside its scope are detected at run time.
 
 claims:
+  # First on purpose: a reviewer sees that the instruments were calibrated before reading
+  # any measurement they made. The thresholds equal ACCEPTANCE in
+  # evidence/runners/qualification.py (a test keeps the two the same).
+  - id: CLM-TQ
+    title: The analysis instruments are calibrated on planted ground truth
+    statement: >-
+      Every analysis whose output is not checked by hand (K-SVD, the content/style
+      split, the reliance score, the OOMS fit, the AUROC) recovers a planted answer in
+      the same run, before its measurements on the model are read.
+    objectives: [TQ-01]
+    evidence: [qualification.summary]
+    checks:
+      - metric: qualification.summary.ksvd_atoms_recovered
+        ">=": 0.9
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.ksvd_ve_gap
+        "<=": 0.02
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.cv_precision
+        ">=": 0.9
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.cv_recall
+        ">=": 0.9
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.reliance_spearman
+        ">=": 0.9
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.ooms_support_precision
+        ">=": 0.9
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.ooms_support_recall
+        ">=": 0.9
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.ooms_kkt_violation
+        "<=": 1.0e-6
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.ooms_success
+        ">=": 1
+        source: project requirement (tool qualification)
+      - metric: qualification.summary.auroc_abs_diff
+        "<=": 1.0e-9
+        source: project requirement (tool qualification)
+
   - id: CLM-DATA
     title: Data are representative, correctly labelled and independently split
     statement: >-

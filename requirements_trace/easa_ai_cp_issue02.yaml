@@ -110,6 +110,11 @@ objectives:
      topic: "Configuration management covers data, models, code and tools (identified by version and hash)."}
   - {id: QA-01, family: QA, phase: configuration & quality management, anticipated: false,
      topic: "Process assurance shows that the planned learning-assurance process was followed."}
+  # --- tool qualification (TQ): the project's own objective, not one of the guidance's.
+  # Inspired by DO-330 (tool qualification); citing it is no claim of DO-330 compliance.
+  - {id: TQ-01, family: TQ, phase: configuration & quality management, anticipated: false,
+     source: "project (inspired by RTCA DO-330, Software Tool Qualification Considerations; no claim of compliance)",
+     topic: "The analysis tools whose output is not checked by hand are verified on planted ground truth."}
   # --- information security (IS)
   - {id: IS-01, family: IS, phase: information security, anticipated: false,
      topic: "AI-specific security risks (e.g. data poisoning, model tampering) are identified."}
