@@ -114,7 +114,7 @@ claims:
       Most of the head's reliance score falls on contentful atoms, so predictions are
       driven by runway content rather than by the visual domain.
     objectives: [EXP-03, HF-01, LM-12, LM-13]
-    evidence: [reliance.split]
+    evidence: [reliance.split, ablation.reliance]
     checks:
       - metric: reliance.split.content_share
         ">=": 0.75

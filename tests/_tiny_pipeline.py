@@ -53,7 +53,7 @@ def build(tmp_path: Path, seed: int = 0) -> dict:
     split = cv_split(rates)
     classes = AtomClasses(cv=split.cv, active=split.active, contentful=split.contentful,
                           agreement=np.where(split.active, 1.0, np.nan), rates=rates, threshold=split.threshold,
-                          min_agreement=0.95, n_resamples=10, stats_split="test", domains=np.array(domains))
+                          min_agreement=0.95, n_resamples=10, stats_split="val", domains=np.array(domains))
     write_classes(dirs["content_style"], classes)
     write_val_codes(dirs["codes"], dirs["data"], model, D, domains)
     return {"dirs": dirs, "D": D, "classes": classes, "model": model, "domains": domains}

@@ -1,0 +1,208 @@
+"""Atom galleries: context-window geometry, reviews.yaml validation, and a run on a tiny pipeline."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from evidence.analysis._checks import AnalysisInputError
+from evidence.analysis.gallery import (Window, context_window, target_box, top_atoms_by_score, upsample_nearest,
+                                       window_offset, window_pixels)
+from evidence.artifacts.codes import read_atom_stats
+from evidence.bundle.items import validate_item
+from evidence.errors import UserError
+from evidence.runners.gallery import GalleryRunner, ReviewsError, load_reviews
+from evidence.trace import load_trace
+
+import _tiny_pipeline as tp
+from conftest import stage_context
+
+# ----------------------------------------------------------------------------- geometry
+
+
+@pytest.mark.parametrize("grid, radius", [(1, 1), (3, 1), (5, 1), (6, 2), (4, 0)])
+def test_context_window_is_the_clipped_neighbourhood(grid, radius):
+    """Brute force: the window holds exactly the patches within `radius` rows and columns of the target."""
+    for p in range(grid * grid):
+        w = context_window(grid, p, radius)
+        r, c = divmod(p, grid)
+        want = {(i, j) for i, j in itertools.product(range(grid), repeat=2)
+                if abs(i - r) <= radius and abs(j - c) <= radius}
+        got = {(i, j) for i in range(w.row0, w.row1) for j in range(w.col0, w.col1)}
+        assert got == want, (grid, p)
+
+
+def test_context_window_at_the_border():
+    assert context_window(8, 0) == Window(0, 2, 0, 2)  # top-left corner: cut, not shifted
+    assert context_window(8, 63) == Window(6, 8, 6, 8)
+    assert context_window(8, 7) == Window(0, 2, 6, 8)  # top-right
+    assert context_window(8, 9) == Window(0, 3, 0, 3)  # interior: full 3x3
+    with pytest.raises(AnalysisInputError, match="patch_index: expected 0..63"):
+        context_window(8, 64)
+
+
+def test_target_box_and_pixels():
+    crop = np.arange(24 * 24).reshape(24, 24)  # 3x3 grid of 8 px patches
+    w = context_window(3, 5)  # row 1, col 2: right border
+    rows, cols = window_pixels(w, 8)
+    part = crop[rows, cols]
+    assert part.shape == (24, 16)
+    x0, y0, bw, bh = target_box(w, 3, 5, 8)
+    np.testing.assert_array_equal(part[y0:y0 + bh, x0:x0 + bw], crop[8:16, 16:24])  # the target's own pixels
+    with pytest.raises(AnalysisInputError, match="outside the window"):
+        target_box(context_window(3, 0), 3, 8, 8)
+    up = upsample_nearest(np.array([[1, 2], [3, 4]]), 3)
+    assert up.shape == (6, 6) and (up[:3, 3:] == 2).all() and (up[3:, :3] == 3).all()
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2])
+def test_clipped_windows_keep_the_target_at_the_panel_centre(radius):
+    for p in range(16):
+        w = context_window(4, p, radius)
+        oy, ox = window_offset(w, 4, p, radius)
+        x0, y0, _, _ = target_box(w, 4, p, 8)
+        assert (ox * 8 + x0, oy * 8 + y0) == (radius * 8, radius * 8), p
+        assert oy >= 0 and ox >= 0 and oy + w.row1 - w.row0 <= 2 * radius + 1
+
+
+def test_top_atoms_by_score_ties_and_mask():
+    s = np.array([0.5, 0.9, 0.5, 0.1, 0.9, 0.7])
+    m = np.array([True, True, True, True, False, True])
+    assert top_atoms_by_score(s, m, 3).tolist() == [1, 5, 0]  # atom 4 masked out; 0 before 2 on a tie
+    assert top_atoms_by_score(s, m, 10).tolist() == [1, 5, 0, 2, 3]
+    assert top_atoms_by_score(s, ~m, 3).tolist() == [4]
+
+
+# ----------------------------------------------------------------------------- reviews.yaml
+
+GOOD = """\
+3:
+  disposition: accepted
+  reviewer: A. Reviewer
+  date: 2026-12-15
+  comment: fires on the threshold bars
+"7":
+  disposition: unclear
+  reviewer: B. Reviewer
+  date: "2026-12-14"
+"""
+
+
+def test_reviews_are_read(tmp_path):
+    p = tmp_path / "reviews.yaml"
+    p.write_text(GOOD)
+    r = load_reviews(p, {3, 7, 9})
+    assert r[3].disposition == "accepted" and r[3].date == "2026-12-15" and r[3].comment.startswith("fires")
+    assert r[7].disposition == "unclear" and r[7].date == "2026-12-14" and r[7].comment == ""
+    (tmp_path / "empty.yaml").write_text("")
+    assert load_reviews(tmp_path / "empty.yaml", {1}) == {}
+
+
+@pytest.mark.parametrize("text, message", [
+    ("11:\n  disposition: accepted\n  reviewer: A\n  date: 2026-12-15\n", "atom 11: not shown in this gallery"),
+    ("3:\n  disposition: maybe\n  reviewer: A\n  date: 2026-12-15\n",
+     "atom 3: disposition: expected one of accepted, rejected, unclear, got 'maybe'"),
+    ("3:\n  disposition: rejected\n  reviewer: A\n  date: 15/12/2026\n", "atom 3: date: expected a real date"),
+    ("3:\n  disposition: rejected\n  reviewer: A\n  date: '2026-02-30'\n", "atom 3: date: expected a real date"),
+    ("3:\n  disposition: rejected\n  reviewer: A\n  date: 2026-12-15 10:00:00\n", "atom 3: date: expected a date"),
+    ("3:\n  disposition: rejected\n  date: 2026-12-15\n", "atom 3: missing field\\(s\\) reviewer"),
+    ("3:\n  disposition: rejected\n  reviewer: ' '\n  date: 2026-12-15\n", "atom 3: reviewer: expected"),
+    ("3:\n  disposition: rejected\n  reviewer: A\n  date: 2026-12-15\n  score: 5\n", "atom 3: unknown field"),
+    ("atom3:\n  disposition: rejected\n", "atom 'atom3': expected an atom id"),
+    ("3: accepted\n", "atom 3: expected a mapping"),
+    ("- 3\n", "expected a mapping of atom id"),
+    ("3: [unclosed\n", "not valid YAML"),
+])
+def test_bad_reviews_name_the_file_and_atom(tmp_path, text, message):
+    p = tmp_path / "reviews.yaml"
+    p.write_text(text)
+    with pytest.raises(ReviewsError, match=message) as e:
+        load_reviews(p, {3, 7})
+    assert str(p) in str(e.value)
+    assert isinstance(e.value, UserError)  # the CLI exits 2
+
+
+# ----------------------------------------------------------------------------- the runner
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    return tp.build(tmp_path_factory.mktemp("tiny_gallery"))
+
+
+def _run(tmp_path, dirs, gallery=None):
+    cfg = tp.config({"gallery": gallery or {}}, stages=("gallery",))
+    runner = GalleryRunner()
+    from evidence.pipeline import hash_inputs
+
+    ctx = stage_context(tmp_path, "gallery", cfg, upstream=dirs, inputs=hash_inputs(runner, cfg))
+    ctx.out_dir.mkdir(parents=True, exist_ok=True)
+    runner.run(ctx)
+    (item,) = ctx.items
+    validate_item(item, objectives=load_trace().objectives, claims=load_trace().claims)
+    return ctx, item
+
+
+def test_gallery_without_reviews_awaits_review(tmp_path, pipeline, one_thread, monkeypatch):
+    from evidence.analysis.reliance import reliance_scores
+    from evidence.runners.reliance import head_weights
+
+    monkeypatch.chdir(tmp_path)  # the default reviews.yaml (relative) is absent here
+    dirs = pipeline["dirs"]
+    ctx, item = _run(tmp_path, dirs, {"top_n": 2, "n_patches": 3})
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    # oracle: top-2 of each class by a brute-force sort of the reliance scores
+    stats = read_atom_stats(dirs["codes"])
+    s = reliance_scores(head_weights(dirs["training"] / "model.pt"), pipeline["D"].astype(np.float64),
+                        stats.mean_abs())
+    cls = pipeline["classes"]
+    want = [j for mask in (cls.contentful, cls.stylistic)
+            for j in sorted(np.flatnonzero(mask), key=lambda a: (-s[a], a))[:2]]
+    atoms_table, patches_table = item["tables"]
+    assert [r[0] for r in atoms_table["rows"]] == want
+    assert all(r[4] == "awaiting review" for r in atoms_table["rows"])
+    assert m["n_atoms_shown"] == 4 and m["n_awaiting_review"] == 4 and m["n_reviewed"] == 0
+    assert "awaiting review" in item["summary"] and ", ".join(map(str, want)) in item["summary"]
+    # every non-empty top entry (up to 3) is shown with its stored coefficient
+    for j in want:
+        rows = [r for r in patches_table["rows"] if r[0] == j]
+        n = int((stats.top_image[j, :3] >= 0).sum())
+        assert len(rows) == n
+        np.testing.assert_allclose([r[6] for r in rows], stats.top_val[j, :n], rtol=1e-6)
+        assert [r[5] for r in rows] == stats.top_patch[j, :n].tolist()
+    assert m["n_patches_shown"] == len(patches_table["rows"])
+    assert len(item["figures"]) == 4
+    for f in item["figures"]:
+        assert (ctx.out_dir / f["path"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "reviews" not in ctx.input_hashes
+
+
+def test_gallery_carries_the_reviews(tmp_path, pipeline, one_thread):
+    dirs = pipeline["dirs"]
+    p = tmp_path / "my_reviews.yaml"
+    p.write_text("2:\n  disposition: rejected\n  reviewer: C. Reviewer\n  date: 2026-12-15\n"
+                 "  comment: sky texture only\n5:\n  disposition: accepted\n  reviewer: C. Reviewer\n"
+                 "  date: 2026-12-15\n")
+    ctx, item = _run(tmp_path, dirs, {"atoms": [5, 2, 11], "reviews": str(p)})
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    assert (m["n_reviewed"], m["n_accepted"], m["n_rejected"], m["n_unclear"], m["n_awaiting_review"]) == \
+        (2, 1, 1, 0, 1)
+    rows = {r[0]: r for r in item["tables"][0]["rows"]}
+    assert list(rows) == [5, 2, 11]
+    assert rows[2][4:] == ["rejected", "C. Reviewer", "2026-12-15", "sky texture only"]
+    assert rows[11][1] == "inactive" and rows[11][4] == "awaiting review"
+    assert "awaiting review: atoms 11" in item["summary"]
+    assert ctx.input_hashes["reviews"].startswith("sha256:")  # the file enters the cache key
+    assert item["provenance"]["inputs"]["reviews"] == ctx.input_hashes["reviews"]
+
+
+def test_named_reviews_file_that_is_missing_or_wrong(tmp_path, pipeline):
+    dirs = pipeline["dirs"]
+    with pytest.raises(UserError, match="input 'reviews' not found"):
+        _run(tmp_path, dirs, {"reviews": str(tmp_path / "nope.yaml")})
+    p = tmp_path / "r.yaml"
+    p.write_text("4:\n  disposition: accepted\n  reviewer: A\n  date: 2026-12-15\n")
+    with pytest.raises(ReviewsError, match="atom 4: not shown in this gallery"):
+        _run(tmp_path, dirs, {"atoms": [1], "reviews": str(p)})
+    with pytest.raises(UserError, match="gallery.atoms: atom id\\(s\\) \\[99\\] do not exist"):
+        _run(tmp_path, dirs, {"atoms": [99]})
