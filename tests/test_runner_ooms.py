@@ -183,3 +183,110 @@ def test_features_reader_refuses_a_broken_artifact(tmp_path, ran):
     path.write_bytes(path.read_bytes()[:200])
     with pytest.raises(ArtifactError, match="truncated or corrupt"):
         read_features(tmp_path)
+
+
+# ----------------------------------------------------------------------------- export and score
+
+
+@pytest.fixture(scope="module")
+def exported(ran, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("monitor")
+    items = ran["ctx"].items
+    bundle = write_bundle(tmp / "bundle", items, {it["id"]: ran["ctx"].out_dir for it in items}, load_trace(),
+                          "0" * 64, 0)
+    out = tmp / "monitor.json"
+    assert main(["monitor", "export", str(bundle), "--out", str(out)]) == 0
+    return {"doc": json.loads(out.read_text()), "path": out, "bundle": bundle, "tmp": tmp}
+
+
+def test_exported_monitor_reproduces_the_runner_exactly(ran, exported):
+    from evidence.analysis.roc import auroc, detection_rate_at_retention
+
+    doc, f = exported["doc"], ran["features"]
+    mon = ran["items"]["ooms.monitor"]["metrics"]
+    assert doc["format_version"] == 1 and doc["k"] == NNZ and doc["n_atoms"] == K and doc["coder"] == "mp"
+    assert len(doc["atoms"]) == mon["n_selected"]["value"] and doc["b"] == mon["b"]["value"]
+    ev = ~f.is_train
+    y = f.label[ev].astype(bool)
+    p = p_ims(f.support(ev), doc["atoms"], doc["beta"], doc["b"])
+    # the same AUROC to the last bit, and scikit-learn's on the same scores
+    assert auroc(p, y) == ran["items"]["ooms.frontier"]["metrics"]["auroc_at_lambda_ref"]["value"]
+    assert auroc(p, y) == pytest.approx(roc_auc_score(y, p), abs=1e-12)
+    det = detection_rate_at_retention(p[y], p[~y], 0.95)
+    assert doc["threshold"] == det.threshold == mon["threshold_at_retention"]["value"]
+    out = exported["tmp"] / "monitor_50.json"
+    assert main(["monitor", "export", str(exported["bundle"]), "--out", str(out), "--retention", "0.5"]) == 0
+    assert json.loads(out.read_text())["threshold"] == detection_rate_at_retention(p[y], p[~y], 0.5).threshold
+    for r in range(3):  # the failed atoms are exactly the selected atoms missing from the support
+        a = f.support()[r]
+        assert set(failed_atoms(a, doc["atoms"])) == {j for j in doc["atoms"] if not a[j]}
+
+
+def test_score_round_trip_on_image_files(pipeline, ran, exported, tmp_path, capsys):
+    f, doc = ran["features"], exported["doc"]
+    data = pipeline["dirs"]["data"]
+    ds = load_stage_dataset(data)
+    crops = {1: stage_crop_dataset(data, "train", mode="bogo", dataset=ds),
+             0: stage_crop_dataset(data, "train", mode="inverse", dataset=ds)}
+    paths, want = [], []
+    for j in np.flatnonzero(~f.is_train)[:4]:
+        c = crops[int(f.label[j])]
+        img, _ = c.crop_uint8([s.sample_id for s in c.samples].index(f.row_ids[f.row[j]]))
+        path = tmp_path / f"crop{j}.png"
+        cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        paths.append(str(path))
+        want.append(j)
+    ckpt = pipeline["dirs"]["training"] / "model.pt"  # the dictionary is found next to it (a run's layout)
+    assert main(["monitor", "score", "--monitor", str(exported["path"]), "--checkpoint", str(ckpt), "--json",
+                 *paths]) == 0
+    got = json.loads(capsys.readouterr().out)
+    p_feat = p_ims(f.support(), doc["atoms"], doc["beta"], doc["b"])
+    for rec, j in zip(got["images"], want):
+        assert rec["p_ims"] == pytest.approx(p_feat[j], abs=1e-9)
+        assert rec["flagged"] == bool(p_feat[j] < doc["threshold"])
+        assert rec["failed"] == [a for a in doc["atoms"] if not f.support()[j][a]]
+    assert main(["monitor", "score", "--monitor", str(exported["path"]), "--checkpoint", str(ckpt),
+                 "--dictionary", str(pipeline["dirs"]["ksvd"] / "dictionary.npy"), *paths]) == 0
+    text = capsys.readouterr()
+    assert len(text.out.splitlines()) == len(paths) and "flagged out of scope" in text.err
+    for line, rec in zip(text.out.splitlines(), got["images"]):
+        assert ("OUT OF SCOPE" in line) == rec["flagged"] and line.endswith("in scope") != rec["flagged"]
+
+
+def test_monitor_refuses_another_checkpoint_or_dictionary(pipeline, exported, tmp_path, capsys):
+    png = tmp_path / "x.png"
+    cv2.imwrite(str(png), np.zeros((42, 42, 3), np.uint8))
+    other = tmp_path / "run" / "training"
+    other.mkdir(parents=True)
+    save_model(other, build_model(MODEL_CONFIG, generator=torch.Generator().manual_seed(9)))
+    args = ["monitor", "score", "--monitor", str(exported["path"]), str(png)]
+    assert main([*args, "--checkpoint", str(other / "model.pt"),
+                 "--dictionary", str(pipeline["dirs"]["ksvd"] / "dictionary.npy")]) == 2
+    assert "is not the model checkpoint the monitor" in capsys.readouterr().err
+    ckpt = str(pipeline["dirs"]["training"] / "model.pt")
+    D = np.linalg.qr(np.random.default_rng(5).normal(size=(D_MODEL, D_MODEL)))[0][:, :K].astype(np.float32)
+    write_dictionary(tmp_path / "ksvd", D, np.array([0]))
+    assert main([*args, "--checkpoint", ckpt, "--dictionary", str(tmp_path / "ksvd" / "dictionary.npy")]) == 2
+    assert "is not the dictionary the monitor" in capsys.readouterr().err
+    alone = tmp_path / "alone" / "model.pt"  # the right checkpoint with no ksvd stage folder beside it
+    alone.parent.mkdir()
+    alone.write_bytes((pipeline["dirs"]["training"] / "model.pt").read_bytes())
+    assert main([*args, "--checkpoint", str(alone)]) == 2
+    assert "--dictionary" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**exported["doc"], "format_version": 2}))
+    assert main(["monitor", "score", "--monitor", str(bad), "--checkpoint", ckpt, str(png)]) == 2
+    assert "format_version" in capsys.readouterr().err
+    bad.write_text(json.dumps({**exported["doc"], "beta": [-1.0] * len(exported["doc"]["atoms"]) or "x"}))
+    assert main(["monitor", "score", "--monitor", str(bad), "--checkpoint", ckpt, str(png)]) == 2
+    assert "beta" in capsys.readouterr().err
+
+
+def test_export_refuses_overwrite_and_a_bundle_without_the_monitor(ran, exported, tmp_path, capsys):
+    assert main(["monitor", "export", str(exported["bundle"]), "--out", str(exported["path"])]) == 2
+    assert "--force" in capsys.readouterr().err
+    items = [it for it in ran["ctx"].items if it["id"] != "ooms.monitor"]
+    bundle = write_bundle(tmp_path / "b", items, {it["id"]: ran["ctx"].out_dir for it in items}, load_trace(),
+                          "0" * 64, 0)
+    assert main(["monitor", "export", str(bundle), "--out", str(tmp_path / "m.json")]) == 2
+    assert "has no ooms.monitor item" in capsys.readouterr().err

@@ -40,7 +40,7 @@ DEFAULT_LAMBDA_REF = 300.0
 #: provenance input labels carrying the hashes the exported monitor is bound to
 CHECKPOINT_INPUT, DICTIONARY_INPUT = "monitor_checkpoint_sha256", "monitor_dictionary_sha256"
 MONITOR_ITEM = "ooms.monitor"
-ATOMS_TABLE, CALIBRATION_TABLE = "Monitor atoms", "In-scope calibration scores"
+ATOMS_TABLE, CALIBRATION_TABLE, SETTINGS_TABLE = "Monitor atoms", "In-scope calibration scores", "Monitor settings"
 
 
 @config_section("ooms")
@@ -496,10 +496,13 @@ class OomsRunner(Runner):
                      "auroc": metric(ref["ci"].estimate, "", True),
                      "n_calibration": metric(int(ye.sum()), "samples",
                                              description="in-scope evaluation samples behind the threshold")},
-            tables=[table(ATOMS_TABLE, ["atom", "beta"],
+            tables=[table(SETTINGS_TABLE, ["setting", "value"],
+                          [["coder", coder], ["k", str(k)], ["n_atoms", str(int(f.n_atoms))], ["cue_patch", "0"]],
+                          note="How the monitor's input is coded: the pooled summary over the non-cue patches, "
+                               "coded with k steps of the coder against the ksvd stage's dictionary."),
+                    table(ATOMS_TABLE, ["atom", "beta"],
                           [[int(a), float(b)] for a, b in zip(ref["atoms"], ref["beta"])],
-                          note=f"The monitor's logit is b + the sum of beta over the listed atoms that fire "
-                               f"(coder {coder})."),
+                          note="The monitor's logit is b + the sum of beta over the listed atoms that fire."),
                     table(CALIBRATION_TABLE, ["p_IMS", "in-scope samples"],
                           [[float(v), int(c)] for v, c in zip(values, counts)],
                           note="Distinct p_IMS of the in-scope evaluation samples (ascending); the export derives "
