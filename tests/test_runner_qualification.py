@@ -7,6 +7,7 @@ import pytest
 from scipy.stats import rankdata
 
 from evidence.analysis import content_style, ooms, reliance, roc
+from evidence.errors import ConfigError
 from evidence.runners.qualification import ACCEPTANCE, QualificationRunner
 from evidence.trace import load_trace
 from evidence.verdicts import FAIL, PASS, claim_verdicts
@@ -113,3 +114,8 @@ def test_same_section_same_bytes_whatever_the_run_seed(tmp_path):
     c, _ = _run(tmp_path, "c", run_seed=0, repeats=1, seed=1)
     read = [(x.out_dir / "qualification.json").read_bytes() for x in (a, b, c)]
     assert read[0] == read[1] and read[0] != read[2]
+
+
+def test_contradictory_sizes_are_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match=r"qualification.ooms_support = 50 exceeds qualification.ooms_features = 40"):
+        _run(tmp_path, ooms_support=50)

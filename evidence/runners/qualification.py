@@ -27,6 +27,7 @@ from typing import Callable
 import numpy as np
 
 from ..analysis import content_style, ooms, qualification, reliance, roc
+from ..errors import ConfigError
 from ..sections import config_section
 from ..sparse import KSVD, atom_recovery, matching_pursuit, planted_problem, variance_explained
 from .base import Runner, metric, register, table
@@ -98,6 +99,14 @@ class QualificationConfig:
                                                                "(O(n^2) memory)"})
     auroc_levels: int = field(default=50, metadata={"min": 2, "max": 1_000_000,
                                                     "help": "distinct score values, so that ties are frequent"})
+
+
+def check_sizes(cfg: QualificationConfig) -> None:
+    """ConfigError naming the fields when the planted problems' sizes contradict each other."""
+    for small, large in (("ksvd_nnz", "ksvd_atoms"), ("ooms_support", "ooms_features")):
+        if getattr(cfg, small) > getattr(cfg, large):
+            raise ConfigError(f"qualification.{small} = {getattr(cfg, small)} exceeds qualification.{large} = "
+                              f"{getattr(cfg, large)}: a planted problem cannot use more atoms than it has")
 
 
 def _seed(base: int, analysis: int, repeat: int) -> int:
@@ -205,6 +214,7 @@ class QualificationRunner(Runner):
 
     def run(self, ctx):
         cfg: QualificationConfig = ctx.section
+        check_sizes(cfg)
         runs: dict[str, list[dict]] = {}
         for a, (name, fn) in enumerate(_ANALYSES):
             t0 = time.perf_counter()
