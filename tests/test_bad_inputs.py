@@ -305,13 +305,14 @@ def test_sigterm_is_an_interrupt_with_the_resume_hint(tmp_path):
     script = textwrap.dedent("""
         import sys, time
         import evidence.cli as cli
+        import evidence.cli.run as run_commands
 
         def slow(a):
             print("ready", flush=True)
             time.sleep(60)
             return 0
 
-        cli._cmd_runners = slow
+        run_commands._cmd_runners = slow
         sys.exit(cli.main(["runners"]))
     """)
     p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -402,3 +403,11 @@ def test_sweep_bundle_file(tmp_path, capsys, target, seed):
                 ("gate", root, "--no-verify", "--junit", junit), ("pack", root, "--out", tar)]
     codes = _sweep(capsys, tmp_path, root / target, commands, [junit, tar], n=60, seed=seed)
     assert 2 in codes and len(codes) >= 2, codes  # the damage reaches more than one outcome
+
+
+@pytest.mark.parametrize("target, seed", [("metadata_s_train.csv", 6), ("images/1.png", 7)])
+def test_sweep_dataset_file(tmp_path, capsys, target, seed):
+    root = _lard(tmp_path / "ds", n=8)
+    commands = [("data", "check", root), ("data", "check", root, "--header-only")]
+    codes = _sweep(capsys, tmp_path, root / target, commands, [], n=60, seed=seed)
+    assert codes == {0, 2}, codes  # a flip in a free-text cell is harmless; most are problems

@@ -7,7 +7,7 @@ import pytest
 
 from evidence.data import synth
 
-from evidence.data.check import run_check
+from evidence.cli.data import run_check
 from evidence.data.lard import load_lard
 
 

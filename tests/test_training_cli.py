@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from evidence.cli import build_parser
-from evidence.training.cli import training_stages
+from evidence.cli.training import training_stages
 
 
 def test_train_runs_only_what_training_needs():

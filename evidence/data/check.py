@@ -1,22 +1,19 @@
 """Dataset validation and summary (``evidence data check PATH``).
 
 :func:`dataset_summary` is pure (a loaded dataset in, a JSON-ready dict out) and
-is shared with the ``data`` runner; :func:`run_check` loads with every problem
-collected, prints the summary and the first problems, and returns the exit code.
+is shared with the ``data`` runner and ``evidence data check``
+(:func:`evidence.cli.data.run_check`, which prints).
 """
 
 from __future__ import annotations
 
 import math
-import sys
 from collections import Counter, defaultdict
-from pathlib import Path
-from typing import Mapping, TextIO
+from typing import Mapping
 
 import numpy as np
 
-from ..errors import UserError
-from .lard import CUE_LETTERS, DOMAINS, EXTRA_DOMAINS, SPLITS, LardDataset, load_lard
+from .lard import CUE_LETTERS, DOMAINS, EXTRA_DOMAINS, SPLITS, LardDataset
 
 #: numeric ODD parameters summarised per domain (column name -> unit as in LARD)
 ODD_PARAMETERS: tuple[str, ...] = (
@@ -119,38 +116,6 @@ def format_summary(summary: Mapping) -> str:
     for c, vals in summary["odd_counts"].items():
         lines.append(f"{c}: " + ", ".join(f"{k} ({v})" for k, v in vals.items()))
     return "\n".join(lines)
-
-
-def run_check(path: str | Path, max_errors: int = 20, *, default_split: str = "all",
-              type_map: Mapping[str, str] | None = None, decode: bool = True,
-              out: TextIO | None = None, err: TextIO | None = None) -> int:
-    """Validate the dataset at ``path``; print its summary and the first ``max_errors`` problems.
-
-    Returns 0 when the dataset is valid, 2 when any problem was found (or the
-    path is not a dataset). ``decode``: decode every image (else header only).
-    """
-    out = out or sys.stdout
-    err = err or sys.stderr
-    try:
-        ds = load_lard(path, default_split=default_split, verify="decode" if decode else "header",
-                       type_map=type_map, on_error="collect", max_problems=max(max_errors, 0))
-    except UserError as e:
-        print(f"error: {e}", file=err)
-        return 2
-    print(f"dataset: {path} ({len(ds.csv_files)} CSV file{'s' if len(ds.csv_files) != 1 else ''}: "
-          f"{', '.join(f'{k} [{v}]' for k, v in ds.version.items())})", file=out)
-    print(format_summary(dataset_summary(ds)), file=out)
-    if ds.n_problems:
-        print("", file=err)
-        print(f"{ds.n_problems} problem{'s' if ds.n_problems != 1 else ''} found"
-              + (f" (first {len(ds.problems)} shown)" if ds.n_problems > len(ds.problems) else "") + ":",
-              file=err)
-        for p in ds.problems:
-            print(f"  {p}", file=err)
-        print("(the summary above counts only the valid images)", file=err)
-        return 2
-    print("OK: no problems found", file=out)
-    return 0
 
 
 # ----------------------------------------------------------------------------- label sanity (pure)

@@ -37,15 +37,14 @@ from .odd import ODD_BANDS, ODD_MARGINS, VPA_REF_M, OddBand, approach_geometry, 
 from .plan import SPLITS, ItemSpec, assign_airports, item_uuid, parse_size, plan_dataset, render_item
 from .render import STRIP_HALF_WIDTH_M, Scene, render_scene
 from .textures import _build_atlas, _sample_atlas
-from .writer import (CSV_COLUMNS, FT_M, LARD_TYPE, NM_M, ORIGINAL_DATASET, csv_rows, generate_dataset,
-                     terminal_progress)
+from .writer import (CSV_COLUMNS, FT_M, LARD_TYPE, NM_M, ORIGINAL_DATASET, csv_rows, generate_dataset)
 
 __all__ = [
     "CSV_COLUMNS", "DOMAINS", "DOMAIN_LOOKS", "FT_M", "LARD_TYPE", "NM_M", "ODD_BANDS", "ODD_MARGINS",
     "ORIGINAL_DATASET", "SPLITS", "STRIP_HALF_WIDTH_M", "VPA_REF_M", "DomainLook", "ItemSpec", "OddBand",
     "Scene", "StyleParams", "approach_geometry", "assign_airports", "csv_rows", "generate_dataset",
     "item_uuid", "label_rows", "parse_size", "plan_dataset", "render_item", "render_scene", "runway_in_cone",
-    "sample_pose", "sample_style", "terminal_progress",
+    "sample_pose", "sample_style",
     # private helpers the tests call directly
     "_box_cov", "_build_atlas", "_sample_atlas", "_stripes_cov",
 ]

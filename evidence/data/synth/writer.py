@@ -24,7 +24,6 @@ import csv
 import io
 import os
 import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -83,23 +82,6 @@ def csv_rows(spec: ItemSpec, scene: Scene, image_rel: str) -> list[dict[str, str
             rec[f"y_{name}"] = _fmt(float(y), 3)
         out.append(rec)
     return out
-
-
-def terminal_progress(stream=None, width: int = 30) -> Callable[[str], None]:
-    """A ``progress`` callback for :func:`generate_dataset` that redraws one line on ``stream`` (stderr)."""
-    stream = stream if stream is not None else sys.stderr
-    tty = hasattr(stream, "isatty") and stream.isatty()
-
-    def cb(msg: str) -> None:
-        if tty:
-            stream.write("\r" + msg.ljust(width + 50))
-            if msg.startswith("done"):
-                stream.write("\n")
-        else:
-            stream.write(msg + "\n")
-        stream.flush()
-
-    return cb
 
 
 def _bar(done: int, total: int, t0: float, width: int = 30) -> str:

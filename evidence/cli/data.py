@@ -10,8 +10,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from typing import Mapping, TextIO
+
 from ..config import MAX_SEED
 from ..errors import UserError
+from ..progress import line_printer
+from .common import check_output_path
 
 #: the bound of the config key ``data.images_per_domain``
 MAX_IMAGES_PER_DOMAIN = 100_000
@@ -63,8 +67,6 @@ def _parse_type_map(items) -> dict[str, str]:
 
 def cmd_check(args) -> int:
     """``evidence data check``: 0 valid, 2 problems found."""
-    from .check import run_check
-
     if args.max_errors < 0:
         print("error: --max-errors: expected N >= 0", file=sys.stderr)
         return 2
@@ -81,7 +83,7 @@ def cmd_synth(args) -> int:
     """``evidence data synth``: generate, print what was written, 0 on success."""
     try:
         try:
-            from .synth import generate_dataset, parse_size as synth_size, terminal_progress
+            from ..data.synth import generate_dataset, parse_size as synth_size
         except ImportError as e:  # the generator module ships with the package
             raise UserError(f"the procedural generator is not available: {e}") from None
         size = synth_size(args.size)
@@ -92,15 +94,48 @@ def cmd_synth(args) -> int:
                             f"got {args.images_per_domain}")
         if not 0 <= args.seed <= MAX_SEED:
             raise UserError(f"--seed: expected an integer from 0 to {MAX_SEED}, got {args.seed}")
-        from ..cli import check_output_path
-
         check_output_path(args.out, "--out", want_dir=True)
         summary = generate_dataset(args.out, args.images_per_domain, args.seed, size=size,
-                                   force=args.force, progress=terminal_progress())
+                                   force=args.force, progress=line_printer())
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     counts = summary.get("counts", {}) if isinstance(summary, dict) else {}
     n = sum(sum(v.values()) for v in counts.values())
     print(f"wrote {args.out}: {n} images ({', '.join(f'{k} {sum(v.values())}' for k, v in counts.items())})")
+    return 0
+
+
+def run_check(path: str | Path, max_errors: int = 20, *, default_split: str = "all",
+              type_map: Mapping[str, str] | None = None, decode: bool = True,
+              out: TextIO | None = None, err: TextIO | None = None) -> int:
+    """Validate the dataset at ``path``; print its summary and the first ``max_errors`` problems.
+
+    Returns 0 when the dataset is valid, 2 when any problem was found (or the
+    path is not a dataset). ``decode``: decode every image (else header only).
+    """
+    from ..data.check import dataset_summary, format_summary
+    from ..data.lard import load_lard
+
+    out = out or sys.stdout
+    err = err or sys.stderr
+    try:
+        ds = load_lard(path, default_split=default_split, verify="decode" if decode else "header",
+                       type_map=type_map, on_error="collect", max_problems=max(max_errors, 0))
+    except UserError as e:
+        print(f"error: {e}", file=err)
+        return 2
+    print(f"dataset: {path} ({len(ds.csv_files)} CSV file{'s' if len(ds.csv_files) != 1 else ''}: "
+          f"{', '.join(f'{k} [{v}]' for k, v in ds.version.items())})", file=out)
+    print(format_summary(dataset_summary(ds)), file=out)
+    if ds.n_problems:
+        print("", file=err)
+        print(f"{ds.n_problems} problem{'s' if ds.n_problems != 1 else ''} found"
+              + (f" (first {len(ds.problems)} shown)" if ds.n_problems > len(ds.problems) else "") + ":",
+              file=err)
+        for p in ds.problems:
+            print(f"  {p}", file=err)
+        print("(the summary above counts only the valid images)", file=err)
+        return 2
+    print("OK: no problems found", file=out)
     return 0

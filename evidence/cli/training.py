@@ -72,8 +72,7 @@ def cmd_train(a) -> int:
     from ..config import load_config
     from ..fsutil import load_json
     from ..pipeline import run_pipeline
-
-    from ..cli import check_output_path
+    from .common import check_output_path
 
     cfg = load_config(a.config)
     check_output_path(a.out, "--out", want_dir=True)

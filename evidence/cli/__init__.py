@@ -1,0 +1,84 @@
+"""The ``evidence`` command line (presentation layer only: parse, call, print, exit code).
+
+Exit codes: 0 success, 1 a check failed (gate, verify), 2 bad input (the message names
+the file / field), 3 an unexpected failure (a bug: traceback printed), 130 interrupted
+(rerun the same command to resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+
+from .. import __version__
+from ..errors import UserError
+
+#: command modules, each adding its sub-commands with ``add_commands(subparsers)``, in help order
+COMMAND_MODULES = ("evidence.cli.run", "evidence.cli.bundle", "evidence.cli.data", "evidence.cli.training",
+                   "evidence.cli.monitor")
+#: optional extra command modules (skipped when not installed)
+PLUGIN_COMMANDS: tuple[str, ...] = ()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``evidence`` argument parser with every command module's sub-commands."""
+    p = argparse.ArgumentParser(prog="evidence", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"evidence {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for mod in COMMAND_MODULES:
+        importlib.import_module(mod).add_commands(sub)
+    for mod in PLUGIN_COMMANDS:
+        try:
+            m = importlib.import_module(mod)
+        except ModuleNotFoundError as e:
+            if e.name != mod:  # a real import error inside the module: surface it
+                raise
+            continue
+        m.add_commands(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``evidence`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    previous = _sigterm_as_interrupt()
+    try:
+        return int(args.func(args) or 0)
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    except Exception:  # a bug, not bad input: show it, but never exit 1 ("a check failed")
+        import traceback
+
+        traceback.print_exc()
+        print("error: unexpected failure (a bug in evidence); please report the traceback above",
+              file=sys.stderr)
+        return 3
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _sigterm_as_interrupt():
+    """Make SIGTERM (kill, a CI timeout) stop a command like Ctrl-C; returns the previous handler.
+
+    None when no handler can be installed (not the main thread).
+    """
+    try:
+        return signal.signal(signal.SIGTERM, _raise_interrupt)
+    except ValueError:  # signal handlers can only be set from the main thread
+        return None
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

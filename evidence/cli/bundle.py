@@ -1,0 +1,118 @@
+"""``evidence render``, ``gate``, ``verify`` and ``pack``: commands on a finished bundle.
+
+None of them imports torch: they work on a machine that only reviews evidence.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+from ..errors import UserError
+from .common import check_output_path
+
+_NO_VERIFY_HELP = ("use a bundle whose files do not match its manifest anyway (the output is marked "
+                   "UNVERIFIED); by default such a bundle is refused")
+
+
+def add_commands(sub) -> None:
+    """Add ``render``, ``gate``, ``verify`` and ``pack`` to the subparsers ``sub``."""
+    s = sub.add_parser("render", help="write dossier.html and dossier.pdf into a bundle")
+    s.add_argument("bundle")
+    s.add_argument("--force", action="store_true", help="replace an existing dossier")
+    s.add_argument("--no-pdf", action="store_true", help="HTML only (an old dossier.pdf is removed)")
+    s.add_argument("--max-rows", type=int, default=200, metavar="N",
+                   help="show at most N rows of each table (the item file keeps them all; default 200)")
+    s.add_argument("--no-verify", action="store_true", help=_NO_VERIFY_HELP)
+    s.set_defaults(func=_cmd_render)
+
+    s = sub.add_parser("gate", help="check thresholds (exit 1 on failure) and write junit.xml")
+    s.add_argument("bundle")
+    s.add_argument("--policy", help="policy YAML (default: the claims' thresholds)")
+    s.add_argument("--junit", help="where to write the JUnit XML (default: BUNDLE/junit.xml)")
+    s.add_argument("--force", action="store_true",
+                   help="overwrite a --junit file that is not a previous gate's report")
+    s.add_argument("--no-verify", action="store_true", help=_NO_VERIFY_HELP)
+    s.set_defaults(func=_cmd_gate)
+
+    s = sub.add_parser("verify", help="check every file of a bundle against its manifest (exit 1 on problems)")
+    s.add_argument("bundle")
+    s.set_defaults(func=_cmd_verify)
+
+    s = sub.add_parser("pack", help="write a deterministic .tar.gz of a bundle for hand-over")
+    s.add_argument("bundle")
+    s.add_argument("--out", help="archive path (default: <bundle-id>.tar.gz)")
+    s.add_argument("--force", action="store_true", help="overwrite an existing archive")
+    s.set_defaults(func=_cmd_pack)
+
+
+def _cmd_render(a) -> int:
+    from ..render import render_bundle
+
+    rep = render_bundle(a.bundle, pdf=not a.no_pdf, force=a.force, no_verify=a.no_verify, max_rows=a.max_rows)
+    if not rep.verified:
+        print("warning: the bundle does not verify; the dossier is marked UNVERIFIED", file=sys.stderr)
+    for url, why in rep.refused:
+        print(f"refused: {url}: {why}", file=sys.stderr)
+    print(f"{rep.html}" + (f"\n{rep.pdf}" if rep.pdf else ""))
+    print(f"overall verdict: {rep.overall}" + (f"; {len(rep.refused)} resource(s) refused" if rep.refused else ""))
+    return 0
+
+
+def _cmd_gate(a) -> int:
+    from ..gate import JUNIT_NAME, run_gate
+
+    _check_junit_target(Path(a.junit) if a.junit else Path(a.bundle) / JUNIT_NAME, a.force)
+    outcome = run_gate(a.bundle, a.policy, a.junit, no_verify=a.no_verify)
+    if outcome.unverified:
+        print("warning: the bundle does not verify; the JUnit report is marked UNVERIFIED:\n  "
+              + "\n  ".join(outcome.unverified), file=sys.stderr)
+    for r in outcome.results:
+        tag = {"pass": "PASS", "fail": "FAIL", "missing": "MISSING"}[r.status]
+        if r.failed and not r.blocking:
+            tag = "WARN"
+        print(f"{tag:8s} {r.message}")
+    c = outcome.counts
+    print(f"{c['passed']} passed, {c['failed']} failed, {c['warnings']} warnings  -> {outcome.junit}")
+    return outcome.exit_code
+
+
+def _cmd_verify(a) -> int:
+    from ..bundle.store import check_bundle
+
+    problems, _ = check_bundle(a.bundle)  # hashes, then schema and references (as pack, gate, render)
+    if not problems:
+        print(f"{a.bundle}: OK (every file matches the manifest)")
+        return 0
+    for p in problems:
+        print(p)
+    print(f"{a.bundle}: {len(problems)} problem(s)")
+    return 1
+
+
+def _cmd_pack(a) -> int:
+    from ..bundle.store import pack_bundle, read_manifest
+
+    out = Path(a.out) if a.out else Path(f"{read_manifest(Path(a.bundle))['bundle_id']}.tar.gz")
+    check_output_path(out, "--out", want_dir=False)
+    pack_bundle(a.bundle, out, force=a.force)
+    print(out)
+    return 0
+
+
+#: the start of a report written by ``gate`` (see evidence.gate.junit_xml)
+_GATE_JUNIT = re.compile(rb'^(<\?xml[^>]*\?>\s*)?<testsuites\b[^>]*\bname="evidence\.gate"')
+
+
+def _check_junit_target(path: Path, force: bool) -> None:
+    """Refuse a ``--junit`` that is a folder, or an existing file not written by a previous gate."""
+    check_output_path(path, "--junit", want_dir=False)
+    if path.is_file() and not force:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+        if not _GATE_JUNIT.match(head):
+            raise UserError(f"--junit {path}: exists and is not a JUnit report of a previous gate; "
+                            f"pass --force to overwrite it")
+
+
