@@ -9,7 +9,7 @@ project:
   dataset: procedural LARDv2-format approaches, four visual domains
 run:
   seed: 0
-  stages: [provenance, qualification, data, training, embeddings, ksvd]
+  stages: [provenance, qualification, data, training, embeddings, ksvd, codes]
   device: cpu
   threads: 1            # 1 compute thread + 1 DataLoader worker keeps both cores busy without stalls
 data:
@@ -39,3 +39,9 @@ ksvd:
   nnz: 8
   batch_size: 1024
   epochs: 3
+codes:
+  splits: [test, val]     # every non-cue patch token of both: 63 per crop, a few seconds in all
+  stats_split: test
+  gallery_split: val
+  n_viz: 4
+  batch_size: 64

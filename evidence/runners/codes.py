@@ -157,6 +157,9 @@ class CodesRunner(Runner):
                 if dim != D.shape[0]:
                     raise UserError(f"{ctx.upstream('ksvd')}: the dictionary has atoms of width {D.shape[0]}, "
                                     f"the model's tokens have width {dim}; rerun the ksvd stage")
+                grid = int(round((n_patch + 1) ** 0.5))
+                if grid * grid != n_patch + 1:
+                    raise UserError(f"model: {n_patch + 1} patch tokens do not form a square grid")
                 enc = StreamingEncoder(
                     D, k, n_domains, coder=coder, top_k=cfg.n_viz if split == cfg.gallery_split else 0,
                     top_by=cfg.top_by, store_codes=True, index_dtype=cfg.index_dtype,
@@ -173,9 +176,6 @@ class CodesRunner(Runner):
             except SparseInputError as e:  # float16 overflow: a storage choice of this config
                 raise UserError(f"codes.value_dtype: {e}") from None
         enc.finalize()
-        grid = int(round((n_patch + 1) ** 0.5))
-        if grid * grid != n_patch + 1:
-            raise UserError(f"model: {n_patch + 1} patch tokens do not form a square grid")
         return {"enc": enc, "images": np.arange(first_image, first_image + n_img), "n_patch": n_patch,
                 "grid": grid, "forward_s": forward_s}
 
