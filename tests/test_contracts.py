@@ -22,7 +22,7 @@ from evidence.trace import load_trace
 from conftest import stage_context
 
 #: claims.yaml evidence whose runner is not built yet; shrinks as runners land
-KNOWN_GAPS = {"ooms.frontier", "ooms.comparison", "seeds.stability"}
+KNOWN_GAPS = {"seeds.stability"}
 
 
 def _declared() -> dict[str, tuple[str, ...]]:
