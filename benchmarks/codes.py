@@ -9,8 +9,8 @@ feed a :class:`StreamingEncoder` (per-domain counts, top-4, uint16/float16 codes
 the VE sums). Crop loading (PNG decode) is not included: the runner's figure
 ``tokens_per_s`` includes it. One warm-up batch is not timed.
 
-Printed: tokens/s of forward, coding and both; the projection of the wall time and of
-the code storage to the paper's scale (47,472 test images x 255 non-cue tokens).
+Printed: tokens/s of forward, coding and both; the projection of the wall time (and of
+the coding alone, what remains on the CPU when the forward runs on a GPU) and of the code storage to the paper's scale (47,472 test images x 255 non-cue tokens).
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def bench(name: str, backbone: dict, K: int, k: int, batch: int, n_batches: int,
     print(f"  forward  {t_fwd:7.2f} s  {n_tok / t_fwd:10.0f} tokens/s")
     print(f"  coding   {t_code:7.2f} s  {n_tok / t_code:10.0f} tokens/s")
     print(f"  both     {total:7.2f} s  {tps:10.0f} tokens/s  ({n_tok / n / total:.1f} images/s)")
-    return tps
+    return tps, n_tok / t_code
 
 
 def main() -> None:
@@ -88,10 +88,12 @@ def main() -> None:
     results = {name: bench(name, bb, K, k, batch, args.batches, args.device)
                for name, (bb, K, k, batch) in SIZES.items()}
     n = PAPER_IMAGES * PAPER_TOKENS_PER_IMAGE
-    tps = results[list(SIZES)[1]]
+    tps, code_tps = results[list(SIZES)[1]]
     print(f"\nprojection to the paper's scale: {PAPER_IMAGES:,} test images x {PAPER_TOKENS_PER_IMAGE} "
           f"= {n:,} tokens (DINOv2-S size, k=8)")
     print(f"  wall time at {tps:.0f} tokens/s: {n / tps / 3600:.2f} h (crop loading not included)")
+    print(f"  coding alone at {code_tps:.0f} tokens/s: {n / code_tps / 60:.1f} min (the CPU share when the "
+          f"forward runs on a GPU)")
     for label, vb in (("float16 values", 2), ("float32 values", 4)):
         size = n * bytes_per_token(8, vb)
         print(f"  codes.npz with {label}: {size / 2 ** 20:,.0f} MiB ({bytes_per_token(8, vb)} bytes/token)")

@@ -183,6 +183,10 @@ def test_float16_storage_and_image_cap(tmp_path, pipeline, run):
         assert list(codes.row_ids[codes.image_mask(split)]) == [ids[0], ids[-1]]
 
 
+def test_cache_key_sections_include_the_dictionary_fit():
+    assert CodesRunner().config_sections(_config()) == ("codes", "ksvd")
+
+
 def test_config_rejects_splits_outside_the_coded_ones():
     with pytest.raises(ConfigError, match="codes.gallery_split: expected one of splits"):
         _config(splits=["test"])
