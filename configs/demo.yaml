@@ -9,7 +9,7 @@ project:
   dataset: procedural LARDv2-format approaches, four visual domains
 run:
   seed: 0
-  stages: [provenance, qualification, data, training, embeddings, ksvd, codes]
+  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance]
   device: cpu
   threads: 1            # 1 compute thread + 1 DataLoader worker keeps both cores busy without stalls
 data:
@@ -45,3 +45,10 @@ codes:
   gallery_split: val
   n_viz: 4
   batch_size: 64
+content_style:
+  n_bootstrap: 200        # image resamples (within domains) for the split's stability; well under a second here
+  near_width: 0.05
+  stable_agreement: 0.95
+reliance:
+  n_bootstrap: 200        # the share's interval: same resampling, split recomputed in each resample
+  top_n: 20

@@ -231,6 +231,11 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
         f"the threshold. Resampling the images {c.n_resamples} times within domains, "
         f"{stable_fraction:.1%} of the active atoms keep their class in at least {c.min_agreement:.0%} of the "
         f"resamples (mean agreement {mean_agree:.3f}). {verdict}")
+    if not t_lo <= c.threshold <= t_hi:
+        summary += (f" The resampled medians lie {'above' if t_lo > c.threshold else 'below'} the full-sample one: "
+                    f"a resample repeats some images and drops others, which spreads the per-domain rates and "
+                    f"so tends to raise the CVs; each resample's classes are taken at its own median, so this shift "
+                    f"alone does not flip classes.")
     if mismatches or differ:
         summary += (f" The stored codes and the streamed statistics disagree on {mismatches} activation count(s) "
                     f"(coefficients rounded to zero on storage), changing the class of {differ} atom(s) in the "
@@ -276,7 +281,9 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
         },
         tables=[
             table("Atoms per class", ["class", "atoms", "share of atoms", "mean agreement", "stable atoms"],
-                  class_rows),
+                  class_rows,
+                  note="Each resample splits at its own median, so an atom leaving one class is matched by one "
+                       "entering it: while every atom stays active the two classes have the same mean agreement."),
             table("Sample size", ["domain", "images", "tokens"], size_rows),
             table("Per-atom rates, CV and class",
                   ["atom", *[f"rate {d}" for d in domains], "CV", "class", "agreement", "near threshold"],
@@ -299,7 +306,7 @@ def _fig_cv_hist(c: AtomClasses, near: np.ndarray, width: float):
     ax.axvline(c.threshold, color="k", ls="--", lw=1.2, label=f"median {c.threshold:.3f}")
     ax.set_xlabel("CV of the activation rate across domains")
     ax.set_ylabel("atoms")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="best")
     return fig
 
 
