@@ -186,7 +186,7 @@ def _write(path: Path, obj, keys: tuple[str, ...], validate, dtypes: dict) -> Pa
     """Validate the fields ``keys`` of dataclass ``obj``, cast them to ``dtypes`` and write ``path``."""
     data = {k: np.asarray(getattr(obj, k)) for k in keys}
     validate(path, data)
-    write_npz(path, {k: a.astype(dtypes[k]) if k in dtypes else a for k, a in data.items()})
+    write_npz(path, {k: a.astype(dtypes[k], copy=False) if k in dtypes else a for k, a in data.items()})
     return path
 
 

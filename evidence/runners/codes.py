@@ -5,7 +5,8 @@ image's patch tokens except the cue patch (patch 0) are coded against the ``ksvd
 stage's dictionary at its ``k`` (``ksvd.nnz``, ``ksvd.coder``) by
 :class:`evidence.sparse.StreamingEncoder`, one encoder per split. Only the sparse
 codes and fixed-size statistics are kept: memory grows with the number of tokens by
-the codes alone (see docs/method.md, "Codes used downstream").
+the codes alone (about twice the codes for a moment at the end, while the splits are
+joined into one file; see docs/method.md, "Codes used downstream").
 
 Artifacts (read them through :mod:`evidence.artifacts.codes`):
 
