@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from evidence.data import lard
-from evidence.data.lard import LardFormatError, format_lard_csv, load_lard, load_records
+from evidence.data.lard import LardFormatError, format_lard_csv, load_lard
 from evidence.errors import UserError
 
 # a perspective runway: far edge (TR, TL) high and narrow, threshold (BL, BR) low and wide
@@ -116,9 +116,6 @@ def test_image_as_bytes_in_the_image_column(tmp_path):
     s = load_lard(tmp_path).samples[0]
     assert s.image == png and (s.width, s.height) == (40, 30)
     assert lard.read_image(s).shape == (30, 40, 3)
-    # in-memory records (parquet-style) with raw bytes
-    ds = load_records([_v2_row(png, width=40, height=30)], name="shard0", split="train")
-    assert ds.samples[0].image == png and ds.samples[0].sample_id == "shard0:2"
 
 
 def test_type_mapping_and_extra_domains(tmp_path):

@@ -7,8 +7,12 @@ excluded from both, but the keypoint head sees all N tokens.
 
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
 
+if TYPE_CHECKING:  # pragma: no cover
+    import torch
+
+#: index of the patch that carries the L/R/C cue (kept importable without torch)
 CUE_PATCH = 0
 
 
@@ -18,6 +22,8 @@ def dictionary_pool_indices(alpha: torch.Tensor, n: int = 4, cue_patch: int = CU
     ``alpha``: soft-argmax weights [B, N, K] (each column sums to 1 over patches).
     Ties are broken towards the lower patch index (``torch.topk`` on a stable key).
     """
+    import torch
+
     if alpha.ndim != 3:
         raise ValueError(f"alpha: expected [B, N, K], got shape {tuple(alpha.shape)}")
     B, N, _ = alpha.shape
@@ -35,6 +41,8 @@ def pooled_summary(patches: torch.Tensor, alpha: torch.Tensor, cue_patch: int = 
 
     ``patches``: tokens [B, N, d]; ``alpha``: [B, N, K].
     """
+    import torch
+
     if patches.ndim != 3 or alpha.ndim != 3 or patches.shape[:2] != alpha.shape[:2]:
         raise ValueError(f"patches [B, N, d] and alpha [B, N, K] must agree, got {tuple(patches.shape)} "
                          f"and {tuple(alpha.shape)}")

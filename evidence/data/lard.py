@@ -6,7 +6,7 @@ Format (docs/method.md, Data): one metadata CSV per source and split
 row of an image is its *target* (approached) runway - it gives the labels and
 the L/R/C cue. The ``image`` cell is a path relative to the CSV's folder, or the
 image itself: a ``data:image/...;base64,...`` cell (the only way raw bytes fit
-in a CSV cell) or, through :func:`load_records`, raw ``bytes`` (parquet shards).
+in a CSV cell).
 
 Corner order. Internally always the LARDv2 *geometric* order
 ``TR (far-right), TL (far-left), BL (near-left, threshold), BR (near-right,
@@ -403,31 +403,6 @@ def load_lard(path: str | Path, *, default_split: str = "all", verify: VerifyMod
                                   verify, type_map, col)
     ds = LardDataset(root=root, samples=samples, csv_files=[p for p, _ in pairs],
                      problems=col.items, n_problems=col.total, version=versions)
-    if on_error == "raise" and col.total:
-        raise LardFormatError(col.items, col.total)
-    return ds
-
-
-def load_records(records: Iterable[Mapping[str, Any]], *, name: str, split: str, root: str | Path = ".",
-                 verify: VerifyMode = "header", type_map: Mapping[str, str] | None = None,
-                 on_error: Literal["raise", "collect"] = "raise") -> LardDataset:
-    """Load rows already in memory (e.g. a parquet shard): mappings column -> value.
-
-    The ``image`` value may be raw ``bytes`` (the encoded image) or a path
-    relative to ``root``. ``name`` stands for the file in messages and row ids;
-    rows are numbered from line 2 as if a header preceded them.
-    """
-    rows = [dict(r) for r in records]
-    header = list(rows[0].keys()) if rows else []
-    col = _Collector(1000)
-    version = _detect_version(header, name, col)
-    samples: list[Sample] = []
-    if version:
-        recs = [(i + 2, r) for i, r in enumerate(rows)]
-        samples = _build_samples(recs, header, version, Path(name), Path(root), Path(root), split,
-                                 verify, type_map, col)
-    ds = LardDataset(root=Path(root), samples=samples, csv_files=[], problems=col.items,
-                     n_problems=col.total, version={name: version or "?"})
     if on_error == "raise" and col.total:
         raise LardFormatError(col.items, col.total)
     return ds

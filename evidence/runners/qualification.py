@@ -26,10 +26,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..analysis import content_style, ooms, qualification, reliance, roc
 from ..errors import ConfigError
 from ..sections import config_section
-from ..sparse import KSVD, atom_recovery, matching_pursuit, planted_problem, variance_explained
 from .base import Runner, metric, register, table
 
 #: |cos| at which a learned atom counts as the planted one
@@ -116,6 +114,8 @@ def _seed(base: int, analysis: int, repeat: int) -> int:
 
 def qualify_ksvd(cfg: QualificationConfig, seed: int) -> dict:
     """K-SVD on a planted dictionary: share of atoms recovered and the VE gap to the true dictionary."""
+    from ..sparse import KSVD, atom_recovery, matching_pursuit, planted_problem, variance_explained
+
     train = planted_problem(cfg.ksvd_samples, cfg.ksvd_dim, cfg.ksvd_atoms, cfg.ksvd_nnz,
                             noise_std=cfg.ksvd_noise, seed=seed)
     held = planted_problem(cfg.ksvd_heldout, cfg.ksvd_dim, cfg.ksvd_atoms, cfg.ksvd_nnz,
@@ -133,6 +133,8 @@ def qualify_ksvd(cfg: QualificationConfig, seed: int) -> dict:
 
 def qualify_cv_split(cfg: QualificationConfig, seed: int) -> dict:
     """CV split of sampled counts with half the atoms planted domain-invariant: precision and recall."""
+    from ..analysis import content_style, qualification
+
     # the median split puts half of the active atoms on each side, so planting K // 2
     # invariant atoms is the case in which a perfect answer exists
     planted = qualification.planted_cv_rates(cfg.cv_atoms, cfg.cv_domains, cfg.cv_atoms // 2, seed)
@@ -145,6 +147,8 @@ def qualify_cv_split(cfg: QualificationConfig, seed: int) -> dict:
 
 def qualify_reliance(cfg: QualificationConfig, seed: int) -> dict:
     """Reliance scores of a planted head, with E|x_j| estimated from sampled per-image sums."""
+    from ..analysis import qualification, reliance
+
     planted = qualification.planted_reliance_problem(cfg.reliance_dim, cfg.reliance_atoms, seed)
     rng = np.random.default_rng(seed + 1)
     n_p = np.full(cfg.reliance_images, cfg.reliance_patches)
@@ -162,6 +166,8 @@ def qualify_reliance(cfg: QualificationConfig, seed: int) -> dict:
 
 def qualify_ooms(cfg: QualificationConfig, seed: int) -> dict:
     """Sign-constrained L1 logistic fit on a planted sparse signal: support recovered, KKT, success."""
+    from ..analysis import ooms, qualification
+
     planted = qualification.planted_logreg(cfg.ooms_samples, cfg.ooms_features, cfg.ooms_support, seed)
     _, _, info = ooms.fit_constrained_l1_logreg(planted.A, planted.y, cfg.ooms_lambda)
     precision, recall = qualification.precision_recall(info["selected"], planted.support)
@@ -172,6 +178,8 @@ def qualify_ooms(cfg: QualificationConfig, seed: int) -> dict:
 
 def qualify_auroc(cfg: QualificationConfig, seed: int) -> dict:
     """Rank-based AUROC against the pairwise count on informative scores with many ties."""
+    from ..analysis import qualification, roc
+
     rng = np.random.default_rng(seed)
     y = rng.random(cfg.auroc_samples) < 0.4
     y[:2] = [True, False]  # both classes, whatever the draw
