@@ -22,7 +22,7 @@ FORBIDDEN = re.compile(r"\.\./shared|shared/METHOD|METHOD\.md|EVIDENCE_FORMAT\.m
 DOC_LINK = re.compile(r"docs/([A-Za-z0-9_.\-]+\.md)")
 #: docs being written now, cited before they land (a known gap, tolerated only while
 #: absent: once the file exists, its entry here must go, so the list only shrinks)
-PENDING_DOCS = {"writing-a-runner.md"}
+PENDING_DOCS: set[str] = set()
 
 
 def _text_files() -> list[Path]:
