@@ -1,0 +1,305 @@
+"""Defeaters: computed conditions that weaken a claim even where its checks pass.
+
+A verdict says whether each threshold was met. A reviewer also wants to know how
+firmly: a value that passes by a hair, an interval that reaches across the
+threshold, a seed that fails while the mean passes, a sample too small to trust.
+Every rule here reads the trace, the bundle's metrics and item tags, and the check
+results; none is written by hand, so the same bundle always gives the same list.
+
+Rules (one function each, ``RULES`` in order):
+
+* ``thin margin`` (minor): a passing check whose value lies within
+  ``MARGIN_FRACTION`` (10 %) of its threshold, relative to the threshold's size (for a
+  lower bound on a share, to the room left below 1: :func:`relative_margin`).
+  Thresholds of exactly 0 are skipped: a count that must be zero has no relative margin.
+* ``fragile split`` (major): the claim cites evidence computed on the content/style
+  split (``SPLIT_ITEMS``) and the split's ``stable_fraction`` is below
+  ``MIN_STABLE_FRACTION`` (0.8) or a check on ``content_style.split`` fails.
+* ``interval crosses threshold`` (major): a passing check on metric ``X`` whose item
+  also carries ``X_ci_low`` and ``X_ci_high`` (the bootstrap interval, see
+  docs/bundle-format.md, "Metric names"), or the older spelling ``X_low`` /
+  ``X_high``, and the comparator gives different answers at the two ends.
+* ``small sample`` (minor): a cited item's sample-size metric (``MIN_SAMPLE``) is
+  below its minimum.
+* ``objective without evidence`` (minor): an objective the claim supports is tagged
+  by no item of the bundle.
+* ``gallery awaiting review`` (minor): a cited ``gallery.atoms`` has
+  ``n_awaiting_review > 0``.
+* ``seed fails`` (major): a passing check whose metric entry carries an
+  ``aggregate`` over seeds where the mean passes but at least one seed (``values``,
+  else ``min`` / ``max``) does not.
+
+Only passing checks are examined by the margin, interval and seed rules: a failing
+check already fails its claim. Pure logic: no file I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+from .policy import COMPARATORS, CheckResult
+from .trace import Claim, Trace
+
+MAJOR, MINOR = "major", "minor"
+#: a passing value this close to its threshold (fraction of |threshold|) is a thin margin
+MARGIN_FRACTION = 0.10
+#: below this share of atoms keeping their class under resampling, the content/style split is fragile
+MIN_STABLE_FRACTION = 0.80
+#: the split item and the items computed on its classes
+SPLIT_ITEM = "content_style.split"
+SPLIT_ITEMS = (SPLIT_ITEM, "reliance.split", "ablation.reliance")
+GALLERY_ITEM = "gallery.atoms"
+#: smallest sample size (metric name -> count) below which an item's numbers are a small sample
+MIN_SAMPLE: dict[str, int] = {
+    "n_images": 200, "n_test_samples": 200, "n_eval": 200, "n_calibration": 200,
+    "n_tokens": 1000, "n_heldout_tokens": 1000,
+}
+#: which sample-size metric the summary shows for a claim: the first of these its headline item has
+SAMPLE_ORDER = ("n_eval", "n_test_samples", "n_calibration", "n_images", "n_heldout_tokens", "n_tokens")
+#: suffix pairs naming a metric's interval: the documented one first, then the older spelling
+INTERVAL_SUFFIXES = (("_ci_low", "_ci_high"), ("_low", "_high"))
+
+
+@dataclass(frozen=True)
+class Defeater:
+    """One condition that weakens ``claim_id``; ``source`` is the metric or objective it comes from."""
+
+    claim_id: str
+    kind: str
+    message: str
+    severity: str  #: MAJOR (could reverse the verdict) or MINOR (weakens confidence)
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class ClaimFacts:
+    """What the rules read about one claim: its checks' results, the items present, every result."""
+
+    claim: Claim
+    results: list[CheckResult]  #: the checks attributed to the claim
+    present: list[str]  #: its cited items found in the bundle
+    all_results: list[CheckResult]  #: every check of the bundle (a rule may read another claim's)
+
+
+def _num(x: Any) -> float | None:
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        return None
+    return float(x)
+
+
+def fmt(x: float) -> str:
+    """A number for a defeater message: integers plain, others to 4 significant digits."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:.4g}"
+
+
+def margin(value: float, op: str, threshold: float) -> float:
+    """Signed distance of ``value`` from ``threshold`` in the passing direction (same unit).
+
+    Positive: passes with room; negative: fails by that much. ``==`` gives ``-|v - t|``.
+    """
+    if op in (">=", ">"):
+        return value - threshold
+    if op in ("<=", "<"):
+        return threshold - value
+    return -abs(value - threshold)
+
+
+def relative_margin(value: float, op: str, threshold: float) -> float | None:
+    """:func:`margin` as a fraction of the room the threshold leaves; None for a zero threshold.
+
+    The room is ``|threshold|``, except for a lower bound on a share (``>=`` / ``>``,
+    ``0 < threshold < 1``, value at most 1: AUROC, variance explained, precision),
+    where at most ``1 - threshold`` is left above it: there the room is
+    ``min(threshold, 1 - threshold)``, else a threshold of 0.95 could never be passed
+    by more than 5 % and every such check would read as a thin margin.
+    """
+    if threshold == 0:
+        return None
+    room = abs(threshold)
+    if op in (">=", ">") and 0 < threshold < 1 and value <= 1:
+        room = min(threshold, 1 - threshold)
+    return margin(value, op, threshold) / room
+
+
+def _metric(metrics: Mapping[str, Mapping[str, Any]], item: str, name: str) -> dict | None:
+    entry = (metrics.get(item) or {}).get(name)
+    return entry if isinstance(entry, dict) else None
+
+
+def _passing(facts: ClaimFacts):
+    return [r for r in facts.results if r.status == "pass" and r.value is not None]
+
+
+def thin_margin(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
+    out = []
+    for r in _passing(facts):
+        c = r.check
+        rel = relative_margin(r.value, c.op, c.threshold)
+        if rel is not None and rel < MARGIN_FRACTION and c.op != "==":
+            out.append(Defeater(facts.claim.id, "thin margin",
+                                f"{c.metric} = {fmt(r.value)} passes {c.op} {fmt(c.threshold)} by "
+                                f"{fmt(margin(r.value, c.op, c.threshold))} ({rel:.0%} of the room the "
+                                f"threshold leaves, under {MARGIN_FRACTION:.0%})", MINOR, c.metric))
+    return out
+
+
+def fragile_split(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
+    if not any(i in SPLIT_ITEMS for i in facts.claim.evidence) or SPLIT_ITEM not in metrics:
+        return []
+    out = []
+    entry = _metric(metrics, SPLIT_ITEM, "stable_fraction")
+    sf = _num(entry.get("value")) if entry else None
+    if sf is not None and sf < MIN_STABLE_FRACTION:
+        out.append(Defeater(facts.claim.id, "fragile split",
+                            f"only {sf:.0%} of the atoms keep their content/style class under resampling "
+                            f"({SPLIT_ITEM}.stable_fraction, minimum {MIN_STABLE_FRACTION:.0%})",
+                            MAJOR, f"{SPLIT_ITEM}.stable_fraction"))
+    # a failed split check counts wherever it was declared (it may belong to another claim)
+    for r in (r for r in facts.all_results if r.check.item_id == SPLIT_ITEM and r.failed):
+        if r.check.metric_name == "stable_fraction" and out:
+            continue  # already said
+        out.append(Defeater(facts.claim.id, "fragile split", f"the content/style split's check fails: {r.message}",
+                            MAJOR, r.check.metric))
+    return out
+
+
+def interval_crosses(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
+    out = []
+    for r in _passing(facts):
+        c = r.check
+        for lo_s, hi_s in INTERVAL_SUFFIXES:
+            lo_e = _metric(metrics, c.item_id, c.metric_name + lo_s)
+            hi_e = _metric(metrics, c.item_id, c.metric_name + hi_s)
+            lo = _num(lo_e.get("value")) if lo_e else None
+            hi = _num(hi_e.get("value")) if hi_e else None
+            if lo is None or hi is None:
+                continue
+            cmp = COMPARATORS[c.op]
+            if cmp(lo, c.threshold) != cmp(hi, c.threshold):
+                out.append(Defeater(facts.claim.id, "interval crosses threshold",
+                                    f"the interval [{fmt(lo)}, {fmt(hi)}] of {c.metric} reaches across "
+                                    f"the threshold {c.op} {fmt(c.threshold)}", MAJOR, c.metric))
+            break  # the first spelling found is the item's interval
+    return out
+
+
+def small_sample(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
+    out = []
+    for iid in facts.present:
+        for name, minimum in MIN_SAMPLE.items():
+            entry = _metric(metrics, iid, name)
+            n = _num(entry.get("value")) if entry else None
+            if n is not None and n < minimum:
+                unit = entry.get("unit") or ""
+                out.append(Defeater(facts.claim.id, "small sample",
+                                    f"{iid}.{name} = {fmt(n)}{' ' + unit if unit else ''}, below the minimum "
+                                    f"of {minimum}", MINOR, f"{iid}.{name}"))
+    return out
+
+
+def objective_without_evidence(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
+    tagged = {o for objs in item_objectives.values() for o in objs}
+    return [Defeater(facts.claim.id, "objective without evidence",
+                     f"objective {o} is supported by this claim but no item of the bundle is tagged to it",
+                     MINOR, o)
+            for o in facts.claim.objectives if o not in tagged]
+
+
+def gallery_awaiting(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
+    if GALLERY_ITEM not in facts.claim.evidence or GALLERY_ITEM not in facts.present:
+        return []
+    entry = _metric(metrics, GALLERY_ITEM, "n_awaiting_review")
+    n = _num(entry.get("value")) if entry else None
+    if n is None or n <= 0:
+        return []
+    shown = _metric(metrics, GALLERY_ITEM, "n_atoms_shown")
+    of = _num(shown.get("value")) if shown else None
+    return [Defeater(facts.claim.id, "gallery awaiting review",
+                     f"{fmt(n)}{f' of {fmt(of)}' if of is not None else ''} atoms of the gallery still await "
+                     f"a reviewer's label", MINOR, f"{GALLERY_ITEM}.n_awaiting_review")]
+
+
+def seed_fails(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
+    out = []
+    for r in _passing(facts):
+        c = r.check
+        entry = _metric(metrics, c.item_id, c.metric_name) or {}
+        agg = entry.get("aggregate")
+        if not isinstance(agg, dict):
+            continue
+        cmp = COMPARATORS[c.op]
+        mean = _num(agg.get("mean"))
+        if mean is None or not cmp(mean, c.threshold):
+            continue
+        values = [v for v in (_num(x) for x in agg.get("values") or []) if v is not None]
+        if values:
+            bad = [v for v in values if not cmp(v, c.threshold)]
+            detail = f"{len(bad)} of {len(values)} seeds fail ({', '.join(fmt(v) for v in bad)})"
+        else:  # no per-seed values: the extremes tell whether one seed fails
+            ends = ((k, _num(agg.get(k))) for k in ("min", "max"))
+            bad = [(k, v) for k, v in ends if v is not None and not cmp(v, c.threshold)]
+            detail = "the seeds' " + " and ".join(f"{k} is {fmt(v)}" for k, v in bad)
+        if bad:
+            out.append(Defeater(facts.claim.id, "seed fails",
+                                f"{c.metric}: the mean {fmt(mean)} passes {c.op} {fmt(c.threshold)} but not "
+                                f"every seed does: {detail}", MAJOR, c.metric))
+    return out
+
+
+Rule = Callable[[ClaimFacts, Mapping[str, Mapping[str, Any]], Mapping[str, Any]], list[Defeater]]
+RULES: tuple[Rule, ...] = (interval_crosses, seed_fails, fragile_split, thin_margin, small_sample,
+                           objective_without_evidence, gallery_awaiting)
+
+
+def claim_results(claim: Claim, results: list[CheckResult]) -> list[CheckResult]:
+    """The results attributed to ``claim``: declared by it, or on an item it cites (as verdicts do)."""
+    return [r for r in results
+            if r.check.claim == claim.id or (r.check.claim is None and r.check.item_id in claim.evidence)]
+
+
+def compute_defeaters(trace: Trace, metrics: Mapping[str, Mapping[str, Any]],
+                      item_objectives: Mapping[str, list[str]], results: list[CheckResult]) -> list[Defeater]:
+    """Every defeater of every claim of ``trace``, claim by claim, major ones first.
+
+    ``metrics``: item id -> metric name -> entry (a bundle's ``metrics``);
+    ``item_objectives``: item id -> objective ids it is tagged to; ``results``: the
+    check results (:func:`evidence.policy.evaluate`), attributed to claims as in
+    :func:`evidence.verdicts.claim_verdicts`.
+    """
+    out: list[Defeater] = []
+    for claim in trace.claims.values():
+        facts = ClaimFacts(claim, claim_results(claim, results), [i for i in claim.evidence if i in metrics],
+                          results)
+        found = [d for rule in RULES for d in rule(facts, metrics, item_objectives)]
+        out += sorted(found, key=lambda d: d.severity != MAJOR)  # stable: rule order within a severity
+    return out
+
+
+def headline(claim: Claim, results: list[CheckResult]) -> CheckResult | None:
+    """The result of the claim's first own check (its headline metric); None without checks."""
+    for r in results:
+        if claim.checks and r.check == claim.checks[0]:
+            return r
+    return None
+
+
+def sample_size(claim: Claim, metrics: Mapping[str, Mapping[str, Any]]) -> tuple[str, float, str] | None:
+    """(metric address, value, unit) of the claim's sample size, or None.
+
+    Rule: the item of the claim's headline metric (its first check) is looked at
+    first, then the other cited items in citation order; in each, the first metric
+    of ``SAMPLE_ORDER`` with a number is the sample size.
+    """
+    items = list(claim.evidence)
+    if claim.checks and claim.checks[0].item_id in metrics:
+        first = claim.checks[0].item_id
+        items = [first] + [i for i in items if i != first]
+    for iid in items:
+        for name in SAMPLE_ORDER:
+            entry = _metric(metrics, iid, name)
+            v = _num(entry.get("value")) if entry else None
+            if v is not None:
+                return f"{iid}.{name}", v, entry.get("unit") or ""
+    return None

@@ -1,0 +1,180 @@
+"""Defeater rules: each planted condition raises exactly its defeater, and nothing else is invented."""
+
+import pytest
+
+from evidence.defeaters import (MAJOR, MIN_SAMPLE, MINOR, compute_defeaters, headline, margin, relative_margin,
+                                sample_size)
+from evidence.policy import evaluate
+from evidence.trace import load_trace
+
+
+@pytest.fixture(scope="module")
+def trace():
+    return load_trace()
+
+
+def m(value, **extra):
+    return {"value": value, "unit": "", **extra}
+
+
+# every objective of the built-in catalogue tagged, so the objective rule stays quiet unless a test wants it
+def tags(trace, drop=()):
+    return {"all.objectives": [o for o in trace.objectives if o not in drop]}
+
+
+def run(trace, metrics, drop=()):
+    results = evaluate(trace.default_checks(), metrics)
+    return compute_defeaters(trace, metrics, tags(trace, drop), results)
+
+
+def kinds(defeaters, claim):
+    return sorted(d.kind for d in defeaters if d.claim_id == claim)
+
+
+def test_margin_signs():
+    assert margin(0.95, ">=", 0.9) == pytest.approx(0.05)
+    assert margin(0.25, "<=", 0.3) == pytest.approx(0.05)
+    assert margin(0.85, ">=", 0.9) == pytest.approx(-0.05)
+    assert relative_margin(1.0, ">=", 0) is None
+    assert relative_margin(2.2, ">=", 2.0) == pytest.approx(0.1)  # relative to |threshold|
+    assert relative_margin(0.33, "<=", 0.30) == pytest.approx(-0.1)
+    # a lower bound on a share: relative to the room left below 1
+    assert relative_margin(0.96, ">=", 0.95) == pytest.approx(0.2)
+    assert relative_margin(0.35, ">=", 0.25) == pytest.approx(0.4)
+
+
+def test_clean_claim_has_no_defeater(trace):
+    metrics = {"ksvd.fit": {"variance_explained": m(0.995), "n_heldout_tokens": m(5000)},
+               "embeddings.pool": {"n_images": m(500), "n_tokens": m(20000)}}
+    assert kinds(run(trace, metrics), "CLM-DICT") == []
+
+
+def test_thin_margin(trace):
+    # 0.905 >= 0.90 passes by 0.005, 5 % of the 0.1 left below 1; 0.911 passes by 11 %: not thin
+    d = run(trace, {"ksvd.fit": {"variance_explained": m(0.905)}})
+    assert kinds(d, "CLM-DICT") == ["thin margin"]
+    thin = [x for x in d if x.claim_id == "CLM-DICT"][0]
+    assert thin.severity == MINOR and thin.source == "ksvd.fit.variance_explained" and "5%" in thin.message
+    assert kinds(run(trace, {"ksvd.fit": {"variance_explained": m(0.911)}}), "CLM-DICT") == []
+    # a "<=" check: median ratio 0.28 vs 0.30 is within 10 %
+    d = run(trace, {"training.accuracy": {"median_ratio_to_baseline": m(0.28), "n_test_samples": m(900)}})
+    assert kinds(d, "CLM-KP") == ["thin margin"]
+    # a count that must be zero (threshold 0) has no relative margin: never thin
+    d = run(trace, {"data.split_independence": {"airports_shared_train_test": m(0),
+                                                "scenarios_shared_train_test": m(0)}})
+    assert "thin margin" not in kinds(d, "CLM-DATA")
+    # a failing check is not a defeater (it already fails the claim)
+    assert kinds(run(trace, {"ksvd.fit": {"variance_explained": m(0.89)}}), "CLM-DICT") == []
+
+
+def test_fragile_split(trace):
+    base = {"reliance.split": {"content_share": m(0.95)}}
+    ok = {**base, "content_style.split": {"stable_fraction": m(0.9)}}
+    assert kinds(run(trace, ok), "CLM-REL") == [] and kinds(run(trace, ok), "CLM-CS") == []
+    bad = {**base, "content_style.split": {"stable_fraction": m(0.7)}}
+    d = run(trace, bad)
+    # the split's own claim and the reliance claim built on its classes
+    assert kinds(d, "CLM-REL") == ["fragile split"]
+    assert kinds(d, "CLM-CS") == ["fragile split"]  # once, though its warning check also fails
+    assert all(x.severity == MAJOR for x in d if x.kind == "fragile split")
+    # no split item in the bundle: nothing to say about its stability
+    assert kinds(run(trace, base), "CLM-REL") == []
+
+
+def test_interval_crosses_threshold(trace):
+    inside = {"reliance.split": {"content_share": m(0.85), "content_share_ci_low": m(0.78),
+                                 "content_share_ci_high": m(0.9)}}
+    assert kinds(run(trace, inside), "CLM-REL") == []
+    crossing = {"reliance.split": {"content_share": m(0.85), "content_share_ci_low": m(0.70),
+                                   "content_share_ci_high": m(0.9)}}
+    d = [x for x in run(trace, crossing) if x.claim_id == "CLM-REL"]
+    assert [x.kind for x in d] == ["interval crosses threshold"] and d[0].severity == MAJOR
+    assert "[0.7, 0.9]" in d[0].message
+    # the older spelling X_low / X_high (ooms.frontier) is read too
+    ooms = {"ooms.frontier": {"auroc_at_lambda_ref": m(0.97), "auroc_at_lambda_ref_low": m(0.94),
+                              "auroc_at_lambda_ref_high": m(0.995), "n_eval": m(1000)}}
+    assert kinds(run(trace, ooms), "CLM-OOMS") == ["interval crosses threshold"]
+    ooms["ooms.frontier"]["auroc_at_lambda_ref_low"] = m(0.955)
+    assert kinds(run(trace, ooms), "CLM-OOMS") == []
+
+
+def test_small_sample(trace):
+    d = run(trace, {"training.accuracy": {"median_ratio_to_baseline": m(0.1), "n_test_samples": m(150)}})
+    small = [x for x in d if x.claim_id == "CLM-KP"]
+    assert [x.kind for x in small] == ["small sample"]
+    assert str(MIN_SAMPLE["n_test_samples"]) in small[0].message
+    assert small[0].source == "training.accuracy.n_test_samples"
+    d = run(trace, {"training.accuracy": {"median_ratio_to_baseline": m(0.1),
+                                          "n_test_samples": m(MIN_SAMPLE["n_test_samples"])}})
+    assert kinds(d, "CLM-KP") == []
+    # tokens have their own minimum
+    d = run(trace, {"ksvd.fit": {"variance_explained": m(0.995)}, "embeddings.pool": {"n_tokens": m(999)}})
+    assert kinds(d, "CLM-DICT") == ["small sample"]
+
+
+def test_objective_without_evidence(trace):
+    metrics = {"ksvd.fit": {"variance_explained": m(0.995)}}
+    d = run(trace, metrics, drop=("EXP-02",))
+    assert kinds(d, "CLM-DICT") == ["objective without evidence"]
+    assert [x.source for x in d if x.claim_id == "CLM-DICT"] == ["EXP-02"]
+    # every claim citing EXP-02 gets it, no other
+    assert {x.claim_id for x in d if x.kind == "objective without evidence"} == \
+        {c.id for c in trace.claims.values() if "EXP-02" in c.objectives}
+
+
+def test_gallery_awaiting_review(trace):
+    base = {"content_style.split": {"stable_fraction": m(0.95)}}
+    d = run(trace, {**base, "gallery.atoms": {"n_awaiting_review": m(3), "n_atoms_shown": m(12)}})
+    assert kinds(d, "CLM-CS") == ["gallery awaiting review"]
+    assert "3 of 12" in [x for x in d if x.claim_id == "CLM-CS"][0].message
+    assert kinds(run(trace, {**base, "gallery.atoms": {"n_awaiting_review": m(0)}}), "CLM-CS") == []
+
+
+def test_seed_fails_where_mean_passes(trace):
+    def agg(values):
+        return {"mean": sum(values) / len(values), "std": 0.0, "min": min(values), "max": max(values),
+                "n": len(values), "values": values}
+
+    ok = {"ksvd.fit": {"variance_explained": m(0.99, aggregate=agg([0.992, 0.995, 0.998]))}}
+    assert kinds(run(trace, ok), "CLM-DICT") == []
+    one_bad = {"ksvd.fit": {"variance_explained": m(0.97, aggregate=agg([0.89, 1.0, 1.0]))}}
+    d = [x for x in run(trace, one_bad) if x.claim_id == "CLM-DICT"]
+    assert [x.kind for x in d] == ["seed fails"] and "1 of 3 seeds" in d[0].message and d[0].severity == MAJOR
+    # only min/max given
+    ends = {"ksvd.fit": {"variance_explained": m(0.97, aggregate={"mean": 0.97, "min": 0.85, "max": 1.0})}}
+    d = [x for x in run(trace, ends) if x.claim_id == "CLM-DICT"]
+    assert [x.kind for x in d] == ["seed fails"] and "min is 0.85" in d[0].message
+    # a failing mean: the check fails already, no seed defeater
+    low = {"ksvd.fit": {"variance_explained": m(0.85, aggregate=agg([0.8, 0.85, 0.91]))}}
+    assert kinds(run(trace, low), "CLM-DICT") == []
+
+
+def test_major_first_and_deterministic(trace):
+    metrics = {"ksvd.fit": {"variance_explained": m(0.905, aggregate={"mean": 0.905, "min": 0.8, "max": 1.0}),
+                            "n_heldout_tokens": m(10)}}
+    d = [x for x in run(trace, metrics) if x.claim_id == "CLM-DICT"]
+    assert [x.severity for x in d] == [MAJOR, MINOR, MINOR]
+    assert run(trace, metrics) == run(trace, metrics)
+
+
+def test_headline_and_sample_size(trace):
+    metrics = {"ooms.frontier": {"auroc_at_lambda_ref": m(0.97), "n_eval": m(400, unit="crops"),
+                                 "n_train": m(900)},
+               "ooms.comparison": {"n_eval": m(10)}}
+    results = evaluate(trace.default_checks(), metrics)
+    claim = trace.claims["CLM-OOMS"]
+    h = headline(claim, results)
+    assert h.check.metric == "ooms.frontier.auroc_at_lambda_ref" and h.status == "pass"
+    assert sample_size(claim, metrics) == ("ooms.frontier.n_eval", 400, "crops")
+    # the headline item has none: the next cited item's is used
+    del metrics["ooms.frontier"]["n_eval"]
+    assert sample_size(claim, metrics) == ("ooms.comparison.n_eval", 10, "")
+    assert sample_size(trace.claims["CLM-CM"], metrics) is None
+
+
+def test_fragile_split_without_the_split_check(trace):
+    # a gate policy without the stable_fraction check: the rule still reads the metric itself
+    metrics = {"reliance.split": {"content_share": m(0.95)}, "content_style.split": {"stable_fraction": m(0.7)}}
+    checks = [c for c in trace.default_checks() if c.item_id != "content_style.split"]
+    d = compute_defeaters(trace, metrics, tags(trace), evaluate(checks, metrics))
+    assert kinds(d, "CLM-REL") == ["fragile split"] and "70%" in d[[x.claim_id for x in d].index("CLM-REL")].message
