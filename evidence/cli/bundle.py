@@ -36,8 +36,11 @@ def add_commands(sub) -> None:
     s.add_argument("--no-verify", action="store_true", help=_NO_VERIFY_HELP)
     s.set_defaults(func=_cmd_gate)
 
-    s = sub.add_parser("verify", help="check every file of a bundle against its manifest (exit 1 on problems)")
-    s.add_argument("bundle")
+    s = sub.add_parser("verify", help="check every file of a bundle (or a dossier.pdf's attached evidence) "
+                                      "against its manifest (exit 1 on problems)")
+    s.add_argument("bundle", help="a bundle folder, or a dossier .pdf file")
+    s.add_argument("--pubkey", metavar="PUB", help="also require a valid signature by this public key "
+                                                   "(from evidence keygen)")
     s.set_defaults(func=_cmd_verify)
 
     s = sub.add_parser("pack", help="write a deterministic .tar.gz of a bundle for hand-over")
@@ -79,11 +82,25 @@ def _cmd_gate(a) -> int:
 
 
 def _cmd_verify(a) -> int:
+    from ..bundle.signing import check_bundle_signature, load_public_key
     from ..bundle.store import check_bundle
 
-    problems, _ = check_bundle(a.bundle)  # hashes, then schema and references (as pack, gate, render)
+    pubkey = load_public_key(a.pubkey) if a.pubkey else None
+    if Path(a.bundle).suffix.lower() == ".pdf" and not Path(a.bundle).is_dir():
+        from ..render.pdfa import verify_pdf
+
+        problems, sig = verify_pdf(a.bundle, pubkey)
+        what = "every attached file matches the attached manifest"
+    else:
+        problems, _ = check_bundle(a.bundle)  # hashes, then schema and references (as pack, gate, render)
+        sig = check_bundle_signature(a.bundle, pubkey) if not problems else None
+        problems += sig.problems if sig else []
+        what = "every file matches the manifest"
     if not problems:
-        print(f"{a.bundle}: OK (every file matches the manifest)")
+        signer = f"; signed by key {sig.fingerprint}" if sig and sig.fingerprint else "; unsigned"
+        trusted = " (the given --pubkey)" if pubkey is not None else \
+            (" (pass --pubkey to check it is a key you trust)" if sig and sig.fingerprint else "")
+        print(f"{a.bundle}: OK ({what}{signer}{trusted})")
         return 0
     for p in problems:
         print(p)

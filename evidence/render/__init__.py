@@ -18,11 +18,13 @@ from pathlib import Path
 
 import jinja2
 
+from ..bundle.signing import check_bundle_signature
 from ..bundle.store import MANIFEST, RENDER_TMP_PREFIX, read_manifest, require_verified
 from ..errors import UserError
 from ..fsutil import atomic_path, make_temp_dir, sha256_file, write_json_atomic, write_text_atomic
 from .context import DEFAULT_MAX_ROWS, build_context, integrity_view
 from .fetcher import BundleFetcher
+from .pdfa import PDF_VARIANT, weasyprint_attachments
 
 HTML_NAME, PDF_NAME = "dossier.html", "dossier.pdf"
 
@@ -57,6 +59,7 @@ def render_html(bundle, embed: bool, media: str, ctx: dict | None = None) -> str
     """
     env = template_env()
     ctx = build_context(bundle, embed=embed) if ctx is None else ctx
+    ctx = {"signature": signature_view(bundle), **ctx}
     css = env.get_template("dossier.css").render(media=media)
     return env.get_template("dossier.html").render(css=css, media=media, **ctx)
 
@@ -98,7 +101,7 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
             print_ctx = build_context(bundle, embed=False, max_rows=max_rows, integrity=integrity)
             new[PDF_NAME] = scratch / PDF_NAME
             write_pdf(render_html(bundle, embed=False, media="print", ctx=print_ctx), root, new[PDF_NAME],
-                      fetcher, bundle.manifest["bundle_id"])
+                      fetcher, bundle.manifest["bundle_id"], attachments=weasyprint_attachments(root, bundle.manifest))
             report.pdf = pdf_path
             report.refused = list(fetcher.refused)
         _commit(root, scratch, new, remove=[] if pdf else [PDF_NAME])
@@ -133,13 +136,36 @@ def _remove_stale_scratch(root: Path) -> None:
         shutil.rmtree(stale, ignore_errors=True)
 
 
-def write_pdf(html: str, root: Path, dest: Path, fetcher: BundleFetcher, bundle_id: str) -> None:
-    """Lay ``html`` out as a PDF at ``dest`` (WeasyPrint), relative URLs resolved in ``root``."""
+def write_pdf(html: str, root: Path, dest: Path, fetcher: BundleFetcher, bundle_id: str,
+              attachments: list | None = None) -> None:
+    """Lay ``html`` out as a PDF/A-3b at ``dest`` (WeasyPrint), relative URLs resolved in ``root``.
+
+    ``attachments`` (WeasyPrint ``Attachment`` objects, see :mod:`.pdfa`) are embedded
+    files; the PDF is tagged (structure tree) for screen readers.
+    """
     import weasyprint
 
     doc = weasyprint.HTML(string=html, base_url=str(root.resolve()) + "/", url_fetcher=fetcher)
     with atomic_path(dest) as tmp:
-        doc.write_pdf(tmp, pdf_identifier=bundle_id.encode(), custom_metadata=True)
+        doc.write_pdf(tmp, pdf_identifier=bundle_id.encode(), custom_metadata=True, pdf_variant=PDF_VARIANT,
+                      pdf_tags=True, attachments=attachments or [])
+
+
+def signature_view(bundle) -> dict:
+    """The cover's signature line: ``{"text", "fingerprint"}`` from the bundle's signature.json.
+
+    The signature is checked against the key it names (whether that key is trusted is
+    for ``evidence verify --pubkey``); an invalid one is said, not hidden.
+    """
+    try:
+        sig = check_bundle_signature(bundle.root)
+    except UserError as e:
+        return {"text": f"INVALID signature file ({e})", "fingerprint": None}
+    if sig.fingerprint is None and not sig.problems:
+        return {"text": "unsigned", "fingerprint": None}
+    if sig.problems:
+        return {"text": "INVALID signature: " + "; ".join(sig.problems), "fingerprint": None}
+    return {"text": "Ed25519, key fingerprint (sha256)", "fingerprint": sig.fingerprint}
 
 
 def _commit(root: Path, scratch: Path, new: dict[str, Path], remove: list[str]) -> None:

@@ -1,0 +1,118 @@
+"""A short summary of a bundle for pull requests and CI logs (``evidence summary``).
+
+Per claim its verdict; every failing and warning check with the measured value and
+the threshold; links into the dossier's sections (``dossier.html#claim-...``, the
+anchors the dossier template gives each claim). Markdown for a pull-request comment
+or a CI job summary, or plain text for a terminal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .bundle.signing import check_bundle_signature
+from .bundle.store import require_verified
+from .policy import CheckResult, load_policy
+from .verdicts import ClaimVerdict, claim_verdicts, overall_verdict
+
+_ICON = {"pass": "PASS", "fail": "FAIL", "warning": "WARN", "not evidenced": "NOT EVIDENCED"}
+
+
+def claim_anchor(claim_id: str) -> str:
+    """The id of a claim's section in ``dossier.html`` (as the dossier template writes it)."""
+    return "claim-" + claim_id.lower()
+
+
+@dataclass
+class BundleSummary:
+    title: str
+    bundle_id: str
+    overall: str
+    verdicts: list[ClaimVerdict]
+    failing: list[CheckResult]  #: failed error-severity checks (missing values included)
+    warnings: list[CheckResult]  #: failed warning-severity checks
+    unverified: list[str]  #: manifest mismatches (only with no_verify)
+    signer: str | None  #: key fingerprint of a valid signature
+    n_checks: int
+
+
+def summarise(root: str | Path, policy: str | Path | None = None, no_verify: bool = False) -> BundleSummary:
+    """Verdicts and failed checks of bundle ``root`` (checks: ``policy``, default the claims').
+
+    The bundle must verify (``no_verify`` summarises one that does not and says so).
+    """
+    checks = load_policy(policy) if policy else None
+    bundle, problems = require_verified(root, no_verify, action="summarise")
+    verdicts, results = claim_verdicts(bundle.trace, bundle.metrics, checks)
+    sig = check_bundle_signature(root)
+    return BundleSummary(
+        title=str((bundle.manifest.get("project") or {}).get("title") or "Evidence bundle"),
+        bundle_id=bundle.manifest["bundle_id"], overall=overall_verdict(verdicts), verdicts=verdicts,
+        failing=[r for r in results if r.blocking], warnings=[r for r in results if r.failed and not r.blocking],
+        unverified=problems, signer=sig.fingerprint if sig.ok else None, n_checks=len(results))
+
+
+def _claims_of(r: CheckResult, verdicts: list[ClaimVerdict]) -> list[str]:
+    return [v.claim.id for v in verdicts if r in v.results]
+
+
+def _value(r: CheckResult) -> str:
+    return "missing" if r.value is None else f"{r.value:.6g}"
+
+
+def _bound(r: CheckResult) -> str:
+    return f"{r.check.op} {r.check.threshold:.6g}"
+
+
+def to_markdown(s: BundleSummary, dossier: str = "dossier.html") -> str:
+    """The summary as GitHub / GitLab flavoured Markdown; links go to ``dossier`` + ``#anchor``."""
+    def link(cid: str) -> str:
+        return f"[{cid}]({dossier}#{claim_anchor(cid)})"
+
+    lines = [f"## Evidence: {_ICON[s.overall]} ({s.overall})", "",
+             f"**{_md(s.title)}**, bundle `{s.bundle_id}`; {_signed(s)}; [dossier]({dossier})", ""]
+    if s.unverified:
+        lines += [f"> **UNVERIFIED**: {len(s.unverified)} file(s) do not match the bundle's manifest.", ""]
+    lines += ["| Claim | Title | Verdict | Checks passed |", "|---|---|---|---|"]
+    for v in s.verdicts:
+        passed = sum(not r.failed for r in v.results)
+        lines.append(f"| {link(v.claim.id)} | {_md(v.claim.title)} | {_ICON[v.verdict]} | {passed}/{len(v.results)} |")
+    for head, rows in (("Failing checks", s.failing), ("Warnings", s.warnings)):
+        if rows:
+            lines += ["", f"### {head}", "", "| Check | Measured | Required | Claim | Source |", "|---|---|---|---|---|"]
+            for r in rows:
+                claims = ", ".join(link(c) for c in _claims_of(r, s.verdicts)) or "policy"
+                lines.append(f"| `{r.check.metric}` | {_value(r)} | {_bound(r)} | {claims} | {_md(r.check.source)} |")
+    lines += ["", f"{s.n_checks - len(s.failing) - len(s.warnings)} of {s.n_checks} checks pass, "
+              f"{len(s.failing)} fail, {len(s.warnings)} warn."]
+    return "\n".join(lines) + "\n"
+
+
+def to_text(s: BundleSummary) -> str:
+    """The summary as plain text for a terminal or a CI log."""
+    lines = [f"{s.title} ({s.bundle_id}): overall {s.overall.upper()}; {_signed(s, md=False)}"]
+    if s.unverified:
+        lines.append(f"UNVERIFIED: {len(s.unverified)} file(s) do not match the bundle's manifest")
+    width = max((len(v.claim.id) for v in s.verdicts), default=0)
+    for v in s.verdicts:
+        lines.append(f"  {v.claim.id:<{width}}  {_ICON[v.verdict]:<13} {v.claim.title}")
+    for head, rows in (("failing checks", s.failing), ("warnings", s.warnings)):
+        if rows:
+            lines.append(f"{head}:")
+            lines += [f"  {r.check.metric} = {_value(r)}, required {_bound(r)}"
+                      f" ({', '.join(_claims_of(r, s.verdicts)) or 'policy'})" for r in rows]
+    lines.append(f"{s.n_checks - len(s.failing) - len(s.warnings)} of {s.n_checks} checks pass, "
+                 f"{len(s.failing)} fail, {len(s.warnings)} warn")
+    return "\n".join(lines) + "\n"
+
+
+def _signed(s: BundleSummary, md: bool = True) -> str:
+    q = "`" if md else ""
+    return f"signed by key {q}{s.signer}{q}" if s.signer else "unsigned"
+
+
+def _md(text: str) -> str:
+    """Text safe inside a Markdown table cell (no pipes, no line breaks, no raw HTML)."""
+    return (str(text).replace("\\", "\\\\").replace("|", "\\|").replace("<", "&lt;").replace(">", "&gt;")
+            .replace("\n", " "))
