@@ -128,7 +128,7 @@ class AblationRunner(Runner):
         ctx.save_npz("ablation.npz", **{f"keypoints_{n}": kp[n] for n in names}, target=res["target"],
                      visible=res["visible"], domain=res["domain"], variants=np.array(names))
         rows = [[_LABELS[n], acc[n].mae_px, acc[n].median_px,
-                 None if n == ORIGINAL else acc[n].mae_px / acc["all"].mae_px - 1, acc[n].n_keypoints]
+                 "-" if n == ORIGINAL else acc[n].mae_px / acc["all"].mae_px - 1, acc[n].n_keypoints]
                 for n in names]
         dom_rows = self._per_domain(res, names)
         ctx.save_json("ablation.json", {"split": cfg.split, "n_images": n_img, "nnz": k, "verdict": verdict._asdict(),

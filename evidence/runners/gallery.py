@@ -242,8 +242,7 @@ class GalleryRunner(Runner):
         rows = []
         for j in atoms:
             r = reviews.get(j)
-            rows.append([j, labels[j], float(scores[j]), int(rank[j]), r.disposition if r else "awaiting review",
-                         r.reviewer if r else None, r.date if r else None, r.comment if r else None])
+            rows.append([j, labels[j], float(scores[j]), int(rank[j]), *(r if r else ("awaiting review", "", "", ""))])
         n_c = sum(labels[j] == CONTENTFUL for j in atoms)
         n_s = sum(labels[j] == STYLISTIC for j in atoms)
         how = (f"the listed atoms (gallery.atoms)" if cfg.atoms else
@@ -300,8 +299,8 @@ def _method(cfg: GalleryConfig, split: str) -> str:
 
 def _caption(j, label, score, rank, review) -> str:
     status = (f"{review.disposition} by {review.reviewer} on {review.date}" if review else "awaiting review")
-    return (f"Atom {j} ({label}, reliance score {score:.3g}, rank {rank}): its top patches (red) in context; "
-            f"{status}.")
+    return (f"Atom {j} ({label}, reliance score {score:.3g}, rank {rank}): its top patches (red) in context "
+            f"(hatched: beyond the crop border); {status}.")
 
 
 def _atom_figure(j, label, score, rank, review, stats, codes, ds, index_of, cfg):
@@ -321,9 +320,11 @@ def _atom_figure(j, label, score, rank, review, stats, codes, ds, index_of, cfg)
         # the full window's square, so every panel has the same scale and the target sits at its centre
         ax.set_xlim(-0.5, full * factor - 0.5)
         ax.set_ylim(full * factor - 0.5, -0.5)
-        ax.set_facecolor("0.92")
         for sp in ax.spines.values():
             sp.set_color("0.7")
+        # hatched where the window is cut at the crop border (no pixels there)
+        ax.add_patch(Rectangle((-0.5, -0.5), full * factor, full * factor, facecolor="white", edgecolor="0.75",
+                               hatch="///", linewidth=0, zorder=0))
         img = int(stats.top_image[j, r]) if r < stats.n_viz else -1
         if img < 0:
             ax.text(0.5, 0.5, "no further patch", ha="center", va="center", fontsize=8, transform=ax.transAxes)
