@@ -7,7 +7,8 @@ target-runway masks of ``render_item``, so a refactoring of the generator that
 changes any pixel, label digit or mask bit fails here.
 
 The digests were recorded from the generator as it was before it was split into
-modules. They also depend on the numpy and OpenCV builds (texture synthesis,
+modules, and re-recorded (after a look at the images) when the runway designators
+were first painted. They also depend on the numpy and OpenCV builds (texture synthesis,
 resampling, PNG/JPEG codecs): after a deliberate change of the generator or of
 those dependencies, check the images by eye and re-record the literals.
 """
@@ -33,7 +34,7 @@ FILES = {
     "images/train/arcgis/07e169c7-d290-41be-9c53-34f5dd9326cd.png":
         "f21c6b4e78955f856305bb56fd7242cfdc29fc533360515330296027637963f7",
     "images/train/arcgis/4f7101a8-22bf-4095-a792-aaacf2981411.png":
-        "8b425593cc6ad20fdceea89e06adb754de762a190d10a8beade9132d47024b04",
+        "e73aa3720d3b7b5bdc2d90d26b74c5198c4f888ce1ec791d2e004065908f99e1",
     "images/train/arcgis/61762265-b298-4aed-be5c-a949e4572efb.png":
         "249aa57c04cbb071c9e263b62e4eb5317030f01ea54ee9a57aaee650b609e04e",
     "images/train/arcgis/b91897b5-1100-4874-9492-5155a09ef41b.png":
@@ -43,33 +44,33 @@ FILES = {
     "images/train/bingmaps/7b2017ca-5c38-4f69-9729-19cee6053b32.png":
         "0547c609cfefb72d12b58da975a5722e63625e2c52033b842195e21e2b0de6af",
     "images/train/bingmaps/97079b16-74d4-44fb-8f88-7d79994b707b.png":
-        "74c97c9fb400d541ab2e9b3ea4f6cab863697bf39d479bc6c0994ccde9c78c22",
+        "20e6fdb88d1fadd2df697face3be3ee59c6e9c7cee57a225349c0a6ef9961a5b",
     "images/train/bingmaps/e90b6d32-5dfc-4341-ad11-b5f35edc0c96.png":
         "5a826c8ba65e26edd5678c0307d322c090532d52f06e7eb27af0d02d24f41fd7",
     "images/train/ges/40ef26f5-a987-42f6-b68d-2e55ce1e3647.png":
-        "aa8e6dcb8885af14bbef62bbe3bbd411a56d88a129f01775d3652e8e33af33c6",
+        "0a99a8f211fd2894fa4f37b2e01017fa46e6b4f7413cfc98b655f1cccbc0f789",
     "images/train/ges/4fb4298c-1883-4895-a3f1-6f4561ea3189.png":
         "dd2260808cb9a3969229408a8be2fd676a67496a837e834912a47418ab041d8c",
     "images/train/ges/67be3e7f-691d-457c-99da-e9954b1fb927.png":
-        "2287280fba78d4c2994f4ac8e9b41279301d69c9299005ab149e373c0855aaff",
+        "ec4681eef8820d9833bf03c03693c2c2403ece38b780cccab13b21dae7a04086",
     "images/train/ges/94b26be1-7cc1-4a05-ae90-7fe9f2d81ecc.png":
         "a62a91cff42dece21444e7aa4dea6df14ef94723518581d193ced350ef6b0b41",
     "images/train/xplane/12a804f3-530b-4772-abce-fc1fa53e043d.png":
-        "45758246d67fb8ea7a9c4312e71b4b355a9bb51f99efeadefd03e4570990086e",
+        "3bd13f23753e3eb941ed09a59892bf0b212eeabbea0e2bd52c983047d207f86b",
     "images/train/xplane/48eb4edd-f90f-403c-ab45-471dcee485a4.png":
         "fb9c48878b68e27acb4f0fcebb6fb8123c9cab6fe7cd99836fd791c3c97dadc3",
     "images/train/xplane/825db49c-a25b-4d0b-a8a6-01d011783e1e.png":
         "db6df3ab5f4b19673eb4a72ca391463387fe3c4b821ef3ab737a1534d36c62b3",
     "images/train/xplane/bcbc3966-7505-48bc-93b8-6d9f54fa6375.png":
-        "bf9f59f5966781ede7bdacadd8f8c4919e3aa7c4782b6ae01395cc6aaebae5a1",
+        "6b51b1cca858c01c133e6c60be4bd9c8905d1ea7135ad7b853c5be50de428bf5",
     "images/val/arcgis/4b651f7b-69e0-4bf9-a135-7966fedebc06.png":
         "254eea8a66186dd1386bba8621bf2e6115f963375e02d608f9884920597a5f9c",
     "images/val/bingmaps/17d83d2f-ce33-4a73-b5f1-b5275e9d7ea5.png":
-        "90461a8536c2a7cfd4695696e037657abfd3e7e84875b830de878de330241b6a",
+        "06d23f1ba91116be4889a69d60f2a0b9ad7fd5cba5212e23758620b399bf3496",
     "images/val/ges/3e267628-0747-47a4-b9f5-59460276f520.png":
-        "b590f0107c6c223c5d75db6fde0ab293b1056a395245aa17ec7d831d9c95e001",
+        "19ad530a6e02fd3d0020309404a23e14b8270da75d174ed2cc2fe35a164e21a6",
     "images/val/xplane/a056c724-400a-4b7a-b8a2-3a0466c77810.png":
-        "64c93c95c85d7c8518c23f718baf0405719e2c484e841df2a4e3d25056c09062",
+        "f554b29286c7c6f75b841af2df0e2982cdfe7a2b2c2f4846b568e299b76bd43b",
     "metadata_synth_test.csv":
         "64de6df8079f4c8696dc1466753df7954819a5cf34a9dd41149d460d16791c16",
     "metadata_synth_train.csv":

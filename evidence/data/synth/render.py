@@ -403,7 +403,7 @@ def _paint_runway(sub: np.ndarray, g: dict[str, np.ndarray], rw, palette: _Palet
     xf = np.minimum(xi, f32(L) - xi)
     rubber = _box_cov(xf, hxi, 250.0, 900.0) * _box_cov(yi, hyi, -0.3 * Wd, 0.3 * Wd)
     surf = palette.asphalt[None, :] + rubber[:, None] * (palette.rubbered - palette.asphalt)
-    pc = _marking_coverage(xi, yi, hxi, hyi, _Marking(L, Wd))
+    pc = _marking_coverage(xi, yi, hxi, hyi, _Marking(L, Wd, tuple(rw.ends)))
     surf += pc[:, None] * (palette.paint - surf)
     fog = f32(1.0) - np.exp(-g["dist"][idx] * inv_vis)
     surf += fog[:, None] * (palette.haze - surf)
