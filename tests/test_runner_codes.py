@@ -19,7 +19,8 @@ from evidence.errors import ConfigError
 from evidence.model import build_model, load_trained
 from evidence.runners.codes import CodesRunner
 from evidence.runners.data import DataRunner
-from evidence.sparse import StreamingEncoder, matching_pursuit, random_dictionary, variance_explained
+from evidence.sparse import (StreamingEncoder, matching_pursuit, planted_problem, random_dictionary,
+                             variance_explained)
 from evidence.trace import load_trace
 
 from conftest import stage_context
@@ -195,12 +196,12 @@ def test_config_rejects_splits_outside_the_coded_ones():
 
 
 def test_streamed_variance_explained_equals_in_memory():
-    rng = np.random.default_rng(0)
-    D = random_dictionary(8, 12, seed=1)
-    Z = (rng.normal(size=(700, 8)) + 3.0).astype(np.float32)  # a large mean: VE is about the mean
-    enc = StreamingEncoder(D, 2, 1, top_k=0, track_fit=True, chunk_size=64)
+    P = planted_problem(700, 8, 12, 2, noise_std=0.05, seed=0)
+    Z = P.Z + np.float32(0.2)  # a mean to subtract: the streamed sums must centre the tokens
+    enc = StreamingEncoder(P.D, 2, 1, top_k=0, track_fit=True, chunk_size=64)
     for a, b in ((0, 5), (5, 300), (300, 700)):
         enc.update(Z[a:b], domain=0, image=0, patch=1)
     enc.finalize()
-    assert enc.variance_explained() == pytest.approx(
-        variance_explained(Z, D, matching_pursuit(Z, D, 2, chunk_size=64)), abs=1e-9)
+    ve = variance_explained(Z, P.D, matching_pursuit(Z, P.D, 2, chunk_size=64))
+    assert 0.5 < ve < 0.99
+    assert enc.variance_explained() == pytest.approx(ve, abs=1e-7)

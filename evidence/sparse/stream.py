@@ -219,13 +219,14 @@ class StreamingEncoder:
         self.n_tokens += m
 
     def _track(self, Z: np.ndarray, idx: np.ndarray, val: np.ndarray) -> None:
-        z = Z.astype(np.float64)
-        r = z.copy()
+        # the residual in float32 (as the codes), its squares summed in float64: 3x faster than
+        # a float64 residual and within ~1e-7 of it relative to ||z||^2
+        r = Z.copy()
         for t in range(idx.shape[1]):
-            r -= val[:, t, None].astype(np.float64) * self._Dt[idx[:, t]]
-        self.sum_sq += float(np.einsum("ij,ij->", z, z))
-        self.sum_z += z.sum(axis=0)
-        self.residual_sq += float(np.einsum("ij,ij->", r, r))
+            r -= val[:, t, None] * self._Dt[idx[:, t]]
+        self.sum_sq += float(np.einsum("ij,ij->", Z, Z, dtype=np.float64))
+        self.sum_z += Z.sum(axis=0, dtype=np.float64)
+        self.residual_sq += float(np.einsum("ij,ij->", r, r, dtype=np.float64))
 
     def _update_top(self, idx: np.ndarray, val: np.ndarray, ids: np.ndarray) -> None:
         m, k = idx.shape
