@@ -5,6 +5,14 @@ A check compares the metric ``<item-id>.<metric>`` with a threshold::
     - metric: ksvd.fit.variance_explained
       ">=": 0.90
       severity: warning     # default: error
+      aggregate: min        # on an aggregate bundle: mean (default), min, max or std
+
+On an aggregate bundle (several retraining seeds, docs/bundle-format.md) a metric entry
+carries ``aggregate`` = {mean, std, min, max, n, n_seeds, values}; a check compares the
+statistic its ``aggregate`` key names, the mean without one (and its message says so).
+``min`` / ``max`` are the plain extremes of the seeds' values: the worst seed is ``min``
+for a ``>=`` / ``>`` threshold and ``max`` for ``<=`` / ``<``. A statistic that one seed
+could not contribute to (null there) gives status missing.
 
 Pure logic: no file writes here (see :mod:`evidence.gate` for the CLI side).
 """
@@ -30,7 +38,9 @@ COMPARATORS = {
     "==": operator.eq,
 }
 SEVERITIES = ("error", "warning")
-_CHECK_KEYS = {"metric", "severity", "source", *COMPARATORS}
+#: statistics across seeds a check may address on an aggregate bundle
+AGGREGATES = ("mean", "min", "max", "std")
+_CHECK_KEYS = {"metric", "severity", "source", "aggregate", *COMPARATORS}
 
 
 @dataclass(frozen=True)
@@ -44,6 +54,7 @@ class Check:
     source: str = ""  #: where the threshold comes from (paper, requirement, ...)
     claim: str | None = None  #: claim that declared it (default policy)
     origin: str = ""  #: file:line of the declaration
+    aggregate: str | None = None  #: statistic across seeds (AGGREGATES); None = mean on an aggregate bundle
 
     @property
     def item_id(self) -> str:
@@ -55,7 +66,8 @@ class Check:
 
     @property
     def name(self) -> str:
-        return f"{self.metric} {self.op} {_fmt(self.threshold)}"
+        agg = f" [{self.aggregate}]" if self.aggregate else ""
+        return f"{self.metric}{agg} {self.op} {_fmt(self.threshold)}"
 
 
 @dataclass(frozen=True)
@@ -101,7 +113,7 @@ def parse_checks(entries: Any, where: str, claim: str | None = None,
         unknown = set(map(str, e)) - _CHECK_KEYS
         if unknown:
             raise PolicyError(f"{at}: unknown key(s) {sorted(unknown)}; expected 'metric', one of "
-                              f"{list(COMPARATORS)}, 'severity', 'source'")
+                              f"{list(COMPARATORS)}, 'severity', 'source', 'aggregate'")
         metric_ = e.get("metric")
         if not isinstance(metric_, str) or "." not in metric_ or metric_.startswith(".") or metric_.endswith("."):
             raise PolicyError(f"{at}.metric: expected '<item-id>.<metric>', got {metric_!r}")
@@ -114,8 +126,11 @@ def parse_checks(entries: Any, where: str, claim: str | None = None,
         sev = e.get("severity", "error")
         if sev not in SEVERITIES:
             raise PolicyError(f"{at}.severity: expected 'error' or 'warning', got {sev!r}")
+        agg = e.get("aggregate")
+        if agg is not None and agg not in AGGREGATES:
+            raise PolicyError(f"{at}.aggregate: expected one of {', '.join(AGGREGATES)}, got {agg!r}")
         out.append(Check(metric=metric_, op=ops[0], threshold=float(thr), severity=sev,
-                         source=str(e.get("source", "")), claim=claim,
+                         source=str(e.get("source", "")), claim=claim, aggregate=agg,
                          origin=f"{where}[{i}]" + (f" line {lines[i]}" if lines and i < len(lines) else "")))
     return out
 
@@ -185,15 +200,34 @@ def evaluate(checks: Iterable[Check], metrics: Mapping[str, Mapping[str, Any]]) 
                                        f"{c.metric}: item {c.item_id!r} has no metric {c.metric_name!r} "
                                        f"(threshold {c.op} {thr})"))
             continue
-        value = entry.get("value")
+        value, what, why_null = _checked_value(c, entry)
         if value is None:
             results.append(CheckResult(c, None, "missing",
-                                       f"{c.metric}: value is null (not computed; see the item summary); "
-                                       f"threshold {c.op} {thr}"))
+                                       f"{c.metric}{what}: {why_null}; threshold {c.op} {thr}"))
             continue
         ok = COMPARATORS[c.op](value, c.threshold)
         unit = entry.get("unit") or ""
         unit = f" {unit}" if unit else ""
-        msg = f"{c.metric} = {_fmt(value)}{unit}, required {c.op} {thr}{unit}: {'pass' if ok else 'FAIL'}"
+        msg = f"{c.metric}{what} = {_fmt(value)}{unit}, required {c.op} {thr}{unit}: {'pass' if ok else 'FAIL'}"
         results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg))
     return results
+
+
+def _checked_value(c: Check, entry: Mapping[str, Any]) -> tuple[Any, str, str]:
+    """(value the check compares, how it was taken, why it is null) for one metric entry."""
+    agg = entry.get("aggregate")
+    if not isinstance(agg, Mapping):  # a single run: every statistic of one value is the value
+        what = f" (single run: its value stands for the {c.aggregate})" if c.aggregate in ("mean", "min", "max") \
+            else ""
+        if c.aggregate == "std":
+            return None, " [std]", "a single run has no spread across seeds (std needs an aggregate bundle)"
+        return entry.get("value"), what, "value is null (not computed; see the item summary)"
+    stat = c.aggregate or "mean"
+    n, n_seeds = agg.get("n"), agg.get("n_seeds", agg.get("n"))
+    worst = {"min": (">=", ">"), "max": ("<=", "<")}.get(stat, ())
+    what = (f" ({stat} over {n_seeds} seeds" + ("; the worst seed for this threshold" if c.op in worst else "")
+            + ("; the check names no aggregate, so the mean" if c.aggregate is None else "") + ")")
+    if n != n_seeds:
+        return None, what, f"{n_seeds - (n or 0)} of {n_seeds} seeds have no value (see the item summary)"
+    value = agg.get(stat)
+    return value, what, f"the {stat} is null (not computed; see the item summary)"

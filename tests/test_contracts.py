@@ -22,14 +22,18 @@ from evidence.trace import load_trace
 from conftest import stage_context
 
 #: claims.yaml evidence whose runner is not built yet; shrinks as runners land
-KNOWN_GAPS = {"seeds.stability"}
+KNOWN_GAPS: set[str] = set()
 
 
 def _declared() -> dict[str, tuple[str, ...]]:
+    """Item id -> metrics of every registered runner, plus what the aggregate step emits itself."""
+    from evidence.aggregate import AGGREGATE_EMITS
+
     out: dict[str, tuple[str, ...]] = {}
-    for name, cls in registry().items():
-        for item_id, metrics in cls.emits.items():
-            assert item_id not in out, f"item {item_id!r} declared by two runners"
+    sources = [(name, cls.emits) for name, cls in registry().items()] + [("aggregate", AGGREGATE_EMITS)]
+    for name, emits in sources:
+        for item_id, metrics in emits.items():
+            assert item_id not in out, f"item {item_id!r} declared twice (again by {name!r})"
             out[item_id] = metrics
     return out
 

@@ -12,7 +12,13 @@ def add_commands(sub) -> None:
     """Add ``run``, ``config`` and ``runners`` to the subparsers ``sub``."""
     s = sub.add_parser("run", help="run the configured stages (cached, resumable) and render the dossier")
     s.add_argument("config", help="YAML config (e.g. configs/demo.yaml)")
-    s.add_argument("--out", required=True, help="run folder; the bundle is OUT/bundle")
+    s.add_argument("--out", required=True, help="run folder; the bundle is OUT/bundle (with --seeds: "
+                                                "OUT/seed-N per seed and OUT/aggregate)")
+    seeds = s.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=int, metavar="N", help="override run.seed (one job of a multi-seed study)")
+    seeds.add_argument("--seeds", type=int, nargs="+", metavar="N",
+                       help="one run per retraining seed (OUT/seed-N, data stage shared), then the aggregate "
+                            "bundle OUT/aggregate; finished seeds are kept")
     s.add_argument("--force", action="store_true", help="reuse an OUT that holds another config's run")
     s.add_argument("--no-render", action="store_true", help="assemble the bundle but do not render it")
     s.add_argument("--no-pdf", action="store_true", help="render HTML only")
@@ -34,6 +40,21 @@ def _cmd_run(a) -> int:
 
     cfg = load_config(a.config)
     check_output_path(a.out, "--out", want_dir=True)
+    if a.seeds:
+        from ..pipeline import run_seeds
+
+        agg, runs = run_seeds(cfg, a.seeds, a.out, force=a.force, render=not a.no_render, pdf=not a.no_pdf,
+                              quiet=a.quiet)
+        for r in runs:
+            ran = sum(not s.cached for s in r.statuses)
+            print(f"{r.run_dir / 'bundle'}  (seed {r.seed}: " + ("finished earlier, kept)" if r.skipped else
+                  f"{len(r.statuses)} stages: {ran} run, {len(r.statuses) - ran} cached)"))
+        print(f"{agg}  (aggregate of {len(runs)} seeds)")
+        return 0
+    if a.seed is not None:
+        from ..pipeline import with_seed
+
+        cfg = with_seed(cfg, a.seed)
     bundle, statuses = run_pipeline(cfg, a.out, force=a.force, render=not a.no_render, pdf=not a.no_pdf,
                                     quiet=a.quiet)
     ran = sum(not s.cached for s in statuses)

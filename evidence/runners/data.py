@@ -104,6 +104,9 @@ class DataRunner(Runner):
     version = "1"
     description = "dataset composition, split independence, label sanity, crop statistics, samples"
     config_class = DataConfig
+    # the data and crops are fixed across retraining seeds (synth_seed / crop_seed say how):
+    # the stage key leaves run.seed out and `evidence run --seeds` computes it once
+    seed_independent = True
     emits = {
         "data.composition": ("n_images", "n_runways", "n_domains", "empty_domain_split_cells",
                              "min_images_per_domain_split", "images_excluded_other_domains"),

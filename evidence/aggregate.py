@@ -1,0 +1,468 @@
+"""``evidence aggregate``: one bundle from the bundles of several retraining seeds.
+
+The aggregate bundle is a normal bundle (same schema, verify, render, gate) whose items
+are the seeds' items with the same ids: every metric's ``value`` is the mean over the
+seeds and its entry carries ``aggregate`` = ``{mean, std, min, max, n, n_seeds, values}``
+(``values`` in the order of the manifest's ``aggregate.seeds``); each item gains a table
+"Across seeds". Two items exist only here: ``seeds.stability`` (atoms matched between
+the seeds' dictionaries, the spread of the headline metrics) and the frontier overlay
+figure on ``ooms.frontier``. The contract is docs/bundle-format.md, "Aggregate bundles".
+
+The dictionaries and atom classes are stage artifacts, not bundle files, so the
+stability item needs run folders (``DIR/seed-N`` with ``stages/ksvd`` and
+``stages/content_style``); given bare bundles, the aggregate is written without it and
+the report says why.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .bundle.items import SCHEMA_VERSION, build_item
+from .bundle.store import MANIFEST, Bundle, require_verified, write_bundle
+from .errors import BundleError, UserError
+from .fsutil import load_json, make_temp_dir
+
+#: runner name of the items the aggregate step computes itself
+RUNNER = "seeds"
+#: the items the aggregate step emits (besides the per-seed items it averages); the
+#: contract test reads this next to the registered runners' ``emits``
+AGGREGATE_EMITS: dict[str, tuple[str, ...]] = {
+    "seeds.stability": (
+        "n_seeds", "n_pairs", "n_atoms", "partner_threshold", "matched_similarity_mean",
+        "matched_similarity_median", "matched_similarity_min", "frac_partner_above_threshold",
+        "class_agreement", "class_agreement_all", "n_partners_compared", "content_share_mean",
+        "content_share_std", "median_ratio_to_baseline_std", "variance_explained_std",
+        "auroc_at_lambda_ref_std"),
+}
+#: (item, metric) whose spread across seeds the stability item reports (CLM-SEED's statement)
+HEADLINE = (("training.accuracy", "median_ratio_to_baseline"), ("ksvd.fit", "variance_explained"),
+            ("reliance.split", "content_share"), ("ooms.frontier", "auroc_at_lambda_ref"))
+AGGREGATES = ("mean", "std", "min", "max")
+_SWEEP_TABLE = "Lambda sweep"
+
+
+@dataclass
+class Source:
+    """One input: a verified bundle and, when given as a run folder, that folder."""
+
+    path: Path  #: as given on the command line
+    bundle: Bundle
+    run_dir: Path | None
+    problems: list[str] = field(default_factory=list)  #: manifest mismatches passed with no_verify
+
+    @property
+    def seed(self) -> int | None:
+        return self.bundle.manifest.get("seed")
+
+    @property
+    def label(self) -> str:
+        return f"seed {self.seed}" if self.seed is not None else str(self.path)
+
+
+@dataclass
+class AggregateReport:
+    bundle: Path
+    seeds: list[int]
+    stability: bool  #: whether seeds.stability was computed
+    notes: list[str]  #: what the aggregate could not do, and why
+
+
+# ----------------------------------------------------------------------------- reading inputs
+
+
+def resolve_bundle(path: str | Path) -> tuple[Path, Path | None]:
+    """(bundle folder, run folder or None) of a bundle or a run folder (``RUN/bundle``)."""
+    p = Path(path)
+    if (p / MANIFEST).is_file():
+        run = p.parent if p.name == "bundle" and (p.parent / "run.json").is_file() else None
+        return p, run
+    if (p / "bundle" / MANIFEST).is_file():
+        return p / "bundle", p
+    if not p.exists():
+        raise BundleError(f"{p}: not found")
+    raise BundleError(f"{p}: neither an evidence bundle (no {MANIFEST}) nor a run folder (no bundle/{MANIFEST})")
+
+
+def check_schema_version(root: Path) -> None:
+    """Refuse a bundle of another format version with a message saying so (before schema errors)."""
+    try:
+        version = load_json(root / MANIFEST).get("schema_version")
+    except (UserError, AttributeError):
+        return  # unreadable: read_manifest says why
+    if version != SCHEMA_VERSION:
+        raise BundleError(f"{root}: bundle format (schema_version) {version!r}, but this evidence reads "
+                          f"version {SCHEMA_VERSION} only; compare bundles of one format version "
+                          f"(re-run the older one, or use the evidence release that wrote it)")
+
+
+def load_sources(paths: Sequence[str | Path], no_verify: bool = False, action: str = "aggregate") -> list[Source]:
+    """Resolve, version-check and verify every input (``require_verified``)."""
+    out = []
+    for p in paths:
+        root, run = resolve_bundle(p)
+        check_schema_version(root)
+        bundle, problems = require_verified(root, no_verify, action=action)
+        out.append(Source(Path(p), bundle, run, problems))
+    return out
+
+
+def _check_same_experiment(sources: list[Source], allow_mismatch: bool) -> list[str]:
+    """Refuse seeds of different configs (or traces) unless allowed; returns notes for the report."""
+    notes = []
+    seeds = [s.seed for s in sources]
+    for s in sources:
+        if s.seed is None:
+            raise BundleError(f"{s.path}: has no seed (an aggregate bundle?); aggregate the seeds' own bundles")
+    dup = sorted({x for x in seeds if seeds.count(x) > 1})
+    if dup:
+        where = ", ".join(str(s.path) for s in sources if s.seed in dup)
+        raise BundleError(f"seed {dup[0]} appears twice ({where}): one training would count twice")
+    keys = {s.label: s.bundle.manifest.get("config_sha256_without_seed") for s in sources}
+    problems = []
+    if any(v is None for v in keys.values()):
+        problems.append("bundle(s) " + ", ".join(k for k, v in keys.items() if v is None)
+                        + " record no config_sha256_without_seed (written by an older evidence), so their "
+                          "configs cannot be compared")
+    elif len(set(keys.values())) > 1:
+        problems.append("the bundles come from different configs (beyond run.seed): "
+                        + ", ".join(f"{k} {v[:12]}..." for k, v in keys.items()))
+    traces = {(s.bundle.trace.catalogue_text, s.bundle.trace.claims_text) for s in sources}
+    if len(traces) > 1:
+        problems.append("the bundles carry different trace files (catalogue or claims)")
+    if problems and not allow_mismatch:
+        raise BundleError("refusing to aggregate: " + "; ".join(problems)
+                          + ". Aggregate seeds of one config, or pass --allow-config-mismatch to do it anyway "
+                            "(the aggregate's manifest then records the mismatch)")
+    notes += [f"config mismatch allowed: {p}" for p in problems]
+    return notes
+
+
+# ----------------------------------------------------------------------------- the aggregate
+
+
+def aggregate_runs(paths: Sequence[str | Path], out: str | Path, allow_config_mismatch: bool = False,
+                   force: bool = False, no_verify: bool = False, render: bool = True, pdf: bool = True,
+                   log: Callable[[str], None] | None = None) -> AggregateReport:
+    """Write the aggregate bundle of the seeds at ``paths`` (run folders or bundles) to ``out``.
+
+    Refuses inputs that do not verify (unless ``no_verify``), a seed given twice, and
+    bundles of different configs or traces (unless ``allow_config_mismatch``). An
+    existing bundle at ``out`` is replaced only with ``force``. Renders it unless not
+    ``render``. Returns the bundle path, the seeds, and notes on what was left out.
+    """
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    if len(paths) < 2:
+        raise UserError(f"aggregate needs the bundles of at least two seeds, got {len(paths)}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise UserError(f"{out}: a bundle already exists here; pass --force to replace it")
+    sources = load_sources(paths, no_verify)
+    sources.sort(key=lambda s: s.seed if s.seed is not None else -1)
+    notes = _check_same_experiment(sources, allow_config_mismatch)
+    notes += [f"{s.label}: aggregated UNVERIFIED ({len(s.problems)} file(s) differ from its manifest)"
+              for s in sources if s.problems]
+    seeds = [int(s.seed) for s in sources]  # type: ignore[arg-type]
+    first = sources[0].bundle
+    prov = _provenance(sources)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = make_temp_dir(out.parent, f".{out.name}.staging-")
+    try:
+        items = [_aggregate_item(iid, sources, staging, prov, notes) for iid in
+                 sorted(set().union(*(s.bundle.items for s in sources)))]
+        stab = _stability_item(sources, items, staging, prov, notes)
+        if stab is not None:
+            items.append(stab)
+        stages = sorted(set().union(*(s.bundle.manifest.get("stages", []) for s in sources)))
+        extra = {
+            "project": first.manifest.get("project", {}),
+            "stages": stages,
+            "config_sha256_without_seed": first.manifest.get("config_sha256_without_seed"),
+            "aggregate": {
+                "seeds": seeds,
+                "bundles": [{"seed": s.seed, "bundle_id": s.bundle.manifest["bundle_id"],
+                             "config_sha256": s.bundle.manifest["config_sha256"],
+                             "verified": not s.problems} for s in sources],
+                "config_mismatch_allowed": any(n.startswith("config mismatch allowed") for n in notes),
+                "notes": notes,
+            },
+        }
+        write_bundle(out, items, {it["id"]: staging for it in items}, first.trace,
+                     first.manifest.get("config_sha256_without_seed") or first.manifest["config_sha256"],
+                     None, force=True, extra=extra)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    for n in notes:
+        log(f"aggregate: {n}")
+    if render:
+        from .render import render_bundle
+
+        rep = render_bundle(out, pdf=pdf, force=True)
+        log(f"dossier: {rep.html}" + (f" and {rep.pdf}" if rep.pdf else "") + f" (overall: {rep.overall})")
+    return AggregateReport(out, seeds, stab is not None, notes)
+
+
+def _provenance(sources: list[Source]) -> dict:
+    provs = [it["provenance"] for s in sources for it in s.bundle.items.values()]
+    m = sources[0].bundle.manifest
+    return {
+        "seed": None,
+        "config_sha256": m.get("config_sha256_without_seed") or m["config_sha256"],
+        "inputs": {f"bundle:seed-{s.seed}": s.bundle.manifest["bundle_id"] for s in sources},
+        "code_version": provs[0]["code_version"] if provs else "",
+        "software": provs[0]["software"] if provs else {},
+        "started": min((p["started"] for p in provs), default=""),
+        "finished": max((p["finished"] for p in provs), default=""),
+    }
+
+
+def _aggregate_item(iid: str, sources: list[Source], staging: Path, prov: dict, notes: list[str]) -> dict:
+    from .analysis.seeds import spread
+
+    per = [(s.seed, s.bundle.items.get(iid)) for s in sources]
+    present = [(seed, it) for seed, it in per if it is not None]
+    absent = [seed for seed, it in per if it is None]
+    seed0, base = present[0]
+    names: list[str] = []
+    for _, it in present:
+        names += [n for n in it["metrics"] if n not in names]
+    metrics, rows, nulls = {}, [], []
+    for name in names:
+        entries = [it["metrics"].get(name) if it is not None else None for _, it in per]
+        values = [e.get("value") if e else None for e in entries]
+        st = spread(values)
+        ref = next(e for e in entries if e)
+        complete = st["n"] == len(per)
+        if not complete:
+            nulls.append(name)
+        entry = {k: v for k, v in ref.items() if k != "value"}
+        entry["value"] = st["mean"] if complete else None
+        entry["aggregate"] = {**{k: st[k] for k in AGGREGATES}, "n": st["n"], "n_seeds": len(per),
+                              "values": st["values"]}
+        metrics[name] = entry
+        rows.append([name] + [st[k] for k in AGGREGATES] + [st["n"]] + st["values"])
+    seeds = [seed for seed, _ in per]
+    tables = [{"title": "Across seeds",
+               "columns": ["metric", *AGGREGATES, "n"] + [f"seed {s}" for s in seeds],
+               "rows": rows,
+               "note": "mean and sample std (ddof 1) over the seeds with a value; min and max are the plain "
+                       "extremes (the worst seed is min where higher is better, max where lower is)."}]
+    tables += [dict(t, title=f"{t['title']} (seed {seed0})") for t in base["tables"]]
+    figures = [_copy_figure(sources[[s.seed for s in sources].index(seed0)].bundle.root, staging, f,
+                            f"Seed {seed0}: {f['caption']}") for f in base["figures"]]
+    if iid == "ooms.frontier":
+        fig = _frontier_overlay(per, staging, notes)
+        if fig is not None:
+            figures.insert(0, fig)
+    summary = (f"Aggregate of {len(per)} retraining seeds ({', '.join(map(str, seeds))}): each metric is the mean "
+               f"over the seeds; the table 'Across seeds' gives its std, min, max and the value of every seed, "
+               f"and each seed's own summary follows below.")
+    if absent:
+        summary += f" The item is missing from seed(s) {', '.join(map(str, absent))}, so its metrics are null."
+    elif nulls:
+        summary += (f" Metric(s) {', '.join(nulls)} are null in at least one seed, so their mean is null here "
+                    f"(the table's statistics are over the seeds that have a value).")
+    text = "\n\n".join(f"Seed {seed}: {it['summary']}" for seed, it in present)
+    objectives = list(dict.fromkeys(o for _, it in present for o in it["objectives"]))
+    item = build_item(id=iid, runner=base["runner"], title=f"{base['title']} (mean over {len(per)} seeds)",
+                      summary=summary, objectives=objectives, claims=(), metrics=metrics, tables=tables,
+                      figures=figures, provenance=dict(prov), text=text, method=base.get("method"))
+    item["aggregate"] = {"seeds": seeds, "missing_seeds": absent}
+    return item
+
+
+def _copy_figure(root: Path, staging: Path, fig: dict, caption: str) -> dict:
+    src, dst = root / fig["path"], staging / fig["path"]
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, dst)
+    return dict(fig, caption=caption)
+
+
+def _sweep(item: dict | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(lambda, atoms selected, AUROC) of an ooms.frontier item's lambda-sweep table."""
+    if item is None:
+        return None
+    t = next((t for t in item["tables"] if t["title"] == _SWEEP_TABLE), None)
+    if t is None:
+        return None
+    cols = t["columns"]
+    try:
+        ci = [cols.index(c) for c in ("lambda (summed BCE)", "atoms selected", "AUROC")]
+    except ValueError:
+        return None
+    arr = np.array([[np.nan if r[i] is None else float(r[i]) for i in ci] for r in t["rows"]], dtype=float)
+    return (arr[:, 0], arr[:, 1], arr[:, 2]) if arr.size else None
+
+
+def _frontier_overlay(per, staging: Path, notes: list[str]) -> dict | None:
+    from .runners.base import pyplot
+
+    sweeps = [(seed, _sweep(it)) for seed, it in per]
+    if any(sw is None for _, sw in sweeps):
+        notes.append("no frontier overlay: an ooms.frontier item lacks its lambda-sweep table")
+        return None
+    lams = [sw[0] for _, sw in sweeps]
+    if any(lam.shape != lams[0].shape or not np.allclose(lam, lams[0]) for lam in lams):
+        notes.append("no frontier overlay: the seeds swept different lambdas")
+        return None
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for seed, (_, n, a) in sweeps:
+        ax.plot(n, a, "o-", color="#1f4e79", alpha=0.25, lw=1, ms=3)
+    n_mean = np.nanmean([sw[1] for _, sw in sweeps], axis=0)
+    a_mean = np.nanmean([sw[2] for _, sw in sweeps], axis=0)
+    ax.plot(n_mean, a_mean, "o-", color="#1f4e79", lw=2.4, ms=5, label=f"mean of {len(sweeps)} seeds")
+    ax.plot([], [], "-", color="#1f4e79", alpha=0.25, label="each seed")
+    ax.axhline(0.5, color="0.6", lw=0.8, ls=":")
+    ax.set_xlabel("atoms selected")
+    ax.set_ylabel("AUROC")
+    ax.set_ylim(0.4, 1.01)
+    ax.legend(fontsize=8, loc="lower right")
+    return _save_figure(fig, staging, "seeds/ooms_frontier_overlay.svg",
+                        f"Evaluation AUROC of the atom monitor against the atoms it selects, one point per lambda: "
+                        f"each of the {len(sweeps)} seeds faint, their mean (AUROC and atom count averaged per "
+                        f"lambda) bold.")
+
+
+def _save_figure(fig, staging: Path, rel: str, caption: str) -> dict:
+    from .runners.base import StageContext
+
+    # the stage helper gives the same bytes for the same figure (fixed SVG ids, no date)
+    ctx = StageContext(runner=RUNNER, config=None, seed=0, out_dir=staging,  # type: ignore[arg-type]
+                       work_dir=staging, upstream_dirs={}, input_hashes={}, provenance_base={})
+    return ctx.save_figure(fig, rel, caption)
+
+
+# ----------------------------------------------------------------------------- seeds.stability
+
+
+def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, str | None]:
+    """(dictionaries, labels or None, why not) read from the run folders' stages."""
+    from .artifacts.classes import read_classes
+    from .artifacts.dictionary import read_dictionary
+
+    bare = [str(s.path) for s in sources if s.run_dir is None]
+    if bare:
+        return [], None, (f"seeds.stability not computed: {', '.join(bare)} is a bare bundle; the dictionaries "
+                          f"are stage artifacts, so pass the run folders (DIR/seed-N) instead")
+    missing = [str(s.run_dir) for s in sources if not (s.run_dir / "stages" / "ksvd" / "dictionary.npy").is_file()]
+    if missing:
+        return [], None, f"seeds.stability not computed: no stages/ksvd/dictionary.npy in {', '.join(missing)}"
+    dicts = [read_dictionary(s.run_dir / "stages" / "ksvd") for s in sources]
+    if len({D.shape[0] for D in dicts}) > 1:
+        return [], None, "seeds.stability not computed: the dictionaries have different feature dimensions"
+    cls_dirs = [s.run_dir / "stages" / "content_style" for s in sources]
+    labels = None
+    if all((d / "classes.npz").is_file() for d in cls_dirs):
+        labels = [read_classes(d).labels() for d in cls_dirs]
+        if any(lab.shape[0] != D.shape[1] for lab, D in zip(labels, dicts)):
+            labels = None
+    return dicts, labels, None
+
+
+def _stability_item(sources: list[Source], items: list[dict], staging: Path, prov: dict,
+                    notes: list[str]) -> dict | None:
+    from .analysis.seeds import PARTNER_THRESHOLD, dictionary_stability
+    from .runners.base import metric, table
+
+    dicts, labels, why = _stability_inputs(sources)
+    if why:
+        notes.append(why)
+        return None
+    stab = dictionary_stability(dicts, labels, PARTNER_THRESHOLD)
+    sims = stab.similarities
+    seeds = [s.seed for s in sources]
+    agg = {it["id"]: it["metrics"] for it in items}
+
+    def headline(iid: str, name: str) -> dict:
+        return agg.get(iid, {}).get(name, {}).get("aggregate", {})
+
+    share = headline("reliance.split", "content_share")
+    if labels is None:
+        notes.append("seeds.stability: no class agreement (content_style classes missing or of another size)")
+    pair_rows = [[seeds[p.a], seeds[p.b], float(p.similarity.mean()), float(np.median(p.similarity)),
+                  float(p.similarity.min()), p.frac_above, p.class_agreement, p.class_agreement_all, p.n_compared]
+                 for p in stab.pairs]
+    spread_rows = [[f"{iid}.{name}", h.get("mean"), h.get("std"), h.get("min"), h.get("max"), h.get("n")]
+                   for iid, name in HEADLINE for h in [headline(iid, name)]]
+    frac = stab.frac_above
+    agree = stab.class_agreement
+    K = int(dicts[0].shape[1])
+    summary = (f"{len(seeds)} retraining seeds ({', '.join(map(str, seeds))}), {len(stab.pairs)} pairs of "
+               f"dictionaries of {K} atoms matched one-to-one by |cos|: the median matched similarity is "
+               f"{np.median(sims):.3f} and on average {frac:.0%} of the atoms have a partner with |cos| >= "
+               f"{PARTNER_THRESHOLD:g}. ")
+    if labels is None:
+        summary += "The content/style classes were not available, so class agreement is null. "
+    elif agree is None:
+        summary += "No partner pair above the threshold has two active atoms, so class agreement is null. "
+    else:
+        summary += (f"Of the {sum(p.n_compared for p in stab.pairs)} close partners with both atoms "
+                    f"active, {agree:.0%} keep their content/style class. ")
+    if share.get("std") is not None:
+        summary += (f"The content share is {share['mean']:.3f} +- {share['std']:.3f} (mean +- sample std over "
+                    f"{share['n']} seeds).")
+    else:
+        summary += "The content share's spread is null: reliance.split is missing or null in a seed."
+    fig = _stability_figure(stab, seeds, staging)
+    metrics = {
+        "n_seeds": metric(len(seeds), "seeds"), "n_pairs": metric(len(stab.pairs), "pairs"),
+        "n_atoms": metric(K, "atoms", description="atoms of the first seed's dictionary"),
+        "partner_threshold": metric(PARTNER_THRESHOLD, "|cos|"),
+        "matched_similarity_mean": metric(float(sims.mean()), "|cos|", True),
+        "matched_similarity_median": metric(float(np.median(sims)), "|cos|", True),
+        "matched_similarity_min": metric(float(sims.min()), "|cos|", True),
+        "frac_partner_above_threshold": metric(frac, "", True,
+                                               "mean over pairs of the share of atoms whose partner reaches "
+                                               "the threshold"),
+        "class_agreement": metric(agree, "", True, "share of close partners (both active) of the same class"),
+        "class_agreement_all": metric(stab.class_agreement_all, "", True,
+                                      "the same over every matched pair of active atoms"),
+        "n_partners_compared": metric(sum(p.n_compared for p in stab.pairs), "pairs of atoms"),
+        "content_share_mean": metric(share.get("mean"), "", True),
+        "content_share_std": metric(share.get("std"), "", False, "sample std of reliance.split.content_share"),
+        "median_ratio_to_baseline_std": metric(headline("training.accuracy", "median_ratio_to_baseline").get("std"),
+                                               "", False),
+        "variance_explained_std": metric(headline("ksvd.fit", "variance_explained").get("std"), "", False),
+        "auroc_at_lambda_ref_std": metric(headline("ooms.frontier", "auroc_at_lambda_ref").get("std"), "", False),
+    }
+    undeclared = set(metrics) - set(AGGREGATE_EMITS["seeds.stability"])
+    assert not undeclared, undeclared
+    return build_item(
+        id="seeds.stability", runner=RUNNER, title="Stability across retraining seeds", summary=summary,
+        objectives=["LM-11", "LM-07-SL", "IMP-09"], claims=(), metrics=metrics,
+        tables=[table("Dictionary pairs", ["seed a", "seed b", "|cos| mean", "|cos| median", "|cos| min",
+                                           f"share >= {PARTNER_THRESHOLD:g}", "class agreement (close)",
+                                           "class agreement (all)", "close pairs compared"], pair_rows,
+                      note="Atoms paired one-to-one by the assignment of largest total |cos| (sign ignored). "
+                           "Class agreement counts pairs whose atoms are both active (contentful or stylistic)."),
+                table("Spread of the headline metrics", ["metric", "mean", "std", "min", "max", "n"], spread_rows)],
+        figures=[fig], provenance=dict(prov),
+        method=("docs/method.md, Stability across seeds. Every pair of the seeds' K-SVD dictionaries is matched "
+                "by the Hungarian algorithm on |D_a^T D_b| (scipy linear_sum_assignment, maximising the total "
+                "|cos|); classes are those of each seed's content_style stage; std is the sample std (ddof 1)."))
+
+
+def _stability_figure(stab, seeds: list[int], staging: Path) -> dict:
+    from .runners.base import pyplot
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    bins = np.linspace(0, 1, 41)
+    for p in stab.pairs:
+        ax.hist(p.similarity, bins=bins, histtype="step", lw=1.2, label=f"seeds {seeds[p.a]} / {seeds[p.b]}")
+    ax.axvline(stab.threshold, color="#c0392b", lw=1, ls="--", label=f"|cos| = {stab.threshold:g}")
+    ax.set_xlabel("|cos| of matched atoms")
+    ax.set_ylabel("atoms")
+    ax.legend(fontsize=7, loc="upper left")
+    return _save_figure(fig, staging, "seeds/matched_similarity.svg",
+                        "Distribution of the |cos| between each atom and its partner in the other seed's "
+                        "dictionary, one histogram per pair of seeds; the dashed line is the partner threshold.")
