@@ -21,8 +21,8 @@ Rules (one function each, ``RULES`` in order):
   ``X_high``, and the comparator gives different answers at the two ends.
 * ``small sample`` (minor): a cited item's sample-size metric (``MIN_SAMPLE``) is
   below its minimum.
-* ``objective without evidence`` (minor): an objective the claim supports is tagged
-  by no item of the bundle.
+* ``objective without evidence`` (minor): objectives the claim supports that no item
+  of the bundle is tagged to (one defeater naming them all; ``source``: their ids).
 * ``gallery awaiting review`` (minor): a cited ``gallery.atoms`` has
   ``n_awaiting_review > 0``.
 * ``seed fails`` (major): a passing check whose metric entry carries an
@@ -201,10 +201,13 @@ def small_sample(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
 
 def objective_without_evidence(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
     tagged = {o for objs in item_objectives.values() for o in objs}
+    bare = [o for o in facts.claim.objectives if o not in tagged]
+    if not bare:
+        return []
+    what = f"objective {bare[0]} is" if len(bare) == 1 else f"objectives {', '.join(bare)} are"
     return [Defeater(facts.claim.id, "objective without evidence",
-                     f"objective {o} is supported by this claim but no item of the bundle is tagged to it",
-                     MINOR, o)
-            for o in facts.claim.objectives if o not in tagged]
+                     f"{what} supported by this claim but no item of the bundle is tagged to "
+                     f"{'it' if len(bare) == 1 else 'them'}", MINOR, ",".join(bare))]
 
 
 def gallery_awaiting(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:

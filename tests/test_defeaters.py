@@ -117,6 +117,9 @@ def test_objective_without_evidence(trace):
     d = run(trace, metrics, drop=("EXP-02",))
     assert kinds(d, "CLM-DICT") == ["objective without evidence"]
     assert [x.source for x in d if x.claim_id == "CLM-DICT"] == ["EXP-02"]
+    d = run(trace, metrics, drop=("EXP-02", "EXP-01"))
+    assert [x.source for x in d if x.claim_id == "CLM-DICT"] == ["EXP-01,EXP-02"]
+    assert "objectives EXP-01, EXP-02 are" in [x.message for x in d if x.claim_id == "CLM-DICT"][0]
     # every claim citing EXP-02 gets it, no other
     assert {x.claim_id for x in d if x.kind == "objective without evidence"} == \
         {c.id for c in trace.claims.values() if "EXP-02" in c.objectives}

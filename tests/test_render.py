@@ -26,9 +26,12 @@ def rendered(tmp_path_factory):
 
     evil_fig = figure_entry(stage, "figures/evil.svg", "SVG that points outside")
     items = [
-        make_item("ksvd.fit", {"variance_explained": 0.95}, claims=["CLM-DICT"], objectives=["EXP-03", "HF-01"],
+        make_item("ksvd.fit", {"variance_explained": 0.95, "n_heldout_tokens": 100}, claims=["CLM-DICT"],
+                  objectives=["EXP-03", "HF-01"],
                   title="Dictionary <script>alert('x')</script> fit", figures=[fig, evil_fig],
-                  tables=[{"title": "Rows & <b>cols</b>", "columns": ["a"], "rows": [["<img src=x>"]]}]),
+                  tables=[{"title": "Rows & <b>cols</b>", "columns": ["a"], "rows": [["<img src=x>"]]},
+                          {"title": "Per-epoch history", "columns": ["epoch", "loss"],
+                           "rows": [[e, 1.0 / (e + 1)] for e in range(30)]}]),
         make_item("reliance.split", {"content_share": 0.6}, claims=["CLM-REL"], objectives=["HF-01"]),
     ]
     root = bundle_from(tmp, items, stage)
@@ -88,23 +91,48 @@ def test_pdf_bookmarks_matrix_and_page_numbers(rendered):
                 yield o.title
 
     marks = list(titles(reader.outline))
-    for expected in ("Contents", "1 Verdicts", "2 Assurance argument", "3 Traceability matrix",
-                     "4 Objectives without evidence", "A Provenance"):
+    for expected in ("Executive summary", "Contents", "1 Assurance argument", "2 Traceability matrix",
+                     "3 Objectives without evidence", "A Provenance", "B Long listings", "C Files and hashes"):
         assert expected in marks
     assert any(m.startswith("CLM-DICT") for m in marks) and any(m.startswith("CLM-OOMS") for m in marks)
     text = "\n".join(p.extract_text() for p in reader.pages)
     assert "Traceability matrix" in text and "EXP-05" in text and "HF-01" in text
     assert f"Page 1 of {len(reader.pages)}" in text
-    # the table of contents carries page numbers: "3 Traceability matrix .... N"
-    toc = " ".join(reader.pages[1].extract_text(extraction_mode="layout").split())
-    m = re.search(r"3 Traceability matrix \.+ (\d+)", toc)
+    # the executive summary follows the cover, then the table of contents
+    assert "Executive summary" in reader.pages[1].extract_text()
+    toc_page = next(i for i, p in enumerate(reader.pages) if "Contents" in p.extract_text()[:200])
+    assert toc_page in (2, 3)  # the summary takes one or two pages
+    # the table of contents carries page numbers: "2 Traceability matrix .... N"
+    toc = " ".join(reader.pages[toc_page].extract_text(extraction_mode="layout").split())
+    m = re.search(r"2 Traceability matrix \.+ (\d+)", toc)
     assert m, toc
     # ...and the number is the page the matrix really starts on
     page = int(m.group(1))
-    assert "3 Traceability matrix" in reader.pages[page - 1].extract_text()
+    assert "2 Traceability matrix" in reader.pages[page - 1].extract_text()
 
 
 def test_render_refuses_to_overwrite(rendered):
     root, _ = rendered
     with pytest.raises(UserError, match="--force"):
         render_bundle(root, pdf=False)
+
+
+def test_executive_summary_defeaters_and_appendix(rendered):
+    root, _ = rendered
+    html = (root / "dossier.html").read_text()
+    summary = html[html.index('<section id="summary">'):html.index('<nav class="toc"')]
+    # per claim: verdict, headline metric with threshold and margin, sample size, computed defeaters
+    assert "CLM-DICT" in summary and "ksvd.\u200bfit.\u200bvariance_explained" in summary
+    assert "&gt;= 0.9" in summary and "0.05" in summary and "+50%" in summary  # 0.05 of the 0.1 room
+    assert "100 " not in summary or "n_heldout_\u200btokens" in summary
+    assert "small sample" in summary and "ksvd.fit.n_heldout_tokens = 100" in summary
+    # the defeater is also in the claim's own section, with its GSN diagram
+    claim = html[html.index('id="claim-clm-dict"'):html.index('id="claim-clm-cs"')]
+    assert "small sample" in claim and '<svg xmlns="http://www.w3.org/2000/svg" class="gsn"' in claim
+    assert "G-CLM-DICT" in claim
+    # the 30-row table is a long listing: a link in the item, the rows in appendix B
+    appendix = html[html.index('<section id="appendix">'):html.index('<section id="files">')]
+    item = html[html.index('id="item-ksvd-fit"'):html.index('<section id="traceability"')]
+    assert 'href="#appx-item-ksvd-fit-t2"' in item and "<td>29</td>" not in item
+    assert 'id="appx-item-ksvd-fit-t2"' in appendix and "<td>29</td>" in appendix
+    assert 'href="#item-ksvd-fit"' in appendix

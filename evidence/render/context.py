@@ -13,9 +13,13 @@ from pathlib import Path
 from typing import Any
 
 from ..bundle.store import Bundle
+from ..defeaters import (MARGIN_FRACTION, MIN_SAMPLE, MIN_STABLE_FRACTION, Defeater, compute_defeaters, headline,
+                         relative_margin, sample_size)
+from ..defeaters import margin as margin_of
 from ..fsutil import safe_join
 from ..policy import CheckResult
-from ..verdicts import claim_verdicts, overall_verdict
+from ..verdicts import ClaimVerdict, claim_verdicts, overall_verdict
+from .gsn import Argument, build_argument, claim_goal_id, claim_svg, overview_svg
 
 
 @dataclass
@@ -59,6 +63,12 @@ def figure_src(root: Path, rel: str, embed: bool) -> str:
 
 #: tables longer than this show their first rows only (the item file holds them all)
 DEFAULT_MAX_ROWS = 200
+#: a table with more rows than this, or an item's text with more lines, is a long listing: it is
+#: printed in the appendix "Long listings" and its item links there, so the body stays short
+LONG_TABLE_ROWS = 10
+LONG_TEXT_LINES = 15
+#: items whose every table and text go to the appendix (configuration and environment records)
+APPENDIX_ITEMS = ("provenance.config", "provenance.environment", "training.config")
 
 
 def integrity_view(bundle: Bundle, problems: list[str] | None, shown: int = 20) -> dict:
@@ -87,29 +97,91 @@ def table_view(item_id: str, table: dict, max_rows: int) -> dict:
     return view
 
 
+def is_long(item_id: str, n_rows: int) -> bool:
+    """Whether a table of ``n_rows`` rows of item ``item_id`` is printed in the appendix (see LONG_TABLE_ROWS)."""
+    return item_id in APPENDIX_ITEMS or n_rows > LONG_TABLE_ROWS
+
+
+def item_order(verdicts: list[ClaimVerdict], item_ids) -> list[str]:
+    """Items in reading order: claim by claim, then the items no claim cites (by id)."""
+    order: list[str] = []
+    for v in verdicts:
+        order += [i for i in v.present if i not in order]
+    return order + [i for i in sorted(item_ids) if i not in order]
+
+
+def odd_text(bundle: Bundle) -> str:
+    """One sentence on the operational design domain the evidence covers (for the GSN context)."""
+    dataset = _project(bundle, "dataset", "")
+    n_dom = ((bundle.metrics.get("data.composition") or {}).get("n_domains") or {}).get("value")
+    text = f"Runway approaches as covered by the data: {dataset}" if dataset else \
+        "Runway approaches as covered by the data"
+    if isinstance(n_dom, int):
+        text += f" ({n_dom} visual domains)"
+    return text + "; per-domain coverage in data.composition."
+
+
+def assess(bundle: Bundle, checks=None) -> tuple[list[ClaimVerdict], list[CheckResult], list[Defeater], Argument]:
+    """Verdicts, check results, defeaters and the GSN argument of ``bundle`` (``checks``: default the claims')."""
+    verdicts, results = claim_verdicts(bundle.trace, bundle.metrics, checks)
+    defeaters = compute_defeaters(bundle.trace, bundle.metrics,
+                                  {i: it["objectives"] for i, it in bundle.items.items()}, results)
+    order = item_order(verdicts, bundle.items)
+    arg = build_argument(bundle.trace, verdicts, defeaters, {i: it["title"] for i, it in bundle.items.items()},
+                         {iid: n for n, iid in enumerate(order, start=1)}, odd_text(bundle))
+    return verdicts, results, defeaters, arg
+
+
+def summary_row(v: ClaimVerdict, metrics: dict, defeaters: list[Defeater]) -> dict:
+    """One claim of the executive summary: verdict, headline metric, margin, sample size, defeaters."""
+    claim = v.claim
+    h = headline(claim, v.results)
+    head = None
+    if h is not None:
+        c = h.check
+        unit = ((metrics.get(c.item_id) or {}).get(c.metric_name) or {}).get("unit") or ""
+        head = {"metric": c.metric, "value": fmt_value(h.value) if h.value is not None else "missing",
+                "unit": unit, "required": f"{c.op} {fmt_value(c.threshold)}", "status": h.status,
+                "margin": "", "relative": ""}
+        if h.value is not None:
+            head["margin"] = fmt_value(margin_of(h.value, c.op, c.threshold))
+            rel = relative_margin(h.value, c.op, c.threshold)
+            head["relative"] = f"{rel:+.0%}" if rel is not None else ""
+    n = sample_size(claim, metrics)
+    others = [r.message for r in v.results if r.failed and (h is None or r is not h)]
+    if not v.present:
+        others.insert(0, "none of the cited evidence items is in the bundle")
+    elif v.missing:
+        others.append("cited items not in the bundle: " + ", ".join(v.missing))
+    return {"id": claim.id, "anchor": "claim-" + claim.id.lower(), "title": claim.title, "verdict": v.verdict,
+            "headline": head, "n_checks": len(v.results), "n_failed": sum(r.failed for r in v.results),
+            "sample": {"metric": n[0], "value": fmt_value(n[1]), "unit": n[2]} if n else None,
+            "defeaters": [d for d in defeaters if d.claim_id == claim.id], "other_reasons": others}
+
+
 def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFAULT_MAX_ROWS,
                   integrity: dict | None = None) -> dict:
     """The template context for ``bundle``; ``embed`` inlines figures as data URIs.
 
-    Tables show at most ``max_rows`` rows (:func:`table_view`); ``integrity`` is an
-    :func:`integrity_view` (absent: the cover says the bundle was not verified).
+    Tables show at most ``max_rows`` rows (:func:`table_view`); long tables and texts
+    (:func:`is_long`) are listed in the appendix and their item links there;
+    ``integrity`` is an :func:`integrity_view` (absent: the cover says the bundle was
+    not verified).
     """
     trace = bundle.trace
-    verdicts, results = claim_verdicts(trace, bundle.metrics, checks)
+    verdicts, results, defeaters, argument = assess(bundle, checks)
     by_metric: dict[str, list[CheckResult]] = {}
     for r in results:
         by_metric.setdefault(r.check.metric, []).append(r)
 
-    # number items in reading order: claim by claim, then items no claim cites
-    order: list[str] = []
-    for v in verdicts:
-        order += [i for i in v.present if i not in order]
-    order += [i for i in sorted(bundle.items) if i not in order]
+    order = item_order(verdicts, bundle.items)
     numbers = {iid: n for n, iid in enumerate(order, start=1)}
     fig_no = 0
     item_views: dict[str, dict] = {}
+    appendix: list[dict] = []  #: long listings, in item order
     for iid in order:
         it = bundle.items[iid]
+        anchor = "item-" + iid.replace(".", "-")
         figs = []
         for f in it["figures"]:
             fig_no += 1
@@ -117,21 +189,42 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         metrics = []
         for name, m in it["metrics"].items():
             checks_here = by_metric.get(f"{iid}.{name}", [])
+            agg = m.get("aggregate") if isinstance(m.get("aggregate"), dict) else None
             metrics.append({
                 "name": name, "value": fmt_value(m.get("value")), "unit": m.get("unit", ""),
                 "direction": {True: "higher is better", False: "lower is better"}.get(m.get("higher_is_better"), ""),
                 "description": m.get("description", ""),
+                "aggregate": (f"mean {fmt_value(agg.get('mean'))}, std {fmt_value(agg.get('std'))}, "
+                              f"min {fmt_value(agg.get('min'))}, max {fmt_value(agg.get('max'))} over "
+                              f"{fmt_value(agg.get('n'))} seeds") if agg else "",
                 "checks": [{"threshold": f"{r.check.op} {fmt_value(r.check.threshold)}",
                             "status": r.status, "severity": r.check.severity} for r in checks_here],
             })
+        tables = []
+        for k, t in enumerate(it["tables"], start=1):
+            view = table_view(iid, t, max_rows)
+            if is_long(iid, len(t["rows"])):
+                view.update(anchor=f"appx-{anchor}-t{k}", item_id=iid, item_anchor=anchor, item_number=numbers[iid],
+                            n_rows=fmt_value(len(t["rows"])))
+                appendix.append({"kind": "table", "caption": False, **view})  # its heading names it
+                tables.append({"appendix": True, **view})
+            else:
+                tables.append({"appendix": False, "caption": True, **view})
+        text, text_link = it.get("text", ""), None
+        if text and (iid in APPENDIX_ITEMS or len(text.splitlines()) > LONG_TEXT_LINES):
+            text_link = {"anchor": f"appx-{anchor}-text", "n_lines": len(text.splitlines())}
+            appendix.append({"kind": "text", "anchor": text_link["anchor"], "title": f"Text of {iid}",
+                             "item_id": iid, "item_anchor": anchor, "item_number": numbers[iid], "text": text})
+            text = ""
         item_views[iid] = {
-            "id": iid, "anchor": "item-" + iid.replace(".", "-"), "number": numbers[iid],
+            "id": iid, "anchor": anchor, "number": numbers[iid],
             "title": it["title"], "summary": it["summary"], "runner": it["runner"],
             "objectives": it["objectives"], "claims": trace.claims_for_item(iid), "metrics": metrics,
-            "tables": [table_view(iid, t, max_rows) for t in it["tables"]],
-            "figures": figs, "text": it.get("text", ""), "method": it.get("method", ""),
+            "tables": tables, "figures": figs, "text": text, "text_link": text_link, "method": it.get("method", ""),
             "provenance": it["provenance"],
         }
+    for n, a in enumerate(appendix, start=1):
+        a["number"] = f"B.{n}"
 
     claim_sections = []
     cited: set[str] = set()
@@ -145,6 +238,8 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
                         "severity": r.check.severity, "source": r.check.source} for r in v.results],
             "evidence_items": [item_views[i] for i in v.present],
             "missing": v.missing,
+            "defeaters": [d for d in defeaters if d.claim_id == v.claim.id],
+            "gsn": claim_svg(argument, claim_goal_id(v.claim.id)),
         })
     # items no claim cites still appear, so nothing in the bundle is hidden from a reviewer
     uncited = [item_views[i] for i in sorted(bundle.items) if i not in cited]
@@ -178,6 +273,14 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         "goal": trace.goal,
         "catalogue": trace.catalogue_info,
         "claims": claim_sections,
+        "summary": [summary_row(v, bundle.metrics, defeaters) for v in verdicts],
+        "defeater_counts": {s: sum(1 for d in defeaters if d.severity == s) for s in ("major", "minor")},
+        "defeater_rules": {"margin": f"{MARGIN_FRACTION:.0%}", "stable_fraction": f"{MIN_STABLE_FRACTION:.0%}",
+                           "min_sample": [{"metric": k, "minimum": fmt_value(v)} for k, v in MIN_SAMPLE.items()]},
+        "gsn_overview": overview_svg(argument),
+        "appendix": appendix,
+        "long_rows": LONG_TABLE_ROWS,
+        "long_lines": LONG_TEXT_LINES,
         "uncited": uncited,
         "items": [item_views[i] for i in order],
         "matrix_rows": matrix_rows,
