@@ -230,8 +230,8 @@ def seed_fails(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
         c = r.check
         entry = _metric(metrics, c.item_id, c.metric_name) or {}
         agg = entry.get("aggregate")
-        if not isinstance(agg, dict):
-            continue
+        if not isinstance(agg, dict) or getattr(c, "aggregate", None) == "std":
+            continue  # a bound on the spread across seeds is not a bound any one seed can miss
         cmp = COMPARATORS[c.op]
         mean = _num(agg.get("mean"))
         if mean is None or not cmp(mean, c.threshold):

@@ -147,6 +147,11 @@ def test_seed_fails_where_mean_passes(trace):
     ends = {"ksvd.fit": {"variance_explained": m(0.97, aggregate={"mean": 0.97, "min": 0.85, "max": 1.0})}}
     d = [x for x in run(trace, ends) if x.claim_id == "CLM-DICT"]
     assert [x.kind for x in d] == ["seed fails"] and "min is 0.85" in d[0].message
+    # a check on the spread across seeds (aggregate: std) says nothing about any one seed
+    from evidence.policy import parse_checks
+    wide = {"ksvd.fit": {"variance_explained": m(0.97, aggregate={**agg([0.89, 1.0, 1.0]), "std": 0.95})}}
+    std = parse_checks([{"metric": "ksvd.fit.variance_explained", ">=": 0.9, "aggregate": "std"}], "policy")
+    assert compute_defeaters(trace, wide, tags(trace), evaluate(std, wide)) == []
     # a failing mean: the check fails already, no seed defeater
     low = {"ksvd.fit": {"variance_explained": m(0.85, aggregate=agg([0.8, 0.85, 0.91]))}}
     assert kinds(run(trace, low), "CLM-DICT") == []

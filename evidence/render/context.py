@@ -116,7 +116,7 @@ def odd_text(bundle: Bundle) -> str:
     n_dom = ((bundle.metrics.get("data.composition") or {}).get("n_domains") or {}).get("value")
     text = f"Runway approaches as covered by the data: {dataset}" if dataset else \
         "Runway approaches as covered by the data"
-    if isinstance(n_dom, int):
+    if isinstance(n_dom, int) and "domain" not in dataset:
         text += f" ({n_dom} visual domains)"
     return text + "; per-domain coverage in data.composition."
 

@@ -53,8 +53,9 @@ class Element:
 
     id: str
     kind: str
-    label: str  #: first line, bold (id and short name)
+    label: str  #: first line in the diagram, bold (id and short name)
     text: str  #: the statement
+    name: str = ""  #: short name, before the statement in the YAML text (gsn2x shows the id itself)
     status: str = ""  #: verdict of a claim goal; "missing" for a cited item not in the bundle
     supported_by: list[str] = field(default_factory=list)
     in_context_of: list[str] = field(default_factory=list)
@@ -94,10 +95,11 @@ def build_argument(trace, verdicts, defeaters, item_titles: dict[str, str], item
     els[top] = Element(top, "goal", top, trace.goal["statement"], supported_by=["S1"],
                        in_context_of=["C-ODD", "C-CATALOGUE"], url="#argument")
     info = trace.catalogue_info
-    els["C-ODD"] = Element("C-ODD", "context", "C-ODD Operational design domain", odd)
+    els["C-ODD"] = Element("C-ODD", "context", "C-ODD Operational design domain", odd,
+                           name="Operational design domain")
     els["C-CATALOGUE"] = Element("C-CATALOGUE", "context", "C-CATALOGUE Objectives",
                                  f"{info.get('title') or info.get('source')} ({len(trace.objectives)} objectives)",
-                                 url="#traceability")
+                                 url="#traceability", name="Objective catalogue")
     els["S1"] = Element("S1", "strategy", "S1",
                         "Argue over each claim: each is shown by the evidence items it cites and judged by its "
                         "gate checks; computed defeaters challenge it")
@@ -112,7 +114,7 @@ def build_argument(trace, verdicts, defeaters, item_titles: dict[str, str], item
             raise ValueError(f"claim {c.id!r}: GSN id {gid!r} is already used")
         claims.append(gid)
         sols = [solution_id(i) for i in v.present]
-        els[gid] = Element(gid, "goal", f"{gid}  {c.title}", c.statement, status=v.verdict,
+        els[gid] = Element(gid, "goal", f"{gid}  {c.title}", c.statement, status=v.verdict, name=f"{c.id} {c.title}",
                            supported_by=sols, undeveloped=not sols, url=f"#claim-{c.id.lower()}")
         missing[gid] = list(v.missing)
         for iid in v.present:
@@ -120,11 +122,12 @@ def build_argument(trace, verdicts, defeaters, item_titles: dict[str, str], item
             if sid not in els:
                 n = item_numbers.get(iid)
                 els[sid] = Element(sid, "solution", f"E{n} {iid}" if n else iid, item_titles.get(iid, ""),
-                                   url="#item-" + iid.replace(".", "-"))
+                                   url="#item-" + iid.replace(".", "-"),
+                                   name=f"evidence item {iid}" + (f" (E{n} in the dossier)" if n else ""))
         for k, d in enumerate(by_claim.get(c.id, []), start=1):
             cid = f"CG-{c.id}-{k}"
             els[cid] = Element(cid, "counter", f"{cid} ({d.severity}) {d.kind}", d.message,
-                               challenges=[gid], severity=d.severity)
+                               challenges=[gid], severity=d.severity, name=f"Defeater ({d.severity}, {d.kind})")
     els["S1"].supported_by = claims
     return Argument(els, top, claims, missing)
 
@@ -137,7 +140,7 @@ def gsn2x_mapping(arg: Argument, dossier: str = "dossier.html") -> dict:
     """
     out: dict[str, dict] = {}
     for e in arg.elements.values():
-        entry: dict = {"text": f"{e.label}: {e.text}" if e.kind != "strategy" else e.text}
+        entry: dict = {"text": f"{e.name}: {e.text}" if e.name else e.text}
         if e.status:
             entry["text"] += f" [verdict: {e.status}]"
             entry["classes"] = ["verdict-" + e.status.replace(" ", "-")]
@@ -155,6 +158,14 @@ def gsn2x_mapping(arg: Argument, dossier: str = "dossier.html") -> dict:
             entry["url"] = dossier + e.url
         out[e.id] = entry
     return out
+
+
+def gsn2x_yaml(arg: Argument, header: list[str] = (), dossier: str = "dossier.html") -> str:
+    """:func:`gsn2x_mapping` as YAML text, ``header`` lines as comments first."""
+    import yaml
+
+    body = yaml.safe_dump(gsn2x_mapping(arg, dossier), sort_keys=False, allow_unicode=True, width=100)
+    return "".join(f"# {h}\n" for h in header) + body
 
 
 # ----------------------------------------------------------------------------- layout
@@ -258,11 +269,11 @@ def _draw(b: _Box) -> str:
     if b.el.status and b.el.kind == "goal":  # verdict tag in the corner, also readable in greyscale
         _, stroke = _colours(b.el)
         tag = b.el.status.upper()
-        tw = len(tag) * FONT * CHAR_W_BOLD * 0.8 + 8
+        tw = len(tag) * FONT * CHAR_W_BOLD + 8
         body += (f'<rect x="{b.x + b.w - tw:.1f}" y="{b.y + b.h - LINE - 2:.1f}" width="{tw:.1f}" '
                  f'height="{LINE + 2}" fill="{stroke}"/>'
                  f'<text x="{b.x + b.w - tw / 2:.1f}" y="{b.y + b.h - 4:.1f}" text-anchor="middle" '
-                 f'font-size="{FONT * 0.8 * 1.0:.0f}" font-weight="bold" fill="#ffffff">{escape(tag)}</text>')
+                 f'font-weight="bold" fill="#ffffff">{escape(tag)}</text>')
     if b.el.undeveloped:  # GSN: a hollow diamond under an undeveloped goal
         cx, y = b.cx, b.y + b.h
         body += (f'<polygon points="{cx},{y} {cx + 7},{y + 7} {cx},{y + 14} {cx - 7},{y + 7}" fill="#ffffff" '

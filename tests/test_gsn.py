@@ -1,0 +1,151 @@
+"""The GSN argument: gsn2x YAML (closed, acyclic, undeveloped claims marked), SVG (valid XML, legible on A4),
+and ``evidence argument`` (verified bundle, no silent overwrite)."""
+
+import re
+import xml.etree.ElementTree as ET
+
+import pytest
+import yaml
+
+from conftest import bundle_from, make_item
+from evidence.bundle.store import read_bundle
+from evidence.cli import main
+from evidence.render.context import assess
+from evidence.render.gsn import FONT, MAX_WIDTH, PT_PER_UNIT, claim_svg, gsn2x_mapping, overview_svg, wrap
+
+SVG_NS = "{http://www.w3.org/2000/svg}"
+LINKS = ("supportedBy", "inContextOf", "challenges")
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("gsn")
+    items = [
+        make_item("ksvd.fit", {"variance_explained": 0.95, "n_heldout_tokens": 100}, objectives=["EXP-03"],
+                  title="Dictionary <fit> & \"quotes\""),
+        make_item("reliance.split", {"content_share": 0.6}, objectives=["HF-01"]),
+        make_item("provenance.environment", {"unhashed_inputs": 0}),
+    ]
+    return read_bundle(bundle_from(tmp, items))
+
+
+@pytest.fixture(scope="module")
+def argument(bundle):
+    return assess(bundle)
+
+
+def test_yaml_round_trip_closed_and_acyclic(argument):
+    verdicts, _, defeaters, arg = argument
+    doc = yaml.safe_load(yaml.safe_dump(gsn2x_mapping(arg), sort_keys=False))
+    assert list(doc) == list(arg.elements)
+    for eid, el in doc.items():
+        assert isinstance(el["text"], str) and el["text"]
+        assert re.match(r"^(G|S|Sn|C|CG)[-0-9A-Za-z_.]*$", eid), eid  # gsn2x reads the type from the prefix
+        for key in LINKS:
+            for ref in el.get(key, []):
+                assert ref in doc, f"{eid}.{key}: {ref} is not defined"
+        # gsn2x: undeveloped is exclusive with supportedBy
+        assert not (el.get("undeveloped") and el.get("supportedBy"))
+    # no cycle along supportedBy / inContextOf (depth-first search with colours)
+    state: dict[str, int] = {}
+
+    def visit(n):
+        state[n] = 1
+        for key in ("supportedBy", "inContextOf"):
+            for m in doc[n].get(key, []):
+                assert state.get(m) != 1, f"cycle through {n} -> {m}"
+                if m not in state:
+                    visit(m)
+        state[n] = 2
+
+    for n in doc:
+        if n not in state:
+            visit(n)
+    # one top-level element, the goal; every other core element is reachable from it
+    referenced = {r for el in doc.values() for k in ("supportedBy", "inContextOf") for r in el.get(k, [])}
+    roots = [n for n in doc if n not in referenced and not n.startswith("CG")]
+    assert roots == ["G-1"]
+    # one counter-goal per defeater, challenging its claim
+    cgs = {n: el for n, el in doc.items() if n.startswith("CG-")}
+    assert len(cgs) == len(defeaters) > 0
+    for d in defeaters:
+        assert any(el["challenges"] == [f"G-{d.claim_id}"] and d.message in el["text"] for el in cgs.values())
+
+
+def test_undeveloped_claims_are_those_without_evidence(argument, bundle):
+    verdicts, _, _, arg = argument
+    doc = gsn2x_mapping(arg)
+    undeveloped = {n for n, el in doc.items() if el.get("undeveloped")}
+    without = {f"G-{v.claim.id}" for v in verdicts if not v.present}
+    assert undeveloped == without and "G-CLM-OOMS" in without and "G-CLM-DICT" not in undeveloped
+    assert doc["G-CLM-DICT"]["supportedBy"] == ["Sn-ksvd-fit"]
+    assert "[verdict: fail]" in doc["G-CLM-REL"]["text"] and doc["G-CLM-REL"]["classes"] == ["verdict-fail"]
+    assert doc["S1"]["supportedBy"] == [f"G-{c}" for c in bundle.trace.claims]
+
+
+def _check_svg(svg: str):
+    root = ET.fromstring(svg)  # well-formed XML, the item title's <, & and quotes escaped
+    assert root.tag == SVG_NS + "svg"
+    w_pt = float(root.get("width").removesuffix("pt"))
+    vb = [float(x) for x in root.get("viewBox").split()]
+    assert vb[2] <= MAX_WIDTH and w_pt <= 510.5  # fits the 180 mm text width of an A4 page
+    scale = w_pt / vb[2]
+    sizes = [float(t.get("font-size", root.get("font-size"))) for t in root.iter(SVG_NS + "text")]
+    assert sizes and min(sizes) * scale >= 8 - 1e-6, min(sizes) * scale  # at least 8 pt on paper
+    # every text line stays inside the drawing
+    for t in root.iter(SVG_NS + "text"):
+        assert 0 <= float(t.get("x")) <= vb[2] and 0 <= float(t.get("y")) <= vb[3]
+    return root
+
+
+def test_svgs_parse_and_are_legible(argument):
+    _, _, _, arg = argument
+    root = _check_svg(overview_svg(arg))
+    text = " ".join(t.text or "" for t in root.iter(SVG_NS + "text"))
+    assert "G-CLM-DICT" in text and "G-1" in text and "S1" in text and "C-ODD" in text
+    for gid in arg.claims:
+        _check_svg(claim_svg(arg, gid))
+    dict_svg = _check_svg(claim_svg(arg, "G-CLM-DICT"))
+    text = " ".join(t.text or "" for t in dict_svg.iter(SVG_NS + "text"))
+    assert 'Dictionary <fit> & "quotes"' in text and "CG-CLM-DICT-1" in text and "small sample" in text
+    assert PT_PER_UNIT * FONT >= 8
+
+
+def test_undeveloped_marked_in_svg(argument):
+    _, _, _, arg = argument
+    diamond = re.compile(r'<polygon points="[^"]+" fill="#ffffff" stroke="#1b1f24" stroke-width="1.2"/>')
+    assert diamond.search(claim_svg(arg, "G-CLM-OOMS"))
+    assert not diamond.search(claim_svg(arg, "G-CLM-DICT"))
+    # the overview: one diamond per undeveloped claim
+    n = sum(e.undeveloped for e in arg.elements.values())
+    assert len(diamond.findall(overview_svg(arg))) == n
+
+
+def test_wrap():
+    lines = wrap("qualification.summary.ooms_support_precision is long", 60)
+    n = int(60 / (FONT * 0.58))
+    assert all(len(x) <= n for x in lines)
+    assert "".join(lines).replace(" ", "") == "qualification.summary.ooms_support_precisionislong"
+    assert wrap("", 50) == [""]
+
+
+def test_cli_argument_export(bundle, tmp_path, capsys):
+    out = tmp_path / "argument.gsn.yaml"
+    assert main(["argument", str(bundle.root), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert text.startswith("# GSN argument of evidence bundle " + bundle.manifest["bundle_id"])
+    assert "G-CLM-OOMS" in yaml.safe_load(text)
+    # no silent overwrite
+    assert main(["argument", str(bundle.root), "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert main(["argument", str(bundle.root), "--out", str(out), "--force"]) == 0
+
+
+def test_cli_argument_refuses_unverified(tmp_path, capsys):
+    root = bundle_from(tmp_path, [make_item("ksvd.fit", {"variance_explained": 0.95})])
+    (root / "items" / "ksvd.fit.json").write_text((root / "items" / "ksvd.fit.json").read_text() + " ")
+    out = tmp_path / "a.yaml"
+    assert main(["argument", str(root), "--out", str(out)]) == 2
+    assert "does not verify" in capsys.readouterr().err and not out.exists()
+    assert main(["argument", str(root), "--out", str(out), "--no-verify"]) == 0
+    assert "UNVERIFIED" in out.read_text().splitlines()[2]
