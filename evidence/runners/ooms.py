@@ -272,6 +272,14 @@ class OomsRunner(Runner):
                    f"evaluation AUROC is {_fmt_ci(best['ci'])} at lambda = {best['lam']:g} "
                    f"({best['lam'] / n_train:.4g} per sample) with {best['atoms'].size} atom(s); at the reference "
                    f"lambda {cf_text}.")
+        with_atoms = [q for q in pts if q["atoms"].size]
+        if with_atoms:
+            top = max(with_atoms, key=lambda q: q["lam"])
+            summary += (f" The largest lambda of the sweep that still selects an atom is {top['lam']:g} "
+                        f"({top['lam'] / n_train:.4g} per sample; {top['atoms'].size} atom(s), AUROC "
+                        f"{top['ci'].estimate:.3f}).")
+        else:
+            summary += " No lambda of the sweep selects an atom."
         max_kkt = max(q["info"]["kkt_violation_per_sample"] for q in pts)
         ctx.emit(
             id="ooms.frontier",
@@ -483,6 +491,8 @@ class OomsRunner(Runner):
                      f"flagged out of scope when p_IMS < {det.threshold:.6g}, the threshold that keeps "
                      f"{cfg.retention:.0%} of the {int(ye.sum())} in-scope evaluation samples; it flags "
                      f"{det.detection_rate:.0%} of the {int((~ye).sum())} out-of-scope ones. "
+                     + ("With no atom the monitor gives every input the same p_IMS and flags none: at this "
+                        "sample size it is no monitor. " if n_sel == 0 else "") +
                      f"'evidence monitor export' writes it as monitor.json, bound by sha256 to the checkpoint and "
                      f"dictionary recorded in this item's provenance."),
             objectives=["IMP-08", "EXP-08"],
