@@ -9,7 +9,7 @@ project:
   dataset: procedural LARDv2-format approaches, four visual domains
 run:
   seed: 0
-  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance]
+  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ooms]
   device: cpu
   threads: 1            # 1 compute thread + 1 DataLoader worker keeps both cores busy without stalls
 data:
@@ -52,3 +52,12 @@ content_style:
 reliance:
   n_bootstrap: 200        # the share's interval: same resampling, split recomputed in each resample
   top_n: 20
+ooms:
+  split: test             # 144 rows -> 288 crops (BOGO + inverse), ~200 to fit and ~86 to evaluate
+  lambdas: [0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500, 1000]
+  # the paper's lambda = 300 in its convention (BCE summed over ~66,000 samples, 0.0045 per sample); on the
+  # demo's ~200 training samples it is 1.5 per sample and selects no atom: a finding the dossier states,
+  # not one to tune away. The grid shows where atoms enter.
+  lambda_ref: 300
+  bootstrap: 1000
+  knn_k: 5
