@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_VERSION ?= 2.13.0
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install bench clean
+.PHONY: demo demo-seeds test install bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,11 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/evidence run configs/demo.yaml --out runs/demo --force
 	@echo "open runs/demo/bundle/dossier.html (or dossier.pdf)"
+
+# three retraining seeds of a smaller demo, then their aggregate bundle (data generated once)
+demo-seeds: $(STAMP)
+	$(BIN)/evidence run configs/demo_seeds.yaml --seeds 0 1 2 --out runs/demo-seeds --force
+	@echo "open runs/demo-seeds/aggregate/dossier.html (each seed: runs/demo-seeds/seed-N/bundle)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -446,7 +446,7 @@ def _stability_item(sources: list[Source], items: list[dict], staging: Path, pro
                            "Class agreement counts pairs whose atoms are both active (contentful or stylistic)."),
                 table("Spread of the headline metrics", ["metric", "mean", "std", "min", "max", "n"], spread_rows)],
         figures=[fig], provenance=dict(prov),
-        method=("docs/method.md, Stability across seeds. Every pair of the seeds' K-SVD dictionaries is matched "
+        method=("docs/bundle-format.md, Aggregate bundles. Every pair of the seeds' K-SVD dictionaries is matched "
                 "by the Hungarian algorithm on |D_a^T D_b| (scipy linear_sum_assignment, maximising the total "
                 "|cos|); classes are those of each seed's content_style stage; std is the sample std (ddof 1)."))
 

@@ -217,10 +217,11 @@ def _checked_value(c: Check, entry: Mapping[str, Any]) -> tuple[Any, str, str]:
     """(value the check compares, how it was taken, why it is null) for one metric entry."""
     agg = entry.get("aggregate")
     if not isinstance(agg, Mapping):  # a single run: every statistic of one value is the value
-        what = f" (single run: its value stands for the {c.aggregate})" if c.aggregate in ("mean", "min", "max") \
-            else ""
+        what = (f" (single run, no values across seeds: its value stands for the {c.aggregate})"
+                if c.aggregate in ("mean", "min", "max") else "")
         if c.aggregate == "std":
-            return None, " [std]", "a single run has no spread across seeds (std needs an aggregate bundle)"
+            return None, " [std]", "no values across seeds here (a single run has no spread; std needs an " \
+                                   "aggregate bundle)"
         return entry.get("value"), what, "value is null (not computed; see the item summary)"
     stat = c.aggregate or "mean"
     n, n_seeds = agg.get("n"), agg.get("n_seeds", agg.get("n"))

@@ -1,8 +1,8 @@
 """Numerics across retraining seeds: spread of a metric, and atom matching between dictionaries.
 
 Pure functions (arrays in, arrays / dataclasses out). The aggregation of bundles that
-uses them is :mod:`evidence.aggregate`; the method is docs/method.md and the bundle
-fields docs/bundle-format.md, "Aggregate bundles".
+uses them is :mod:`evidence.aggregate`; the fields they fill are described in
+docs/bundle-format.md, "Aggregate bundles".
 
 Two dictionaries learned from different seeds have no common atom order and each atom
 is defined up to its sign, so atoms are compared by ``|cos|`` (the dictionaries have
