@@ -70,9 +70,9 @@ def _parse_created(text) -> datetime:
     return when.astimezone(timezone.utc) if when.tzinfo else when
 
 
-def read_pdf_evidence(path: str | Path) -> tuple[dict[str, list[bytes]], dict[str, str]]:
+def read_pdf_evidence(path: str | Path) -> tuple[dict[str, list[bytes | None]], dict[str, str]]:
     """``(attachments, pdfaid)`` of a PDF: name -> contents (one per embedded file of that
-    name), and the XMP ``pdfaid`` fields (``part``, ``conformance``; empty when absent).
+    name; None for a file specification without content), and the XMP ``pdfaid`` fields (``part``, ``conformance``; empty when absent).
 
     A file that is not a readable PDF is a UserError naming it.
     """
@@ -84,12 +84,29 @@ def read_pdf_evidence(path: str | Path) -> tuple[dict[str, list[bytes]], dict[st
         raise UserError(f"{path}: no such PDF file")
     try:
         reader = pypdf.PdfReader(path)
-        attachments = {str(k): list(v) for k, v in reader.attachments.items()}
+        attachments: dict[str, list[bytes | None]] = {}
+        names = reader.trailer["/Root"].get("/Names")
+        tree = names.get_object().get("/EmbeddedFiles") if names is not None else None
+        for name, spec in _name_tree(tree.get_object()) if tree is not None else ():
+            ef = spec.get("/EF")
+            content = ef.get_object()["/F"].get_object().get_data() if ef is not None else None
+            attachments.setdefault(name, []).append(content)
         meta = reader.trailer["/Root"].get("/Metadata")
         xmp = meta.get_object().get_data() if meta is not None else b""
-    except (PdfReadError, ValueError, KeyError, TypeError) as e:
+    except (PdfReadError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise UserError(f"{path}: not a readable PDF ({e})") from None
     return attachments, _pdfaid(xmp)
+
+
+def _name_tree(node, depth: int = 0):
+    """``(name, file specification)`` pairs of a PDF name tree (kids followed to a bounded depth)."""
+    if depth > 32:  # a hostile file could loop; real trees are a few levels deep
+        raise ValueError("embedded-file name tree nested too deeply")
+    flat = node.get("/Names") or []
+    for i in range(0, len(flat) - 1, 2):
+        yield str(flat[i]), flat[i + 1].get_object()
+    for kid in node.get("/Kids") or []:
+        yield from _name_tree(kid.get_object(), depth + 1)
 
 
 def _pdfaid(xmp: bytes) -> dict[str, str]:
@@ -126,6 +143,9 @@ def verify_pdf(path: str | Path, public_key=None) -> tuple[list[str], SignatureC
     for name, contents in sorted(attachments.items()):
         if len(contents) > 1:
             problems.append(f"duplicate: {name} is attached {len(contents)} times")
+        if contents[0] is None:
+            problems.append(f"empty: {name} is named but its content is not embedded")
+            attachments[name] = [b""]
     if MANIFEST not in attachments:
         problems.append(f"missing: {MANIFEST} (the PDF carries no evidence manifest)")
         return problems, None
