@@ -12,15 +12,15 @@ Rules (one function each, ``RULES`` in order):
   ``MARGIN_FRACTION`` (10 %) of its threshold, relative to the threshold's size (for a
   lower bound on a share, to the room left below 1: :func:`relative_margin`).
   Thresholds of exactly 0 are skipped: a count that must be zero has no relative margin.
-* ``fragile split`` (major): the claim cites evidence computed on the content/style
-  split (``SPLIT_ITEMS``) and the split's ``stable_fraction`` is below
+* ``fragile split`` (major): evidence computed on the content/style split
+  (``SPLIT_ITEMS``) supports the claim in this bundle and the split's ``stable_fraction`` is below
   ``MIN_STABLE_FRACTION`` (0.8) or a check on ``content_style.split`` fails.
 * ``interval crosses threshold`` (major): a passing check on metric ``X`` whose item
   also carries ``X_ci_low`` and ``X_ci_high`` (the bootstrap interval, see
   docs/bundle-format.md, "Metric names"), or the older spelling ``X_low`` /
   ``X_high``, and the comparator gives different answers at the two ends.
-* ``small sample`` (minor): a cited item's sample-size metric (``MIN_SAMPLE``) is
-  below its minimum.
+* ``small sample`` (minor): a cited item's sample-size metrics (``MIN_SAMPLE``) below
+  their minimums (one defeater per item naming them all).
 * ``objective without evidence`` (minor): objectives the claim supports that no item
   of the bundle is tagged to (one defeater naming them all; ``source``: their ids).
 * ``gallery awaiting review`` (minor): a cited ``gallery.atoms`` has
@@ -146,7 +146,7 @@ def thin_margin(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
 
 
 def fragile_split(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
-    if not any(i in SPLIT_ITEMS for i in facts.claim.evidence) or SPLIT_ITEM not in metrics:
+    if not any(i in SPLIT_ITEMS for i in facts.present) or SPLIT_ITEM not in metrics:
         return []
     out = []
     entry = _metric(metrics, SPLIT_ITEM, "stable_fraction")
@@ -187,15 +187,17 @@ def interval_crosses(facts: ClaimFacts, metrics, item_objectives) -> list[Defeat
 
 def small_sample(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
     out = []
-    for iid in facts.present:
+    for iid in facts.present:  # one defeater per item, naming every count below its minimum
+        low = []
         for name, minimum in MIN_SAMPLE.items():
             entry = _metric(metrics, iid, name)
             n = _num(entry.get("value")) if entry else None
             if n is not None and n < minimum:
                 unit = entry.get("unit") or ""
-                out.append(Defeater(facts.claim.id, "small sample",
-                                    f"{iid}.{name} = {fmt(n)}{' ' + unit if unit else ''}, below the minimum "
-                                    f"of {minimum}", MINOR, f"{iid}.{name}"))
+                low.append((name, f"{name} = {fmt(n)}{' ' + unit if unit else ''} (minimum {minimum})"))
+        if low:
+            out.append(Defeater(facts.claim.id, "small sample", f"{iid}: " + ", ".join(t for _, t in low),
+                                MINOR, ",".join(f"{iid}.{name}" for name, _ in low)))
     return out
 
 

@@ -79,6 +79,9 @@ def test_fragile_split(trace):
     assert all(x.severity == MAJOR for x in d if x.kind == "fragile split")
     # no split item in the bundle: nothing to say about its stability
     assert kinds(run(trace, base), "CLM-REL") == []
+    # the reliance evidence absent: nothing of CLM-REL stands on the split in this bundle
+    only_split = run(trace, {"content_style.split": {"stable_fraction": m(0.7)}})
+    assert "fragile split" not in kinds(only_split, "CLM-REL") and kinds(only_split, "CLM-CS") == ["fragile split"]
 
 
 def test_interval_crosses_threshold(trace):
@@ -102,8 +105,14 @@ def test_small_sample(trace):
     d = run(trace, {"training.accuracy": {"median_ratio_to_baseline": m(0.1), "n_test_samples": m(150)}})
     small = [x for x in d if x.claim_id == "CLM-KP"]
     assert [x.kind for x in small] == ["small sample"]
-    assert str(MIN_SAMPLE["n_test_samples"]) in small[0].message
+    assert f"n_test_samples = 150 (minimum {MIN_SAMPLE['n_test_samples']})" in small[0].message
     assert small[0].source == "training.accuracy.n_test_samples"
+    # two counts of one item below their minimums: one defeater naming both
+    d = run(trace, {"ksvd.fit": {"variance_explained": m(0.995)},
+                    "embeddings.pool": {"n_images": m(10), "n_tokens": m(999)}})
+    small = [x for x in d if x.claim_id == "CLM-DICT"]
+    assert len(small) == 1 and "n_images = 10 (minimum 200), n_tokens = 999 (minimum 1000)" in small[0].message
+    assert small[0].source == "embeddings.pool.n_images,embeddings.pool.n_tokens"
     d = run(trace, {"training.accuracy": {"median_ratio_to_baseline": m(0.1),
                                           "n_test_samples": m(MIN_SAMPLE["n_test_samples"])}})
     assert kinds(d, "CLM-KP") == []

@@ -124,8 +124,8 @@ def test_executive_summary_defeaters_and_appendix(rendered):
     # per claim: verdict, headline metric with threshold and margin, sample size, computed defeaters
     assert "CLM-DICT" in summary and "ksvd.\u200bfit.\u200bvariance_explained" in summary
     assert "&gt;= 0.9" in summary and "0.05" in summary and "+50%" in summary  # 0.05 of the 0.1 room
-    assert "100 " not in summary or "n_heldout_\u200btokens" in summary
-    assert "small sample" in summary and "ksvd.fit.n_heldout_tokens = 100" in summary
+    assert "n_\u200bheldout_\u200btokens" in summary  # the sample size shown
+    assert "small sample" in summary and "ksvd.fit: n_heldout_tokens = 100 (minimum 1000)" in summary
     # the defeater is also in the claim's own section, with its GSN diagram
     claim = html[html.index('id="claim-clm-dict"'):html.index('id="claim-clm-cs"')]
     assert "small sample" in claim and '<svg xmlns="http://www.w3.org/2000/svg" class="gsn"' in claim

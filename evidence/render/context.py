@@ -144,17 +144,25 @@ def summary_row(v: ClaimVerdict, metrics: dict, defeaters: list[Defeater]) -> di
                 "unit": unit, "required": f"{c.op} {fmt_value(c.threshold)}", "status": h.status,
                 "margin": "", "relative": ""}
         if h.value is not None:
-            head["margin"] = fmt_value(margin_of(h.value, c.op, c.threshold))
+            head["margin"] = f"{margin_of(h.value, c.op, c.threshold):+.3g}"
             rel = relative_margin(h.value, c.op, c.threshold)
             head["relative"] = f"{rel:+.0%}" if rel is not None else ""
     n = sample_size(claim, metrics)
-    others = [r.message for r in v.results if r.failed and (h is None or r is not h)]
+    # why it is not a pass, briefly: failed checks besides the headline, then what could not be evaluated
+    others = [r.message for r in v.results if r.status == "fail" and (h is None or r is not h)]
+    unevaluated = [r.check.metric for r in v.results if r.status == "missing"]
     if not v.present:
-        others.insert(0, "none of the cited evidence items is in the bundle")
-    elif v.missing:
-        others.append("cited items not in the bundle: " + ", ".join(v.missing))
+        others = ["none of the cited evidence items is in the bundle"]
+    else:
+        if unevaluated:
+            others.append("not evaluated (metric or item missing): " + ", ".join(unevaluated))
+        if v.missing:
+            others.append("cited items not in the bundle: " + ", ".join(v.missing))
+    n_pass = sum(r.status == "pass" for r in v.results)
+    n_fail = sum(r.status == "fail" for r in v.results)
     return {"id": claim.id, "anchor": "claim-" + claim.id.lower(), "title": claim.title, "verdict": v.verdict,
-            "headline": head, "n_checks": len(v.results), "n_failed": sum(r.failed for r in v.results),
+            "headline": head, "n_checks": len(v.results), "n_pass": n_pass, "n_fail": n_fail,
+            "n_unevaluated": len(unevaluated),
             "sample": {"metric": n[0], "value": fmt_value(n[1]), "unit": n[2]} if n else None,
             "defeaters": [d for d in defeaters if d.claim_id == claim.id], "other_reasons": others}
 

@@ -203,11 +203,13 @@ class _Box:
     label: list[str]
     body: list[str]
 
-    footer: bool = False  #: a last line kept free for the verdict tag and the defeater count
+    footer: bool = False  #: a last line kept free for the verdict tag
+    note: str = ""  #: a red line after the text (the overview's defeater count)
 
     @property
     def h(self) -> float:
-        return box_height(self.el.kind, len(self.label) + len(self.body) + (1 if self.footer else 0))
+        n = len(self.label) + len(self.body) + (1 if self.footer else 0) + (1 if self.note else 0)
+        return box_height(self.el.kind, n)
 
     @property
     def cx(self) -> float:
@@ -219,11 +221,13 @@ def box_height(kind: str, n_lines: int) -> float:
     return n_lines * LINE + 2 * PAD + extra
 
 
-def _box(el: Element, x: float, y: float, w: float, brief: bool = False) -> _Box:
-    """``el`` laid out ``w`` wide at (x, y); ``brief``: its label only (the overview's claims)."""
+def _box(el: Element, x: float, y: float, w: float, brief: bool = False, n_defeaters: int = 0) -> _Box:
+    """``el`` laid out ``w`` wide at (x, y); ``brief``: its label and defeater count only (the overview)."""
     inner = w - 2 * PAD - (w * 0.22 if el.kind == "solution" else 0) - (20 if el.kind == "strategy" else 0)
     body = wrap(el.text, inner) if el.text and not brief else []
-    return _Box(el, x, y, w, wrap(el.label, inner, bold=True), body, footer=bool(el.status) and el.kind == "goal")
+    note = f"{n_defeaters} defeater{'s' if n_defeaters > 1 else ''}" if brief and n_defeaters else ""
+    return _Box(el, x, y, w, wrap(el.label, inner, bold=True), body, footer=bool(el.status) and el.kind == "goal",
+                note=note)
 
 
 def _colours(el: Element) -> tuple[str, str]:
@@ -261,6 +265,8 @@ def _text(b: _Box) -> str:
         weight = ' font-weight="bold"' if i < len(b.label) else ""
         parts.append(f'<text x="{tx:.1f}" y="{y:.1f}"{anchor}{weight}>{escape(line)}</text>')
         y += LINE
+    if b.note:
+        parts.append(f'<text x="{tx:.1f}" y="{y:.1f}" fill="{_COUNTER[1]}" font-weight="bold">{escape(b.note)}</text>')
     return "".join(parts)
 
 
@@ -301,7 +307,7 @@ def _line(points: list[tuple[float, float]], colour: str = _INK, dash: bool = Fa
 
 
 def _grid(parent: _Box, children: list[Element], top: float, x0: float, width: float, cols: int,
-          brief: bool = False) -> tuple[list[_Box], list[str], float]:
+          brief: bool = False, counts: dict[str, int] | None = None) -> tuple[list[_Box], list[str], float]:
     """Children in rows of ``cols`` below ``top``, linked to ``parent`` (supportedBy arrows).
 
     One row: a bus under the parent. Several rows: a trunk along the left edge with a
@@ -316,7 +322,8 @@ def _grid(parent: _Box, children: list[Element], top: float, x0: float, width: f
     rows = [children[i:i + cols] for i in range(0, len(children), cols)]
     bus_ys = []
     for row in rows:
-        row_boxes = [_box(el, gx + k * (cw + GAP), y, cw, brief) for k, el in enumerate(row)]
+        row_boxes = [_box(el, gx + k * (cw + GAP), y, cw, brief, (counts or {}).get(el.id, 0))
+                     for k, el in enumerate(row)]
         # in a single short row, centre the children under the parent
         if not many and len(row) < cols:
             span = len(row) * cw + (len(row) - 1) * GAP
@@ -368,13 +375,9 @@ def overview_svg(arg: Argument) -> str:
     parts = [_draw(goal), *ctx_parts,
              _line([(goal.cx, goal.y + goal.h), (goal.cx, strat.y)]) + _arrow(goal.cx, strat.y), _draw(strat)]
     claims = [els[c] for c in arg.claims]
-    boxes, links, bottom = _grid(strat, claims, strat.y + strat.h, 0, MAX_WIDTH, 4, brief=True)
+    counts = {c.id: sum(1 for e in els.values() if c.id in e.challenges) for c in claims}
+    boxes, links, bottom = _grid(strat, claims, strat.y + strat.h, 0, MAX_WIDTH, 4, brief=True, counts=counts)
     parts += links + [_draw(b) for b in boxes]
-    for b in boxes:  # how many defeaters challenge each claim
-        n = sum(1 for e in els.values() if b.el.id in e.challenges)
-        if n:
-            parts.append(f'<text x="{b.x + PAD}" y="{b.y + b.h - 4:.1f}" fill="{_COUNTER[1]}" '
-                         f'font-weight="bold">{n} defeater{"s" if n > 1 else ""}</text>')
     legend_y = bottom + 18
     parts.append(_legend(legend_y))
     return _svg(parts, MAX_WIDTH, legend_y + 14, "Assurance argument (GSN), top level")
