@@ -1,4 +1,4 @@
-"""dossier.pdf as PDF/A-3b with the evidence attached; evidence verify dossier.pdf (docs/bundle-format.md, 10)."""
+"""dossier.pdf as PDF/A-3b with the evidence attached; evidence verify dossier.pdf (docs/bundle-format.md, Evidence attached to the PDF)."""
 
 import io
 import json

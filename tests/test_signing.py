@@ -1,4 +1,4 @@
-"""Signed bundles: keygen, sign, verify --pubkey (docs/bundle-format.md, section 9)."""
+"""Signed bundles: keygen, sign, verify --pubkey (docs/bundle-format.md, Signatures)."""
 
 import json
 import shutil

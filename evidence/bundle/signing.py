@@ -1,4 +1,4 @@
-"""Ed25519 signatures over a bundle's evidence manifest (contract: docs/bundle-format.md, section 9).
+"""Ed25519 signatures over a bundle's evidence manifest (contract: docs/bundle-format.md, Signatures).
 
 What is signed is the **evidence manifest**: ``manifest.json`` with the entries of the
 files written after assembly (:data:`DERIVED_FILES`: the dossier, the JUnit report and

@@ -1,7 +1,7 @@
 """The evidence inside the dossier PDF: PDF/A-3b embedded files, and checking them back.
 
 ``dossier.pdf`` declares PDF/A-3b and carries as embedded files (docs/bundle-format.md,
-section 10):
+Evidence attached to the PDF):
 
 * ``manifest.json``: the bundle's evidence manifest (:func:`evidence_manifest_bytes`:
   the manifest without the entries of the dossier, the JUnit report and the signature,
