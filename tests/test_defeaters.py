@@ -195,3 +195,31 @@ def test_fragile_split_without_the_split_check(trace):
     checks = [c for c in trace.default_checks() if c.item_id != "content_style.split"]
     d = compute_defeaters(trace, metrics, tags(trace), evaluate(checks, metrics))
     assert kinds(d, "CLM-REL") == ["fragile split"] and "70%" in d[[x.claim_id for x in d].index("CLM-REL")].message
+
+
+def test_runners_follow_the_interval_and_sample_names():
+    """docs/bundle-format.md, "Metric names with a meaning": every interval end has its partner and its
+    metric; the sample-size names the summary reads are declared by at least one runner."""
+    from evidence.defeaters import INTERVAL_SUFFIXES, SAMPLE_ORDER
+    from evidence.runners import registry
+
+    declared = {}
+    for cls in registry().values():
+        declared.update(cls.emits)
+    n_intervals = 0
+    for item_id, names in declared.items():
+        names = set(names)
+        for name in names:
+            # the first suffix pair the name ends with (the documented _ci_ spelling before the older one)
+            pair = next(((lo, hi) for lo, hi in INTERVAL_SUFFIXES if name.endswith(lo)), None)
+            if pair is None:
+                continue
+            lo, hi = pair
+            base = name[: -len(lo)]
+            assert base + hi in names, f"{item_id}.{name}: no {base + hi}"
+            # the interval's own metric, unless a qualifier names a variant (X_<variant>_ci_low)
+            assert base in names or lo == "_ci_low", f"{item_id}.{name}: no metric {base}"
+            n_intervals += 1
+    assert n_intervals >= 3  # reliance.split, content_style.split, ooms.frontier at least
+    every = {n for names in declared.values() for n in names}
+    assert set(SAMPLE_ORDER) <= every, set(SAMPLE_ORDER) - every
