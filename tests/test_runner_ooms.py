@@ -290,3 +290,31 @@ def test_export_refuses_overwrite_and_a_bundle_without_the_monitor(ran, exported
                           "0" * 64, 0)
     assert main(["monitor", "export", str(bundle), "--out", str(tmp_path / "m.json")]) == 2
     assert "has no ooms.monitor item" in capsys.readouterr().err
+
+
+def test_rows_without_an_inverse_crop_are_counted_not_hidden(tmp_path, pipeline):
+    from evidence.errors import UserError
+
+    def run_on(size, name):
+        cfg = config_from_dict({"run": {"stages": ["data", "ooms"]}, "data": {**DATA, "synth_size": size},
+                                "ksvd": {"n_atoms": K, "nnz": NNZ}, "ooms": OOMS})
+        dctx = stage_context(tmp_path, "data", cfg, name=f"data_{name}")
+        dctx.out_dir.mkdir(parents=True)
+        DataRunner().run(dctx)
+        ctx = stage_context(tmp_path, "ooms", cfg, {**pipeline["dirs"], "data": dctx.out_dir}, name=f"ooms_{name}")
+        ctx.out_dir.mkdir(parents=True)
+        OomsRunner().run(ctx)
+        return dctx.out_dir, ctx
+
+    # in 72 x 56 images half of the rows leave no room for a crop without a runway corner
+    data, ctx = run_on([72, 56], "half")
+    bogo = stage_crop_dataset(data, "train")
+    inverse = stage_crop_dataset(data, "train", mode="inverse")
+    assert 0 < inverse.skipped < len(bogo)
+    fr = ctx.items[0]
+    assert fr["metrics"]["n_rows_without_inverse"]["value"] == inverse.skipped
+    assert fr["metrics"]["n_rows"]["value"] == len(bogo) - inverse.skipped
+    assert f"{inverse.skipped} row(s) without an inverse crop" in fr["summary"]
+    assert read_features(ctx.out_dir).n_no_inverse == inverse.skipped
+    with pytest.raises(UserError, match=r"0 row\(s\) with both .* 16 without an inverse crop"):
+        run_on([64, 48], "none")  # no row has an inverse crop at all
