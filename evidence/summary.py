@@ -34,6 +34,7 @@ class BundleSummary:
     warnings: list[CheckResult]  #: failed warning-severity checks
     unverified: list[str]  #: manifest mismatches (only with no_verify)
     signer: str | None  #: key fingerprint of a valid signature
+    signature_problems: list[str]  #: why signature.json does not match (empty: valid or unsigned)
     n_checks: int
 
 
@@ -50,7 +51,8 @@ def summarise(root: str | Path, policy: str | Path | None = None, no_verify: boo
         title=str((bundle.manifest.get("project") or {}).get("title") or "Evidence bundle"),
         bundle_id=bundle.manifest["bundle_id"], overall=overall_verdict(verdicts), verdicts=verdicts,
         failing=[r for r in results if r.blocking], warnings=[r for r in results if r.failed and not r.blocking],
-        unverified=problems, signer=sig.fingerprint if sig.ok else None, n_checks=len(results))
+        unverified=problems, signer=sig.fingerprint if sig.ok else None, signature_problems=sig.problems,
+        n_checks=len(results))
 
 
 def _claims_of(r: CheckResult, verdicts: list[ClaimVerdict]) -> list[str]:
@@ -109,6 +111,8 @@ def to_text(s: BundleSummary) -> str:
 
 def _signed(s: BundleSummary, md: bool = True) -> str:
     q = "`" if md else ""
+    if s.signature_problems:
+        return "INVALID signature (" + "; ".join(s.signature_problems) + ")"
     return f"signed by key {q}{s.signer}{q}" if s.signer else "unsigned"
 
 

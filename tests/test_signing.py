@@ -166,3 +166,21 @@ def _unsigned_cover(tmp_path) -> str:
     main(["render", str(root), "--no-pdf"])
     html = (root / "dossier.html").read_text()
     return html[html.index('id="signature"'):][:200]
+
+
+def test_a_broken_signature_is_said_on_the_cover_and_in_the_summary(tmp_path, keys, capsys):
+    root = _bundle(tmp_path)
+    main(["sign", str(root), "--key", str(keys["b"][0])])
+    by_b = json.loads((root / SIGNATURE).read_text())
+    main(["sign", str(root), "--key", str(keys["a"][0]), "--force"])
+    # b's signature with a's public key and fingerprint: well-formed, but not a's signature
+    forged = {**json.loads((root / SIGNATURE).read_text()), "signature": by_b["signature"]}
+    (root / SIGNATURE).write_text(json.dumps(forged))
+    add_to_manifest(root, [SIGNATURE])
+    assert main(["verify", str(root)]) == 1  # even without --pubkey
+    assert main(["render", str(root), "--no-pdf"]) == 0
+    html = (root / "dossier.html").read_text()
+    assert "INVALID signature" in html[html.index('id="signature"'):][:300]
+    capsys.readouterr()
+    main(["summary", str(root)])
+    assert "INVALID signature" in capsys.readouterr().out
