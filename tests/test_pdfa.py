@@ -133,3 +133,17 @@ def test_verify_pdf_without_evidence_or_not_pdfa(signed_render, tmp_path, capsys
     not_pdf.write_text("hello")
     assert main(["verify", str(not_pdf)]) == 2
     assert "not a readable PDF" in capsys.readouterr().err
+
+
+def test_an_unverified_render_attaches_what_is_there_and_the_pdf_says_so(tmp_path, capsys):
+    items = [make_item("ksvd.fit", {"variance_explained": 0.95}, claims=["CLM-DICT"], objectives=["EXP-03"]),
+             make_item("reliance.split", {"content_share": 0.8}, claims=["CLM-REL"], objectives=["HF-01"])]
+    root = bundle_from(tmp_path, items)
+    (root / "items" / "reliance.split.json").unlink()
+    item = root / "items" / "ksvd.fit.json"
+    item.write_text(item.read_text().replace("0.95", "0.99"))
+    assert main(["render", str(root), "--no-verify"]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(root / "dossier.pdf")]) == 1
+    out = capsys.readouterr().out
+    assert "missing: items/reliance.split.json" in out and "changed: items/ksvd.fit.json" in out

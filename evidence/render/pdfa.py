@@ -35,12 +35,16 @@ _PDFAID = "{http://www.aiim.org/pdfa/ns/id/}"
 def attachment_specs(root: str | Path, manifest: dict) -> list[tuple[str, bytes, str, str]]:
     """``(name, content, relationship, description)`` of every file to embed, manifest first.
 
-    ``manifest`` is the bundle's current manifest; files are read from ``root``.
+    ``manifest`` is the bundle's current manifest; files are read from ``root``. A listed
+    file that is not there (a bundle rendered with ``--no-verify``) is left out, so the
+    PDF's own check names it as missing.
     """
     root = Path(root)
     specs = [(MANIFEST, evidence_manifest_bytes(manifest), "Data",
               "Evidence manifest: sha256 of every attached evidence file (docs/bundle-format.md)")]
     for rel in evidence_manifest(manifest)["files"]:
+        if not (root / rel).is_file():
+            continue
         kind = "Source" if rel.startswith("trace/") else "Data"
         specs.append((rel, (root / rel).read_bytes(), kind, f"Evidence bundle file {rel}"))
     if SIGNATURE in manifest["files"] and (root / SIGNATURE).is_file():
