@@ -352,7 +352,7 @@ def _grid(parent: _Box, children: list[Element], top: float, x0: float, width: f
 
 def _svg(parts: list[str], width: float, height: float, title: str) -> str:
     w, h = min(MAX_WIDTH, width), height
-    return (f'<svg xmlns="http://www.w3.org/2000/svg" class="gsn" role="img" viewBox="0 0 {w:.0f} {h:.0f}" '
+    return (f'<svg xmlns="http://www.w3.org/2000/svg" class="gsn" viewBox="0 0 {w:.0f} {h:.0f}" '
             f'width="{w * PT_PER_UNIT:.1f}pt" height="{h * PT_PER_UNIT:.1f}pt" '
             f'font-family="DejaVu Sans, Liberation Sans, Helvetica, Arial, sans-serif" font-size="{FONT}" '
             f'fill="{_INK}"><title>{escape(title)}</title>' + "".join(parts) + "</svg>")
