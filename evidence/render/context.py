@@ -204,7 +204,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
                 "description": m.get("description", ""),
                 "aggregate": (f"mean {fmt_value(agg.get('mean'))}, std {fmt_value(agg.get('std'))}, "
                               f"min {fmt_value(agg.get('min'))}, max {fmt_value(agg.get('max'))} over "
-                              f"{fmt_value(agg.get('n'))} seeds") if agg else "",
+                              f"{fmt_value(agg.get('n_seeds', agg.get('n')))} seeds") if agg else "",
                 "checks": [{"threshold": f"{r.check.op} {fmt_value(r.check.threshold)}",
                             "status": r.status, "severity": r.check.severity} for r in checks_here],
             })
