@@ -39,7 +39,8 @@ AGGREGATE_EMITS: dict[str, tuple[str, ...]] = {
         "matched_similarity_median", "matched_similarity_min", "frac_partner_above_threshold",
         "class_agreement", "class_agreement_all", "n_partners_compared", "content_share_mean",
         "content_share_std", "median_ratio_to_baseline_std", "variance_explained_std",
-        "auroc_at_lambda_ref_std"),
+        "auroc_at_lambda_ref_std", "n_alignment_tokens", "aligned_matched_similarity_mean",
+        "aligned_matched_similarity_median", "aligned_frac_partner_above_threshold", "aligned_class_agreement"),
 }
 #: (item, metric) whose spread across seeds the stability item reports (CLM-SEED's statement)
 HEADLINE = (("training.accuracy", "median_ratio_to_baseline"), ("ksvd.fit", "variance_explained"),
@@ -344,6 +345,30 @@ def _save_figure(fig, staging: Path, rel: str, caption: str) -> dict:
 # ----------------------------------------------------------------------------- seeds.stability
 
 
+def _shared_features(sources: list[Source]) -> tuple[list[np.ndarray] | None, str]:
+    """Per seed the embeddings of the tokens every seed's dictionary pool holds, rows aligned.
+
+    Tokens are identified by (image row id, patch, CLS or not): the seeds share their data
+    and crops, so their pools hold the same tokens. (None, why) when a pool is missing.
+    """
+    from .artifacts.pool import read_pool
+
+    dirs = [s.run_dir / "stages" / "embeddings" for s in sources]  # type: ignore[operator]
+    if not all((d / "pool.npz").is_file() for d in dirs):
+        return None, "no embeddings stage (pool.npz) in every run folder"
+    pools = [read_pool(d) for d in dirs]
+    keys = [list(zip(p.row_ids[p.image].tolist(), p.patch.tolist(), p.is_cls.tolist())) for p in pools]
+    common = set(keys[0]).intersection(*keys[1:])
+    if not common:
+        return None, "the seeds' dictionary pools share no token"
+    order = [k for k in keys[0] if k in common]
+    feats = []
+    for p, ks in zip(pools, keys):
+        index = {k: i for i, k in enumerate(ks)}
+        feats.append(p.Z[[index[k] for k in order]].astype(np.float64))
+    return feats, ""
+
+
 def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, str | None]:
     """(dictionaries, labels or None, why not) read from the run folders' stages."""
     from .artifacts.classes import read_classes
@@ -379,6 +404,13 @@ def _stability_item(sources: list[Source], items: list[dict], staging: Path, pro
         return None
     stab = dictionary_stability(dicts, labels, PARTNER_THRESHOLD)
     sims = stab.similarities
+    feats, why_not_aligned = _shared_features(sources)
+    if feats is not None and feats[0].shape[1] != dicts[0].shape[0]:
+        feats, why_not_aligned = None, "the pooled embeddings and the dictionaries differ in dimension"
+    aligned = dictionary_stability(dicts, labels, PARTNER_THRESHOLD, features=feats) if feats else None
+    if aligned is None:
+        notes.append(f"seeds.stability: no aligned matching ({why_not_aligned})")
+    al_sims = aligned.similarities if aligned else None
     seeds = [s.seed for s in sources]
     agg = {it["id"]: it["metrics"] for it in items}
 
@@ -389,8 +421,10 @@ def _stability_item(sources: list[Source], items: list[dict], staging: Path, pro
     if labels is None:
         notes.append("seeds.stability: no class agreement (content_style classes missing or of another size)")
     pair_rows = [[seeds[p.a], seeds[p.b], float(p.similarity.mean()), float(np.median(p.similarity)),
-                  float(p.similarity.min()), p.frac_above, p.class_agreement, p.class_agreement_all, p.n_compared]
-                 for p in stab.pairs]
+                  float(p.similarity.min()), p.frac_above, p.class_agreement, p.class_agreement_all, p.n_compared,
+                  float(np.median(q.similarity)) if q else None, q.frac_above if q else None,
+                  q.class_agreement if q else None]
+                 for p, q in zip(stab.pairs, aligned.pairs if aligned else [None] * len(stab.pairs))]
     spread_rows = [[f"{iid}.{name}", h.get("mean"), h.get("std"), h.get("min"), h.get("max"), h.get("n")]
                    for iid, name in HEADLINE for h in [headline(iid, name)]]
     frac = stab.frac_above
@@ -407,12 +441,21 @@ def _stability_item(sources: list[Source], items: list[dict], staging: Path, pro
     else:
         summary += (f"Of the {sum(p.n_compared for p in stab.pairs)} close partners with both atoms "
                     f"active, {agree:.0%} keep their content/style class. ")
+    if aligned is not None:
+        summary += (f"After rotating each seed's embedding space onto the other's (orthogonal Procrustes on "
+                    f"{feats[0].shape[0]} tokens both pools hold; models trained from different seeds need not "
+                    f"share a basis), the median matched similarity is {np.median(al_sims):.3f}, "
+                    f"{aligned.frac_above:.0%} of the atoms have a partner >= {PARTNER_THRESHOLD:g}"
+                    + (f" and {aligned.class_agreement:.0%} of those keep their class. "
+                       if aligned.class_agreement is not None else ". "))
+    else:
+        summary += f"No aligned matching: {why_not_aligned}. "
     if share.get("std") is not None:
         summary += (f"The content share is {share['mean']:.3f} +- {share['std']:.3f} (mean +- sample std over "
                     f"{share['n']} seeds).")
     else:
         summary += "The content share's spread is null: reliance.split is missing or null in a seed."
-    fig = _stability_figure(stab, seeds, staging)
+    fig = _stability_figure(stab, aligned, seeds, staging)
     metrics = {
         "n_seeds": metric(len(seeds), "seeds"), "n_pairs": metric(len(stab.pairs), "pairs"),
         "n_atoms": metric(K, "atoms", description="atoms of the first seed's dictionary"),
@@ -433,6 +476,14 @@ def _stability_item(sources: list[Source], items: list[dict], staging: Path, pro
                                                "", False),
         "variance_explained_std": metric(headline("ksvd.fit", "variance_explained").get("std"), "", False),
         "auroc_at_lambda_ref_std": metric(headline("ooms.frontier", "auroc_at_lambda_ref").get("std"), "", False),
+        "n_alignment_tokens": metric(feats[0].shape[0] if feats else None, "tokens",
+                                     description="tokens of both pools behind the Procrustes rotation"),
+        "aligned_matched_similarity_mean": metric(float(al_sims.mean()) if aligned else None, "|cos|", True),
+        "aligned_matched_similarity_median": metric(float(np.median(al_sims)) if aligned else None, "|cos|", True),
+        "aligned_frac_partner_above_threshold": metric(aligned.frac_above if aligned else None, "", True,
+                                                       "as frac_partner_above_threshold, after alignment"),
+        "aligned_class_agreement": metric(aligned.class_agreement if aligned else None, "", True,
+                                          "as class_agreement, after alignment"),
     }
     undeclared = set(metrics) - set(AGGREGATE_EMITS["seeds.stability"])
     assert not undeclared, undeclared
@@ -441,28 +492,41 @@ def _stability_item(sources: list[Source], items: list[dict], staging: Path, pro
         objectives=["LM-11", "LM-07-SL", "IMP-09"], claims=(), metrics=metrics,
         tables=[table("Dictionary pairs", ["seed a", "seed b", "|cos| mean", "|cos| median", "|cos| min",
                                            f"share >= {PARTNER_THRESHOLD:g}", "class agreement (close)",
-                                           "class agreement (all)", "close pairs compared"], pair_rows,
-                      note="Atoms paired one-to-one by the assignment of largest total |cos| (sign ignored). "
-                           "Class agreement counts pairs whose atoms are both active (contentful or stylistic)."),
+                                           "class agreement (all)", "close pairs compared", "aligned |cos| median",
+                                           f"aligned share >= {PARTNER_THRESHOLD:g}", "aligned class agreement"],
+                      pair_rows,
+                      note="Atoms paired one-to-one by the assignment of largest total |cos| (sign ignored), "
+                           "raw and after an orthogonal Procrustes rotation of the second seed's embedding space "
+                           "onto the first's. Class agreement counts pairs whose atoms are both active "
+                           "(contentful or stylistic)."),
                 table("Spread of the headline metrics", ["metric", "mean", "std", "min", "max", "n"], spread_rows)],
         figures=[fig], provenance=dict(prov),
         method=("docs/bundle-format.md, Aggregate bundles. Every pair of the seeds' K-SVD dictionaries is matched "
                 "by the Hungarian algorithm on |D_a^T D_b| (scipy linear_sum_assignment, maximising the total "
-                "|cos|); classes are those of each seed's content_style stage; std is the sample std (ddof 1)."))
+                "|cos|), once in the raw coordinates and once after rotating the second seed's space onto the "
+                "first's (orthogonal Procrustes on the embeddings both dictionary pools hold for the same tokens); "
+                "classes are those of each seed's content_style stage; std is the sample std (ddof 1)."))
 
 
-def _stability_figure(stab, seeds: list[int], staging: Path) -> dict:
+def _stability_figure(stab, aligned, seeds: list[int], staging: Path) -> dict:
     from .runners.base import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.4))
     bins = np.linspace(0, 1, 41)
-    for p in stab.pairs:
-        ax.hist(p.similarity, bins=bins, histtype="step", lw=1.2, label=f"seeds {seeds[p.a]} / {seeds[p.b]}")
+    for i, p in enumerate(stab.pairs):
+        color = f"C{i % 10}"
+        ax.hist(p.similarity, bins=bins, histtype="step", lw=1, ls=":", color=color,
+                label=f"seeds {seeds[p.a]} / {seeds[p.b]}, raw")
+        if aligned is not None:
+            ax.hist(aligned.pairs[i].similarity, bins=bins, histtype="step", lw=1.4, color=color,
+                    label=f"seeds {seeds[p.a]} / {seeds[p.b]}, aligned")
     ax.axvline(stab.threshold, color="#c0392b", lw=1, ls="--", label=f"|cos| = {stab.threshold:g}")
     ax.set_xlabel("|cos| of matched atoms")
     ax.set_ylabel("atoms")
     ax.legend(fontsize=7, loc="upper left")
     return _save_figure(fig, staging, "seeds/matched_similarity.svg",
                         "Distribution of the |cos| between each atom and its partner in the other seed's "
-                        "dictionary, one histogram per pair of seeds; the dashed line is the partner threshold.")
+                        "dictionary, one histogram per pair of seeds: dotted in the raw coordinates, solid after "
+                        "the Procrustes alignment of the two embedding spaces; the dashed line is the partner "
+                        "threshold.")

@@ -149,6 +149,7 @@ def test_run_seeds_shares_the_data_stage_and_resumes(tmp_path, monkeypatch, one_
     st = b.items["seeds.stability"]["metrics"]
     assert st["n_pairs"]["value"] == 1 and 0 < st["matched_similarity_mean"]["value"] <= 1
     assert st["content_share_std"]["value"] is not None
+    assert st["n_alignment_tokens"]["value"] > 0 and st["aligned_matched_similarity_median"]["value"] is not None
     assert b.items["data.composition"]["metrics"]["n_images"]["aggregate"]["std"] == 0  # same data
     # resumable: finished seeds are kept as they are
     _, again = pipeline.run_seeds(cfg, [0, 1], tmp_path / "study", render=False, quiet=True)

@@ -87,3 +87,24 @@ def test_spread_statistics():
     one = spread([0.5, None])
     assert one["n"] == 1 and one["std"] is None and one["values"] == [0.5, None]
     assert spread([None])["mean"] is None
+
+
+def test_a_rotated_representation_is_recovered_by_alignment():
+    """Seed b = seed a's embedding space rotated (and its atoms permuted): raw |cos| is low,
+    after Procrustes on the shared tokens every atom finds its partner exactly."""
+    from scipy.stats import special_ortho_group
+
+    d, K, n = 16, 20, 200
+    rng = np.random.default_rng(7)
+    Q = special_ortho_group.rvs(d, random_state=8)  # b-space = a-space rotated: z_b = Q z_a
+    Z_a = rng.normal(size=(n, d))
+    Z_b = Z_a @ Q.T
+    D = _dictionary(d, K, 9)
+    perm = rng.permutation(K)
+    D_b = (Q @ D)[:, perm]
+    lab = _labels(K, 2)
+    raw = dictionary_stability([D, D_b], [lab, lab[perm]])
+    aligned = dictionary_stability([D, D_b], [lab, lab[perm]], features=[Z_a, Z_b])
+    assert raw.frac_above < 0.5
+    np.testing.assert_allclose(aligned.similarities, 1.0, atol=1e-9)
+    assert aligned.frac_above == 1.0 and aligned.class_agreement == 1.0

@@ -8,6 +8,12 @@ Two dictionaries learned from different seeds have no common atom order and each
 is defined up to its sign, so atoms are compared by ``|cos|`` (the dictionaries have
 unit columns) and paired by the assignment that maximises the total ``|cos|``
 (Hungarian algorithm, ``scipy.optimize.linear_sum_assignment``).
+
+Two models trained from different seeds need not share a basis of their embedding space:
+a rotated copy of the same representation gives low raw |cos| between equal concepts. So
+the matching can also be done after rotating the second seed's space onto the first's by
+orthogonal Procrustes on the embeddings both models give to the same tokens (same data and
+crops: the seeds differ only in training).
 """
 
 from __future__ import annotations
@@ -70,6 +76,19 @@ def match_atoms(D_a: np.ndarray, D_b: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return partner.astype(np.int64), sim
 
 
+def procrustes_rotation(Z_a: np.ndarray, Z_b: np.ndarray) -> np.ndarray:
+    """Orthogonal R [d, d] minimising ``||Z_b R - Z_a||_F`` (Z_a, Z_b: [n, d], rows = the same tokens).
+
+    A column vector v of seed b's space maps to ``R.T @ v`` in seed a's space, so a
+    dictionary ``D_b`` [d, K] becomes ``R.T @ D_b`` (unit columns stay unit).
+    """
+    A, B = np.asarray(Z_a, np.float64), np.asarray(Z_b, np.float64)
+    if A.shape != B.shape or A.ndim != 2:
+        raise ValueError(f"procrustes_rotation: expected two [n, d] arrays of one shape, got {A.shape} and {B.shape}")
+    U, _, Vt = np.linalg.svd(B.T @ A)
+    return U @ Vt
+
+
 @dataclass(frozen=True)
 class PairStability:
     """The matching of seed ``a``'s dictionary with seed ``b``'s (indices into the seed list)."""
@@ -118,7 +137,8 @@ class Stability:
 
 
 def dictionary_stability(dicts: Sequence[np.ndarray], labels: Sequence[np.ndarray] | None = None,
-                         threshold: float = PARTNER_THRESHOLD) -> Stability:
+                         threshold: float = PARTNER_THRESHOLD,
+                         features: Sequence[np.ndarray] | None = None) -> Stability:
     """Match every pair of seed dictionaries and measure how many atoms come back.
 
     ``dicts``: one [d, K_s] unit-column dictionary per seed (one d). ``labels``: per seed,
@@ -128,16 +148,23 @@ def dictionary_stability(dicts: Sequence[np.ndarray], labels: Sequence[np.ndarra
     atoms whose partner reaches ``threshold``, and the share of partners keeping their
     class: over partners above the threshold whose atoms are both active
     (``class_agreement``) and over every matched pair of active atoms
-    (``class_agreement_all``).
+    (``class_agreement_all``). ``features``: per seed, [n, d] embeddings of the same n
+    tokens (row i = one token in every seed); when given, the second dictionary of each
+    pair is first rotated into the first's space (:func:`procrustes_rotation`).
     """
     if not 0 < threshold <= 1:
         raise ValueError(f"threshold must be in (0, 1], got {threshold}")
     if labels is not None and len(labels) != len(dicts):
         raise ValueError(f"{len(dicts)} dictionaries but {len(labels)} label arrays")
+    if features is not None and len(features) != len(dicts):
+        raise ValueError(f"{len(dicts)} dictionaries but {len(features)} feature arrays")
     pairs = []
     for a, b in itertools.combinations(range(len(dicts)), 2):
         first, second = (a, b) if dicts[a].shape[1] <= dicts[b].shape[1] else (b, a)
-        partner, sim = match_atoms(dicts[first], dicts[second])
+        D_second = np.asarray(dicts[second], np.float64)
+        if features is not None:
+            D_second = procrustes_rotation(features[first], features[second]).T @ D_second
+        partner, sim = match_atoms(dicts[first], D_second)
         close = sim >= threshold
         agree = agree_all = None
         n_cmp = 0
