@@ -23,6 +23,16 @@ from .analysis.seeds import spread
 from .verdicts import claim_verdicts
 
 ABSENT = "absent"  #: verdict shown for a claim a bundle's claims file does not have
+#: with three or more bundles, the headline numbers in the layout of the paper's tables:
+#: (title, [(column, item id, metric)]), each cell mean +- std over the bundles
+PAPER_TABLES = (
+    ("Table I: keypoint error [px]", [("train MAE", "training.accuracy", "train_mae_px"),
+                                      ("train median", "training.accuracy", "train_median_px"),
+                                      ("test MAE", "training.accuracy", "test_mae_px"),
+                                      ("test median", "training.accuracy", "test_median_px")]),
+    ("Table II: head reliance by class", [("contentful", "reliance.split", "content_share"),
+                                          ("stylistic", "reliance.split", "style_share")]),
+)
 
 
 @dataclass
@@ -136,6 +146,28 @@ def _change(old: float | None, new: float | None, precision: int) -> tuple[str, 
     return f"{d:+.{precision}g}", pct
 
 
+def paper_tables(diff: Diff, precision: int) -> list[tuple[str, list[str], list[str]]]:
+    """(title, columns, the one row of ``mean +- std (n)`` cells) of each :data:`PAPER_TABLES` entry
+    whose metrics the bundles have; empty with fewer than three bundles."""
+    if len(diff.labels) < 3:
+        return []
+    rows = {(r.item, r.metric): r for r in diff.rows}
+    out = []
+    for title, cols in PAPER_TABLES:
+        cells = []
+        for _, iid, name in cols:
+            r = rows.get((iid, name))
+            s = spread(r.values) if r else None
+            if s is None or s["mean"] is None:
+                cells.append("-")
+            else:
+                sd = f" +- {_num(s['std'], precision)}" if s["std"] is not None else ""
+                cells.append(f"{_num(s['mean'], precision)}{sd} (n={s['n']})")
+        if any(c != "-" for c in cells):
+            out.append((title, [c for c, _, _ in cols], cells))
+    return out
+
+
 def _table(diff: Diff, show_all: bool, precision: int) -> tuple[list[str], list[list[str]]]:
     rows = [r for r in diff.rows if r.changed or show_all]
     if len(diff.labels) == 2:
@@ -168,6 +200,11 @@ def format_text(diff: Diff, show_all: bool = False, precision: int = 4) -> str:
                        + ("   CHANGED" if v.changed else ""))
     if not diff.changed_verdicts:
         out.append("  no verdict changed")
+    for title, cols_, cells in paper_tables(diff, precision):
+        out += ["", f"{title} (mean +- std over {len(diff.labels)} bundles):"]
+        widths = [max(len(a), len(b)) for a, b in zip(cols_, cells)]
+        out.append("  ".join(c.ljust(w) for c, w in zip(cols_, widths)).rstrip())
+        out.append("  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip())
     cols, body = _table(diff, show_all, precision)
     out.append("")
     out.append(f"metrics ({len(body)} of {len(diff.rows)} shown{'' if show_all else ', changed only'}):")
@@ -196,6 +233,9 @@ def format_markdown(diff: Diff, show_all: bool = False, precision: int = 4) -> s
             out.append(f"| {'**' + v.claim + '**' if v.changed else v.claim} | " + " | ".join(cells) + " |")
     else:
         out.append("No claim verdict changed.")
+    for title, cols_, cells in paper_tables(diff, precision):
+        out += ["", f"**{title}** (mean +- std over {n} bundles)", "",
+                "| " + " | ".join(cols_) + " |", "|" + "---|" * len(cols_), "| " + " | ".join(cells) + " |"]
     cols, body = _table(diff, show_all, precision)
     out.append("")
     if body:

@@ -72,6 +72,16 @@ def test_three_bundles_mean_std_n_exact(tmp_path, capsys):
     assert np.isclose(std, np.std(vals, ddof=1))
 
 
+def test_three_bundles_print_the_paper_table_layout(tmp_path, capsys):
+    shares = [0.8, 0.85, 0.9]
+    paths = [str(seed_bundle(tmp_path, s, {"reliance.split": {"content_share": v, "style_share": 1 - v}}))
+             for s, v in enumerate(shares)]
+    assert main(["diff", *paths, "--md"]) == 0
+    out = capsys.readouterr().out
+    assert "**Table II: head reliance by class**" in out and "Table I:" not in out  # no accuracy items
+    assert f"| 0.85 +- {np.std(shares, ddof=1):.4g} (n=3) | 0.15 +- " in out
+
+
 def test_schema_version_mismatch_is_a_clear_error(two, capsys):
     a, b = two
     man = json.loads((b / "manifest.json").read_text())
