@@ -162,3 +162,19 @@ def test_run_seed_overrides_run_seed(tmp_path):
     assert main(["run", str(cfg), "--seed", "7", "--out", str(tmp_path / "r"), "--no-render", "--quiet"]) == 0
     man = json.loads((tmp_path / "r" / "bundle" / "manifest.json").read_text())
     assert man["seed"] == 7 and len(man["config_sha256_without_seed"]) == 64
+
+
+def test_run_seeds_command_line(tmp_path, capsys):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("run:\n  seed: 0\n  stages: [provenance]\n  device: cpu\n")
+    out = tmp_path / "study"
+    assert main(["run", str(cfg), "--seeds", "0", "--out", str(out), "--no-render", "--quiet"]) == 2
+    assert "at least two different seeds" in capsys.readouterr().err
+    assert main(["run", str(cfg), "--seeds", "1", "0", "--out", str(out), "--no-render", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "aggregate of 2 seeds" in printed and (out / "seed-1" / "bundle").is_dir()
+    man = json.loads((out / "aggregate" / "manifest.json").read_text())
+    assert man["aggregate"]["seeds"] == [0, 1]
+    assert any("seeds.stability not computed" in n for n in man["aggregate"]["notes"])  # no ksvd stage
+    assert main(["run", str(cfg), "--seeds", "0", "1", "--out", str(out / "seed-0"), "--quiet"]) == 2
+    assert "holds a single run" in capsys.readouterr().err
