@@ -17,7 +17,7 @@ Rules (one function each, ``RULES`` in order):
   ``MIN_STABLE_FRACTION`` (0.8) or a check on ``content_style.split`` fails.
 * ``interval crosses threshold`` (major): a passing check on metric ``X`` whose item
   also carries ``X_ci_low`` and ``X_ci_high`` (the bootstrap interval, see
-  docs/bundle-format.md, "Metric names"), or the older spelling ``X_low`` /
+  docs/bundle-format.md, Metric names), or the older spelling ``X_low`` /
   ``X_high``, and the comparator gives different answers at the two ends.
 * ``small sample`` (minor): a cited item's sample-size metrics (``MIN_SAMPLE``) below
   their minimums (one defeater per item naming them all).

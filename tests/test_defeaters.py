@@ -198,7 +198,7 @@ def test_fragile_split_without_the_split_check(trace):
 
 
 def test_runners_follow_the_interval_and_sample_names():
-    """docs/bundle-format.md, "Metric names with a meaning": every interval end has its partner and its
+    """docs/bundle-format.md, Metric names: every interval end has its partner and its
     metric; the sample-size names the summary reads are declared by at least one runner."""
     from evidence.defeaters import INTERVAL_SUFFIXES, SAMPLE_ORDER
     from evidence.runners import registry
