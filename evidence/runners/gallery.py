@@ -33,6 +33,7 @@ import numpy as np
 
 from ..analysis.gallery import (context_window, target_box, top_atoms_by_score, upsample_nearest, window_offset,
                                 window_pixels)
+from ..analysis.reliance import reliance_scores
 from ..artifacts.classes import CONTENTFUL, STYLISTIC
 from ..artifacts.codes import read_codes
 from ..errors import ArtifactError, ConfigError, UserError
@@ -193,8 +194,6 @@ class GalleryRunner(Runner):
         codes_dir = ctx.upstream("codes")
         W, D, stats, classes = read_reliance_inputs(ctx)
         codes = read_codes(codes_dir)
-        from ..analysis.reliance import reliance_scores
-
         if stats.n_tokens.sum() == 0:
             raise ArtifactError(f"{codes_dir}: the statistics split {stats.stats_split!r} has no tokens")
         # the reliance stage's scores, recomputed from the same inputs with the same function
@@ -245,10 +244,10 @@ class GalleryRunner(Runner):
             rows.append([j, labels[j], float(scores[j]), int(rank[j]), *(r if r else ("awaiting review", "", "", ""))])
         n_c = sum(labels[j] == CONTENTFUL for j in atoms)
         n_s = sum(labels[j] == STYLISTIC for j in atoms)
-        how = (f"the listed atoms (gallery.atoms)" if cfg.atoms else
+        how = ("the listed atoms (gallery.atoms)" if cfg.atoms else
                f"the {cfg.top_n} contentful and {cfg.top_n} stylistic atoms with the highest reliance score")
-        summary = (f"{len(atoms)} atoms ({n_c} contentful, {n_s} stylistic): {how}, each with its top "
-                   f"{cfg.n_patches} patches of the {split} split ({n_split} images; {n_images} distinct images "
+        summary = (f"{len(atoms)} atoms ({n_c} contentful, {n_s} stylistic): {how}, each with up to "
+                   f"{cfg.n_patches} top patches of the {split} split ({n_split} images; {n_images} distinct images "
                    f"shown) in a {2 * cfg.context + 1}x{2 * cfg.context + 1}-patch context. ")
         if path is None:
             summary += (f"No reviews file: all {len(atoms)} atoms are awaiting review (atoms to review: "
