@@ -89,7 +89,7 @@ claims:
       A K-SVD dictionary with k non-zeros per code explains most of the variance of
       held-out CLS and patch embeddings, so that analyses on its atoms speak for the model.
     objectives: [EXP-01, EXP-02, EXP-03, HF-01]
-    evidence: [ksvd.fit, embeddings.pool]
+    evidence: [ksvd.fit, codes.summary, embeddings.pool]
     checks:
       - metric: ksvd.fit.variance_explained
         ">=": 0.90
@@ -126,7 +126,7 @@ claims:
       A sparse, sign-constrained monitor over atom activations separates in-scope
       (runway in view) from out-of-scope crops with high AUROC using few atoms.
     objectives: [EXP-05, EXP-06, EXP-07, HF-03, HF-05, DA-02, IMP-08]
-    evidence: [ooms.frontier, ooms.comparison]
+    evidence: [ooms.frontier, ooms.comparison, ooms.monitor]
     checks:
       - metric: ooms.frontier.auroc_at_lambda_ref
         ">=": 0.95
