@@ -62,7 +62,7 @@ def test_user_catalogue_file(tmp_path):
 
 def test_claim_verdicts():
     t = load_trace()
-    metrics = {"ksvd.fit": {"variance_explained": {"value": 0.95}}, "embeddings.pool": {},
+    metrics = {"ksvd.fit": {"variance_explained": {"value": 0.95}}, "embeddings.pool": {}, "codes.summary": {},
                "reliance.split": {"content_share": {"value": 0.5}},
                "seeds.stability": {"content_share_std": {"value": 0.2}},
                "ooms.frontier": {}}
