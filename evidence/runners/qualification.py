@@ -218,6 +218,8 @@ class QualificationRunner(Runner):
     version = "1"
     description = "each analysis re-run on planted ground truth (tool qualification in the spirit of DO-330)"
     config_class = QualificationConfig
+    # the planted problems come from the section's own seed: retraining seeds share one calibration
+    seed_independent = True
     emits = {"qualification.summary": tuple(ACCEPTANCE) + _OTHER_METRICS}
 
     def run(self, ctx):
