@@ -411,3 +411,25 @@ def test_sweep_dataset_file(tmp_path, capsys, target, seed):
     commands = [("data", "check", root), ("data", "check", root, "--header-only")]
     codes = _sweep(capsys, tmp_path, root / target, commands, [], n=60, seed=seed)
     assert codes == {0, 2}, codes  # a flip in a free-text cell is harmless; most are problems
+
+
+def test_a_dead_dataloader_worker_after_a_signal_is_an_interruption(capsys, monkeypatch):
+    """SIGTERM to the process group kills DataLoader workers too; torch then raises a
+    RuntimeError about the dead worker, which must still read as an interruption (130)."""
+    import evidence.cli.run as run_commands
+
+    def dies(a):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise RuntimeError("DataLoader worker (pid 123) is killed by signal: Terminated.")
+
+    monkeypatch.setattr(run_commands, "_cmd_runners", dies)
+    assert main(["runners"]) == 130
+    assert "run the same command again to resume" in capsys.readouterr().err
+
+    def bug(a):
+        raise RuntimeError("an ordinary bug")
+
+    monkeypatch.setattr(run_commands, "_cmd_runners", bug)
+    assert main(["runners"]) == 3

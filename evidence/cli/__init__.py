@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     previous = _sigterm_as_interrupt()
+    _SIGNALLED["term"] = False
     try:
         return int(args.func(args) or 0)
     except UserError as e:
@@ -54,7 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted; run the same command again to resume", file=sys.stderr)
         return 130
-    except Exception:  # a bug, not bad input: show it, but never exit 1 ("a check failed")
+    except Exception as e:  # a bug, not bad input: show it, but never exit 1 ("a check failed")
+        if _was_interrupted(e):
+            # a signal to the process group also kills DataLoader workers, and torch then
+            # reports the dead worker instead of the interruption itself
+            print("interrupted; run the same command again to resume", file=sys.stderr)
+            return 130
         import traceback
 
         traceback.print_exc()
@@ -66,8 +72,28 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
+_SIGNALLED = {"term": False}
+
+
 def _raise_interrupt(signum, frame):
+    _SIGNALLED["term"] = True
     raise KeyboardInterrupt
+
+
+def _was_interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` is the aftermath of an interruption (SIGTERM received, or a
+    KeyboardInterrupt / a worker killed by SIGINT or SIGTERM in its cause chain)."""
+    if _SIGNALLED["term"]:
+        return True
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        text = str(seen)
+        if "DataLoader worker" in text and ("Terminated" in text or "Interrupt" in text):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 def _sigterm_as_interrupt():

@@ -275,7 +275,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         "bundle_id": bundle.manifest["bundle_id"],
         "integrity": integrity if integrity is not None else integrity_view(bundle, None),
         "created": bundle.manifest["created"],
-        "seed": bundle.manifest.get("seed"),
+        "seed": _seed_text(bundle.manifest),
         "config_sha256": bundle.manifest.get("config_sha256", ""),
         "overall": overall_verdict(verdicts),
         "goal": trace.goal,
@@ -304,3 +304,12 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
 
 def _project(bundle: Bundle, key: str, default: str) -> str:
     return str((bundle.manifest.get("project") or {}).get(key) or default)
+
+
+def _seed_text(manifest: dict) -> str:
+    """The run's seed, or the retraining seeds an aggregate bundle averages ("0, 1, 2 (aggregate)")."""
+    agg = manifest.get("aggregate")
+    if isinstance(agg, dict) and agg.get("seeds"):
+        return ", ".join(str(s) for s in agg["seeds"]) + f" (aggregate of {len(agg['seeds'])} seeds)"
+    seed = manifest.get("seed")
+    return "none recorded" if seed is None else str(seed)
