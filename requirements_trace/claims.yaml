@@ -119,6 +119,11 @@ claims:
       - metric: reliance.split.content_share
         ">=": 0.75
         source: paper (content share 0.82 +- 0.05)
+      - metric: ablation.reliance.rel_mae_content
+        "<=": 0.10
+        source: >-
+          project requirement (ablation: the head fed only the contentful atoms' reconstruction
+          stays within 10% of its MAE on the full reconstruction)
 
   - id: CLM-OOMS
     title: Out-of-model-scope inputs are detected at run time
