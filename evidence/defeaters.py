@@ -117,6 +117,10 @@ def relative_margin(value: float, op: str, threshold: float) -> float | None:
     """
     if threshold == 0:
         return None
+    if op == ">=" and threshold == 1 and value == 1:
+        # the ceiling of a share or an indicator reached exactly (as "<= 0" at 0 for a count
+        # of problems): there is no room to lack, so no margin is thin
+        return None
     room = abs(threshold)
     if op in (">=", ">") and 0 < threshold < 1 and value <= 1:
         room = min(threshold, 1 - threshold)

@@ -41,6 +41,8 @@ def test_margin_signs():
     # a lower bound on a share: relative to the room left below 1
     assert relative_margin(0.96, ">=", 0.95) == pytest.approx(0.2)
     assert relative_margin(0.35, ">=", 0.25) == pytest.approx(0.4)
+    assert relative_margin(1.0, ">=", 1) is None  # an indicator or share at its ceiling: nothing to lack
+    assert relative_margin(2.0, ">=", 1) == pytest.approx(1.0)
 
 
 def test_clean_claim_has_no_defeater(trace):
