@@ -69,5 +69,8 @@ ooms:
   # demo's 2016 training samples it is 0.15 per sample and selects no atom: a finding the dossier states,
   # not one to tune away. The grid shows where atoms enter (at lambda ~9, the paper's per-sample value, ~35).
   lambda_ref: 300
+  # the generator renders each camera pose in all four domains: those four rows (and each row's two
+  # crops) are one dependence group, kept on one side of the split and resampled together
+  group_by: pose
   bootstrap: 1000
   knn_k: 5

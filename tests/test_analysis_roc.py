@@ -62,13 +62,54 @@ def test_bootstrap_auroc_ci_matches_explicit_stratified_resampling():
     res = bootstrap_auroc_ci(s, y, B=40, seed=5, chunk=40)
     rng = np.random.default_rng(5)
     pos, neg = s[y == 1], s[y == 0]
-    P = pos[rng.integers(0, pos.size, size=(40, pos.size))]
-    N = neg[rng.integers(0, neg.size, size=(40, neg.size))]
+    # resample j: one row of uniforms, the positives' draws first, then the negatives'
+    r = rng.random((40, pos.size + neg.size))
+    P = pos[(r[:, :pos.size] * pos.size).astype(int)]
+    N = neg[(r[:, pos.size:] * neg.size).astype(int)]
     brute = [auroc_pairwise(np.r_[p, q], np.r_[np.ones(p.size), np.zeros(q.size)]) for p, q in zip(P, N)]
     assert res.low == pytest.approx(np.quantile(brute, 0.025))
     assert res.high == pytest.approx(np.quantile(brute, 0.975))
     assert res.estimate == pytest.approx(auroc(s, y))
     assert res.low <= res.estimate <= res.high
+
+
+def test_bootstrap_auroc_ci_does_not_depend_on_chunk():
+    s, y = _tied(3, n=90)
+    a = bootstrap_auroc_ci(s, y, B=37, seed=1, chunk=1)
+    b = bootstrap_auroc_ci(s, y, B=37, seed=1, chunk=7)
+    c = bootstrap_auroc_ci(s, y, B=37, seed=1, chunk=100)
+    assert (a.low, a.high) == (b.low, b.high) == (c.low, c.high)
+
+
+def test_cluster_bootstrap_matches_explicit_group_resampling():
+    """With groups, whole groups are drawn with replacement (brute force over the same draws)."""
+    rng0 = np.random.default_rng(4)
+    G, per = 15, 4
+    groups = np.repeat(np.arange(G), per)
+    y = np.tile([1, 0, 1, 0], G)
+    s = np.round(rng0.normal(size=G * per) + 0.8 * y + np.repeat(rng0.normal(size=G), per), 1)
+    res = bootstrap_auroc_ci(s, y, B=30, seed=9, groups=groups)
+    rng = np.random.default_rng(9)
+    brute = []
+    for _ in range(30):
+        pick = rng.integers(0, G, size=G)  # every group holds both classes: no redraws
+        idx = np.concatenate([np.flatnonzero(groups == g) for g in pick])
+        brute.append(auroc_pairwise(s[idx], y[idx]))
+    assert res.low == pytest.approx(np.quantile(brute, 0.025))
+    assert res.high == pytest.approx(np.quantile(brute, 0.975))
+
+
+def test_cluster_bootstrap_is_wider_for_clustered_scores():
+    """In-scope scores that share a per-group effect (frames of one approach): treating them
+    as independent understates the spread; resampling the groups does not."""
+    rng = np.random.default_rng(0)
+    G, per = 20, 8
+    groups = np.repeat(np.arange(G), per)
+    y = np.tile([1, 0], G * per // 2)
+    s = 0.5 * y + np.repeat(rng.normal(scale=2.0, size=G), per) * y + 0.3 * rng.normal(size=G * per)
+    flat = bootstrap_auroc_ci(s, y, B=400, seed=0)
+    clustered = bootstrap_auroc_ci(s, y, B=400, seed=0, groups=groups)
+    assert (clustered.high - clustered.low) > 1.5 * (flat.high - flat.low)
 
 
 def test_bootstrap_auroc_interval_narrows_with_more_samples():
@@ -98,3 +139,23 @@ def test_detection_rate_keeps_at_least_the_retention(seed):
         thr, _ = detection_rate_at_retention(s_in, rng.normal(size=10), retention=r)
         assert np.mean(s_in >= thr) >= r
         assert np.mean(s_in >= np.nextafter(thr, np.inf)) < r or thr == s_in.max()
+
+
+def test_paired_difference_interval_can_exclude_zero_when_marginals_overlap():
+    """Two monitors scored on the same samples: strongly correlated scores, a small but
+    consistent gap. The marginal intervals overlap; the paired difference excludes 0."""
+    from evidence.analysis.roc import bootstrap_auroc_difference
+
+    rng = np.random.default_rng(2)
+    n = 300
+    y = rng.random(n) < 0.5
+    base = rng.normal(size=n) + 1.0 * y
+    a = base + 0.25 * y + 0.05 * rng.normal(size=n)
+    b = base + 0.05 * rng.normal(size=n)
+    ca, cb = bootstrap_auroc_ci(a, y, B=300, seed=0), bootstrap_auroc_ci(b, y, B=300, seed=0)
+    assert ca.low < cb.high  # the marginal intervals overlap
+    d = bootstrap_auroc_difference(a, b, y, B=300, seed=0)
+    assert d.estimate == pytest.approx(auroc(a, y) - auroc(b, y))
+    assert d.low > 0  # but the paired difference is clearly positive
+    same = bootstrap_auroc_difference(a, a, y, B=50, seed=0)
+    assert same.low == same.high == same.estimate == 0.0

@@ -42,6 +42,7 @@ K, NNZ = 10, 2
 DATA = {"source": "synth", "images_per_domain": 6, "synth_size": [96, 64], "crop_size": 42, "patch": 14,
         "margin": 4, "samples_per_domain": 1}
 OOMS = {"split": "train", "lambdas": [0.0, 0.1, 1.0, 1000.0], "lambda_ref": 0.5, "bootstrap": 50, "knn_k": 3,
+        "group_by": "pose",  # the tiny split has too few scenarios; a pose is rendered in every domain
         "batch_size": 6}
 
 
@@ -105,9 +106,15 @@ def test_features_match_a_direct_forward_pass(pipeline, ran):
             np.testing.assert_allclose(f.s[j], s[0], rtol=1e-5, atol=1e-6)
             idx, val = matching_pursuit(s, pipeline["D"], NNZ)
             assert support_from_codes(idx, val, K)[0].tolist() == f.support()[j].tolist()
-    # the split is by row: both crops on one side, 70 / 30 of the rows
+    # the split is by dependence group (here: a pose rendered in the four domains): whole groups
+    # on one side, both crops of a row together, about 70 / 30 of the rows
     n_rows = len(f.row_ids)
-    assert int(f.is_train.sum()) == 2 * round(0.7 * n_rows)
+    row_train = np.zeros(n_rows, bool)
+    row_train[f.row[f.is_train]] = True
+    for g in np.unique(f.row_group):
+        assert len(set(row_train[f.row_group == g])) == 1, f"group {g} is split"
+    assert len(np.unique(f.row_group)) == n_rows // 4  # one pose, four domains
+    assert abs(row_train.sum() - 0.7 * n_rows) <= 4  # within one group of the target
 
 
 def test_items_validate_and_the_sweep_agrees_with_independent_oracles(ran):
@@ -297,7 +304,7 @@ def test_rows_without_an_inverse_crop_are_counted_not_hidden(tmp_path, pipeline)
 
     def run_on(size, name):
         cfg = config_from_dict({"run": {"stages": ["data", "ooms"]}, "data": {**DATA, "synth_size": size},
-                                "ksvd": {"n_atoms": K, "nnz": NNZ}, "ooms": OOMS})
+                                "ksvd": {"n_atoms": K, "nnz": NNZ}, "ooms": {**OOMS, "group_by": "row"}})
         dctx = stage_context(tmp_path, "data", cfg, name=f"data_{name}")
         dctx.out_dir.mkdir(parents=True)
         DataRunner().run(dctx)

@@ -84,37 +84,139 @@ def roc_curve(scores, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def bootstrap_auroc_ci(scores, labels, B: int = 1000, seed=0, level: float = 0.95,
-                       chunk: int = 100) -> AurocInterval:
-    """Stratified percentile bootstrap interval of the AUROC.
+                       chunk: int = 100, groups=None) -> AurocInterval:
+    """Percentile bootstrap interval of the AUROC, stratified or by clusters.
 
-    Positives and negatives are resampled with replacement separately (each keeps its
-    count), ``B`` times, from a numpy Generator seeded with ``seed``; the interval is the
-    ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of the resampled AUROCs. Each
-    resample costs O(n) (no sort); memory O(chunk * n_distinct_scores).
+    Without ``groups``: positives and negatives are resampled with replacement
+    separately (each keeps its count). With ``groups`` ([n] ids): whole groups are
+    resampled with replacement (a cluster bootstrap), so that samples that are not
+    independent (the in- and out-of-scope crops of one image, the renderings of one
+    approach in several domains, the frames of one approach) move together; resamples
+    that lose a class are drawn again. ``B`` resamples from a numpy Generator seeded
+    with ``seed``; the interval is the ``(1 - level) / 2`` and ``(1 + level) / 2``
+    quantiles. Resample ``j`` uses the ``j``-th draws of the generator whatever
+    ``chunk`` is (a memory knob only). Each resample costs O(n), no sort.
     """
     s, y = _scores_labels(scores, labels)
     B = check_int(B, "B", min_value=1)
     level = check_fraction(level, "level")
     chunk = check_int(chunk, "chunk", min_value=1)
     rng = as_generator(seed)
-    # a resample's AUROC only needs how many times each distinct score was drawn per class:
-    # with negatives' multiplicities summed below each score, it is one dot product, no sort
+    # a resample's AUROC only needs the weight drawn at each distinct score per class: with
+    # the negatives' weights summed below each score it is one dot product, no sort
     values, inverse = np.unique(s, return_inverse=True)
     U = values.size
-    u_pos, u_neg = inverse[y], inverse[~y]
-    n_pos, n_neg = u_pos.size, u_neg.size
-    aucs = np.empty(B)
-    for start in range(0, B, chunk):
-        b = min(chunk, B - start)
-        off = (np.arange(b) * U)[:, None]
-        w_pos = np.bincount((u_pos[rng.integers(0, n_pos, size=(b, n_pos))] + off).ravel(),
-                            minlength=b * U).reshape(b, U)
-        w_neg = np.bincount((u_neg[rng.integers(0, n_neg, size=(b, n_neg))] + off).ravel(),
-                            minlength=b * U).reshape(b, U)
-        below = np.cumsum(w_neg, axis=1) - w_neg
-        aucs[start:start + b] = np.einsum("bu,bu->b", w_pos, below + 0.5 * w_neg) / (n_pos * n_neg)
+    if groups is not None:
+        g = np.asarray(groups)
+        if g.shape != s.shape:
+            raise AnalysisInputError(f"groups: expected one id per score ({s.size}), got shape {g.shape}")
+        _, gid = np.unique(g, return_inverse=True)
+        aucs = _cluster_bootstrap(inverse, y, gid, U, B, rng)
+    else:
+        u_pos, u_neg = inverse[y], inverse[~y]
+        n_pos, n_neg = u_pos.size, u_neg.size
+        aucs = np.empty(B)
+        for start in range(0, B, chunk):
+            b = min(chunk, B - start)
+            off = (np.arange(b) * U)[:, None]
+            # one row of uniforms per resample (positives' draws, then negatives'): resample j
+            # sees the same numbers for any chunk size
+            r = rng.random((b, n_pos + n_neg))
+            i_pos = np.minimum((r[:, :n_pos] * n_pos).astype(np.int64), n_pos - 1)
+            i_neg = np.minimum((r[:, n_pos:] * n_neg).astype(np.int64), n_neg - 1)
+            w_pos = np.bincount((u_pos[i_pos] + off).ravel(), minlength=b * U).reshape(b, U)
+            w_neg = np.bincount((u_neg[i_neg] + off).ravel(), minlength=b * U).reshape(b, U)
+            aucs[start:start + b] = _weighted_auc(w_pos, w_neg)
     lo, hi = np.quantile(aucs, [(1 - level) / 2, (1 + level) / 2])
     return AurocInterval(float(_auc_from_ranks(rankdata(s), y)), float(lo), float(hi), level, B)
+
+
+def _weighted_auc(w_pos: np.ndarray, w_neg: np.ndarray) -> np.ndarray:
+    """AUROC of each row of per-distinct-score weights [b, U] (scores ascending), ties one half."""
+    below = np.cumsum(w_neg, axis=1) - w_neg
+    return (np.einsum("bu,bu->b", w_pos, below + 0.5 * w_neg)
+            / (w_pos.sum(axis=1) * w_neg.sum(axis=1)))
+
+
+def _cluster_bootstrap(inverse: np.ndarray, y: np.ndarray, gid: np.ndarray, U: int, B: int,
+                       rng: np.random.Generator) -> np.ndarray:
+    G = int(gid.max()) + 1
+    pos_in = np.bincount(gid[y], minlength=G) > 0
+    neg_in = np.bincount(gid[~y], minlength=G) > 0
+    if G < 2:
+        raise AnalysisInputError("groups: a cluster bootstrap needs at least 2 groups")
+    aucs = np.empty(B)
+    for j in range(B):
+        for _ in range(1000):
+            counts = np.bincount(rng.integers(0, G, size=G), minlength=G)
+            if (counts * pos_in).any() and (counts * neg_in).any():
+                break
+        else:  # pragma: no cover - needs a group structure where almost no draw holds both classes
+            raise AnalysisInputError("groups: resamples keep losing a class; too few groups of each class")
+        w = counts[gid].astype(np.float64)
+        w_pos = np.bincount(inverse[y], weights=w[y], minlength=U)[None]
+        w_neg = np.bincount(inverse[~y], weights=w[~y], minlength=U)[None]
+        aucs[j] = _weighted_auc(w_pos, w_neg)[0]
+    return aucs
+
+
+class DifferenceInterval(NamedTuple):
+    """AUROC(a) - AUROC(b) on the same samples, with a paired percentile bootstrap interval."""
+
+    estimate: float
+    low: float
+    high: float
+    level: float
+    n_resamples: int
+
+
+def bootstrap_auroc_difference(scores_a, scores_b, labels, B: int = 1000, seed=0, level: float = 0.95,
+                               groups=None) -> DifferenceInterval:
+    """Paired bootstrap of ``AUROC(scores_a) - AUROC(scores_b)`` on the same samples.
+
+    Both monitors are scored on every resample (the same draws: stratified by class
+    without ``groups``, whole groups with them), so the interval is that of the
+    difference itself; two marginal intervals that overlap say nothing about it.
+    """
+    sa, y = _scores_labels(scores_a, labels)
+    sb, _ = _scores_labels(scores_b, labels)
+    B = check_int(B, "B", min_value=1)
+    level = check_fraction(level, "level")
+    rng = as_generator(seed)
+    ua = np.unique(sa, return_inverse=True)[1]
+    ub = np.unique(sb, return_inverse=True)[1]
+    Ua, Ub = int(ua.max()) + 1, int(ub.max()) + 1
+    if groups is not None:
+        gid = np.unique(np.asarray(groups), return_inverse=True)[1]
+        if gid.shape != y.shape:
+            raise AnalysisInputError(f"groups: expected one id per score ({y.size}), got shape {gid.shape}")
+        G = int(gid.max()) + 1
+        if G < 2:
+            raise AnalysisInputError("groups: a cluster bootstrap needs at least 2 groups")
+        pos_in = np.bincount(gid[y], minlength=G) > 0
+        neg_in = np.bincount(gid[~y], minlength=G) > 0
+    pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
+    diffs = np.empty(B)
+    for j in range(B):
+        if groups is not None:
+            while True:
+                counts = np.bincount(rng.integers(0, G, size=G), minlength=G)
+                if (counts * pos_in).any() and (counts * neg_in).any():
+                    break
+            w = counts[gid].astype(np.float64)
+        else:
+            w = np.zeros(y.size)
+            np.add.at(w, pos[rng.integers(0, pos.size, size=pos.size)], 1.0)
+            np.add.at(w, neg[rng.integers(0, neg.size, size=neg.size)], 1.0)
+        auc = []
+        for u, U in ((ua, Ua), (ub, Ub)):
+            w_pos = np.bincount(u[y], weights=w[y], minlength=U)[None]
+            w_neg = np.bincount(u[~y], weights=w[~y], minlength=U)[None]
+            auc.append(_weighted_auc(w_pos, w_neg)[0])
+        diffs[j] = auc[0] - auc[1]
+    lo, hi = np.quantile(diffs, [(1 - level) / 2, (1 + level) / 2])
+    est = _auc_from_ranks(rankdata(sa), y) - _auc_from_ranks(rankdata(sb), y)
+    return DifferenceInterval(float(est), float(lo), float(hi), level, B)
 
 
 def detection_rate_at_retention(scores_in, scores_out, retention: float = 0.95) -> RetentionPoint:

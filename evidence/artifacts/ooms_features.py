@@ -17,6 +17,8 @@ array             dtype    shape / meaning
 ``domain``        int16    [n] index into ``domains``
 ``entropy_score`` float64  [n] minus the mean soft-argmax entropy (nats) of the head
 ``row_ids``       str      [n_rows] dataset row id
+``row_group``     int32    [n_rows] dependence group of each row (``ooms.group_by``): the
+                           split and the bootstrap keep a group together
 ``domains``       str      [S] domain names
 ``n_atoms``       int64    scalar, K (the dictionary's atom count)
 ``split``         str      scalar, the dataset split the crops come from
@@ -41,10 +43,10 @@ from .npzio import check_array, check_index, read_npz, write_npz
 
 FILENAME = "ooms_features.npz"
 _WHAT = "OOMS monitor features"
-_KEYS = ("s", "idx", "val", "label", "is_train", "row", "domain", "entropy_score", "row_ids", "domains",
-         "n_atoms", "split", "n_no_inverse", "n_no_bogo")
+_KEYS = ("s", "idx", "val", "label", "is_train", "row", "domain", "entropy_score", "row_ids", "row_group",
+         "domains", "n_atoms", "split", "n_no_inverse", "n_no_bogo")
 _DTYPES = {"s": np.float32, "idx": np.int32, "val": np.float32, "label": np.int8, "is_train": np.bool_,
-           "row": np.int32, "domain": np.int16, "entropy_score": np.float64, "n_atoms": np.int64,
+           "row": np.int32, "row_group": np.int32, "domain": np.int16, "entropy_score": np.float64, "n_atoms": np.int64,
            "n_no_inverse": np.int64, "n_no_bogo": np.int64}
 
 
@@ -61,6 +63,7 @@ class OomsFeatures:
     domain: np.ndarray
     entropy_score: np.ndarray
     row_ids: np.ndarray
+    row_group: np.ndarray
     domains: np.ndarray
     n_atoms: int
     split: str
@@ -74,6 +77,10 @@ class OomsFeatures:
     @property
     def k(self) -> int:
         return int(self.idx.shape[1])
+
+    def sample_group(self) -> np.ndarray:
+        """Dependence group of every sample [n] (its row's group), for a cluster bootstrap."""
+        return np.asarray(self.row_group)[np.asarray(self.row)]
 
     def support(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Binary support bool [n_rows, K] of the rows selected by ``mask`` (bool [n]; all rows if None)."""
@@ -130,6 +137,7 @@ def _validate(path: Path, d: dict[str, np.ndarray]) -> None:
         check_array(path, key, d[key], "iu", (n,))
     check_array(path, "entropy_score", d["entropy_score"], "f", (n,), finite=True)
     check_array(path, "row_ids", d["row_ids"], "U", (None,))
+    check_array(path, "row_group", d["row_group"], "iu", (len(d["row_ids"]),))
     check_array(path, "domains", d["domains"], "U", (None,))
     check_array(path, "split", d["split"], "U", ())
     for key in ("n_atoms", "n_no_inverse", "n_no_bogo"):
@@ -159,3 +167,10 @@ def _validate(path: Path, d: dict[str, np.ndarray]) -> None:
         j = int(np.argmax(split_row))
         raise ArtifactError(f"{path}: is_train: the two crops of row {j} ({d['row_ids'][j]}) are on different "
                             f"sides of the split")
+    # a dependence group lies wholly on one side, so the evaluation is out of sample for it
+    row_train = train_of_row == 2
+    grp = np.asarray(d["row_group"])
+    mixed = [g for g in np.unique(grp) if 0 < row_train[grp == g].sum() < (grp == g).sum()]
+    if mixed:
+        raise ArtifactError(f"{path}: row_group: group {int(mixed[0])} has rows on both sides of the split "
+                            f"({len(mixed)} such group(s))")

@@ -81,7 +81,7 @@ class AblationRunner(Runner):
 
         from ..data.dataset import stage_crop_dataset
         from ..model import load_trained
-        from ..sparse import matching_pursuit
+        from ..sparse import sparse_encode
 
         model, _ = load_trained(ctx.upstream("training") / "model.pt", map_location=ctx.device)
         model.to(ctx.device).eval()
@@ -108,7 +108,7 @@ class AblationRunner(Runner):
                 patches = model(x).patches.float().cpu().numpy()
             N, d = patches.shape[1:]
             Z = patches[:, non_cue_patches(N, CUE_PATCH)].reshape(-1, d)
-            idx, val = matching_pursuit(Z, D, k)
+            idx, val = sparse_encode(Z, D, k, ctx.config.ksvd.coder)  # the coder of the codes stage
             a = np.abs(val.astype(np.float64))
             coef += [a[masks["content"][idx]].sum(), a[masks["style"][idx]].sum(), a.sum()]
             n_tokens += Z.shape[0]

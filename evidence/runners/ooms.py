@@ -2,10 +2,13 @@
 
 Samples (docs/method.md, OOMS monitor): for every row of ``ooms.split`` (default
 ``test``) the BOGO crop (in scope, label 1) and the inverse-BOGO crop (out of scope,
-label 0); a row without an inverse crop is left out and counted, never silently. The
-rows, not the crops, are split ``train_fraction`` / rest with a seeded permutation,
-so both crops of a row fall on one side and the split is exactly stratified (one
-crop of each label per row).
+label 0); a row without an inverse crop is left out and counted, never silently. Rows
+are grouped by dependence (``ooms.group_by``: the approach scenario, the camera pose
+rendered in several domains, or the row alone) and whole groups, in a seeded order, are
+split ``train_fraction`` / rest: both crops of a row, and every row of a group, fall on
+one side, so the evaluation is out of sample for its approaches and stays exactly
+stratified (one crop of each label per row). Every AUROC interval is a cluster
+bootstrap over the same groups.
 
 Features per crop: the pooled summary ``s`` (:func:`evidence.analysis.pooling.pooled_summary`),
 its sparse code at the dictionary's ``k`` (``ksvd.nnz``, ``ksvd.coder``) and the binary
@@ -57,6 +60,10 @@ class OomsConfig:
     lambda_ref_per_sample: float | None = field(default=None, metadata={
         "min": 0, "max": 1e6, "help": "reference penalty per training sample (lambda_ref = this x n_train)"})
     train_fraction: float = field(default=0.7, metadata={"gt": 0, "lt": 1, "help": "share of rows used to fit"})
+    group_by: Literal["scenario", "pose", "row"] = field(default="scenario", metadata={
+        "help": "rows that are not independent, kept on one side of the split and resampled together: "
+                "'scenario' (the dataset's approach sequence; right for real LARD frames), 'pose' (one "
+                "camera pose rendered in several domains), 'row' (the two crops of an image only)"})
     bootstrap: int = field(default=1000, metadata={"min": 1, "max": 1_000_000,
                                                    "help": "bootstrap resamples of every AUROC interval"})
     retention: float = field(default=0.95, metadata={"gt": 0, "lt": 1,
@@ -96,6 +103,40 @@ def forward_features(model, x, D: np.ndarray, k: int, coder: str = "mp"):
     return s, idx, val, softargmax_entropy(out.alpha.double().cpu().numpy())
 
 
+def _row_groups(samples, group_by: str) -> np.ndarray:
+    """Dependence group id [n_rows] of each row: same scenario, same camera pose, or the row alone."""
+    keys = []
+    for s in samples:
+        if group_by == "scenario":
+            keys.append(f"{s.split}|{s.scenario}")
+        elif group_by == "pose":
+            m = s.meta
+            keys.append("|".join([s.split, s.scenario] + [str(m.get(c, "")) for c in ("lat_cam", "lon_cam", "alt_cam")]
+                                 if m.get("lat_cam") else [s.split, s.sample_id]))
+        else:
+            keys.append(s.sample_id)
+    _, gid = np.unique(np.array(keys), return_inverse=True)
+    return gid.astype(np.int32)
+
+
+def _grouped_split(row_group: np.ndarray, fraction: float, rng: np.random.Generator, group_by: str) -> np.ndarray:
+    """Fitting rows [n_rows] bool: whole groups in a seeded order until ``fraction`` of the rows."""
+    G = int(row_group.max()) + 1
+    if G < 4:
+        raise UserError(f"ooms.group_by: {group_by!r} makes {G} group(s) of the split's rows; the monitor needs at "
+                        f"least 4 (two to fit, two to evaluate and resample) - use more rows, or a finer "
+                        f"grouping ('pose' or 'row') if those rows are independent enough")
+    sizes = np.bincount(row_group, minlength=G)
+    order = rng.permutation(G)
+    target = fraction * row_group.size
+    taken = np.cumsum(sizes[order])
+    n_groups = int(np.clip(np.searchsorted(taken, target) + 1, 2, G - 2))
+    # the group that crosses the target goes where it leaves the split closer to the fraction
+    if n_groups > 2 and abs(taken[n_groups - 2] - target) <= abs(taken[n_groups - 1] - target):
+        n_groups -= 1
+    return np.isin(row_group, order[:n_groups])
+
+
 def _evenly(n: int, cap: int) -> np.ndarray:
     if cap == 0 or cap >= n:
         return np.arange(n)
@@ -119,7 +160,7 @@ class OomsRunner(Runner):
                           "n_selected_at_lambda_ref", "content_fraction_at_lambda_ref", "lambda_ref",
                           "lambda_ref_per_sample", "n_train", "n_eval", "n_rows", "n_rows_without_inverse",
                           "n_rows_without_bogo", "best_auroc", "n_selected_at_best_auroc", "lambda_at_best_auroc",
-                          "max_kkt_violation_per_sample", "n_lambdas"),
+                          "max_kkt_violation_per_sample", "n_lambdas", "n_groups_train", "n_groups_eval"),
         "ooms.comparison": ("auroc_*", "detection_rate_*", "n_eval", "n_train_in_scope", "retention"),
         MONITOR_ITEM: ("b", "k", "n_atoms", "n_selected", "lambda", "lambda_per_sample", "retention",
                        "threshold_at_retention", "detection_rate_at_retention", "auroc", "n_calibration"),
@@ -169,10 +210,9 @@ class OomsRunner(Runner):
             raise UserError(f"{ctx.upstream('ksvd')}: the dictionary has atoms of width {D.shape[0]}, the model's "
                             f"tokens have width {model.head.W.shape[1]}; rerun the ksvd stage")
         n_rows = len(rows)
-        n_fit = min(max(int(round(cfg.train_fraction * n_rows)), 2), n_rows - 2)
+        row_group = _row_groups([ds_in.samples[i] for i in rows], cfg.group_by)
         rng = np.random.default_rng(np.random.SeedSequence([int(ctx.seed), 0x00_0005]))
-        train_row = np.zeros(n_rows, dtype=bool)
-        train_row[rng.permutation(n_rows)[:n_fit]] = True
+        train_row = _grouped_split(row_group, cfg.train_fraction, rng, cfg.group_by)
 
         # one sample list, two crops per row (in scope first), forwarded in fixed batches
         samples = [(ds, i, lab, r) for r, bi in enumerate(rows)
@@ -189,7 +229,8 @@ class OomsRunner(Runner):
         return OomsFeatures(
             s=s, idx=idx.astype(np.int32), val=val.astype(np.float32), label=np.array([lab for *_, lab, _ in samples]),
             is_train=train_row[row], row=row, domain=dom, entropy_score=ent,
-            row_ids=np.array([ds_in.samples[i].sample_id for i in rows]), domains=np.array(list(ds_in.domains)),
+            row_ids=np.array([ds_in.samples[i].sample_id for i in rows]), row_group=row_group,
+            domains=np.array(list(ds_in.domains)),
             n_atoms=D.shape[1], split=cfg.split, n_no_inverse=n_no_inverse, n_no_bogo=ds_in.skipped)
 
     @staticmethod
@@ -224,7 +265,7 @@ class OomsRunner(Runner):
         for pt in path:
             atoms = np.flatnonzero(pt.info["selected"])
             p = p_ims(A[ev], atoms, pt.beta[atoms], pt.b)
-            ci = bootstrap_auroc_ci(p, y[ev], B=cfg.bootstrap, seed=int(ctx.seed))
+            ci = bootstrap_auroc_ci(p, y[ev], B=cfg.bootstrap, seed=int(ctx.seed), groups=f.sample_group()[ev])
             cf = (float(classes.contentful[atoms].mean()) if classes is not None and atoms.size else None)
             points.append({"lam": pt.lam, "b": pt.b, "atoms": atoms, "beta": pt.beta[atoms], "ci": ci,
                            "p_eval": p, "content_fraction": cf, "info": pt.info})
@@ -266,10 +307,11 @@ class OomsRunner(Runner):
         else:
             cf_text = f"{cf_ref:.0%} of the selected atoms are contentful"
         summary = (f"{f.n} crops of split {f.split!r}: the BOGO (in scope) and inverse-BOGO (out of scope) crop of "
-                   f"{len(f.row_ids)} rows, split by row into {n_train} training and {n_eval} evaluation samples "
+                   f"{len(f.row_ids)} rows in {len(np.unique(f.row_group))} dependence groups (by {cfg.group_by}), whole "
+                   f"groups split into {n_train} training and {n_eval} evaluation samples "
                    f"({f.n_no_inverse} row(s) without an inverse crop and {f.n_no_bogo} without a BOGO crop "
                    f"were left out). {ref_text} {check} Along the sweep of {len(pts)} penalties the best "
-                   f"evaluation AUROC is {_fmt_ci(best['ci'])} at lambda = {best['lam']:g} "
+                   f"evaluation AUROC (chosen on the evaluation samples, so optimistic) is {_fmt_ci(best['ci'])} at lambda = {best['lam']:g} "
                    f"({best['lam'] / n_train:.4g} per sample) with {best['atoms'].size} atom(s); at the reference "
                    f"lambda {cf_text}.")
         with_atoms = [q for q in pts if q["atoms"].size]
@@ -299,6 +341,10 @@ class OomsRunner(Runner):
                                                 description="lambda_ref / n_train"),
                 "n_train": metric(n_train, "samples"), "n_eval": metric(n_eval, "samples"),
                 "n_rows": metric(len(f.row_ids), "rows"),
+                "n_groups_train": metric(len(np.unique(f.row_group[f.row[f.is_train]])), "groups",
+                                         description=f"dependence groups ({cfg.group_by}) in the fitting part"),
+                "n_groups_eval": metric(len(np.unique(f.row_group[f.row[~f.is_train]])), "groups",
+                                        description=f"dependence groups ({cfg.group_by}) in the evaluation part"),
                 "n_rows_without_inverse": metric(f.n_no_inverse, "rows"),
                 "n_rows_without_bogo": metric(f.n_no_bogo, "rows"),
                 "best_auroc": metric(best["ci"].estimate, "", True), "n_selected_at_best_auroc":
@@ -320,8 +366,11 @@ class OomsRunner(Runner):
                     f"on the binary support of the pooled summary's code, BCE summed over the {n_train} training "
                     f"samples, L-BFGS-B warm-started along the lambda path from the largest lambda; an atom is "
                     f"selected when beta > {cfg.select_tol:g}. AUROC from average ranks (ties one half) with a "
-                    f"stratified percentile bootstrap of {cfg.bootstrap} resamples; rows split "
-                    f"{cfg.train_fraction:.0%} / {1 - cfg.train_fraction:.0%} with the run seed."),
+                    f"percentile cluster bootstrap of {cfg.bootstrap} resamples over the dependence groups "
+                    f"(ooms.group_by = {cfg.group_by!r}); whole groups split {cfg.train_fraction:.0%} / "
+                    f"{1 - cfg.train_fraction:.0%} with the run seed, so no group is in both parts. The 'best' "
+                    f"AUROC of the sweep is chosen on the evaluation samples themselves and is therefore "
+                    f"optimistic; the headline is the reference lambda, fixed in advance."),
         )
 
     @staticmethod
@@ -387,7 +436,8 @@ class OomsRunner(Runner):
     # ------------------------------------------------------------------ evidence: comparison
     def _emit_comparison(self, ctx, cfg, f, fit) -> None:
         from ..analysis.monitors import KNNCosineMonitor, MahalanobisMonitor
-        from ..analysis.roc import bootstrap_auroc_ci, detection_rate_at_retention, roc_curve
+        from ..analysis.roc import (bootstrap_auroc_ci, bootstrap_auroc_difference, detection_rate_at_retention,
+                                    roc_curve)
 
         y = fit["y"]
         ev = ~f.is_train
@@ -407,7 +457,7 @@ class OomsRunner(Runner):
         plt = pyplot()
         fig, ax = plt.subplots(figsize=(5, 4.2))
         for key, (label, sc) in scores.items():
-            ci = bootstrap_auroc_ci(sc, ye, B=cfg.bootstrap, seed=int(ctx.seed))
+            ci = bootstrap_auroc_ci(sc, ye, B=cfg.bootstrap, seed=int(ctx.seed), groups=f.sample_group()[ev])
             det = detection_rate_at_retention(sc[ye], sc[~ye], cfg.retention)
             cis[key] = ci
             rows.append([label, ci.estimate, ci.low, ci.high, det.detection_rate,
@@ -434,12 +484,20 @@ class OomsRunner(Runner):
         for key in ("mahalanobis", "knn", "entropy"):
             o = cis[key]
             name = scores[key][0]
-            if atom.low > o.high:
-                verdicts.append(f"better than {name} ({o.estimate:.3f})")
-            elif atom.high < o.low:
-                verdicts.append(f"worse than {name} ({o.estimate:.3f})")
+            # a paired bootstrap of the difference on the same draws: overlapping marginal
+            # intervals alone would not tell two monitors apart
+            d = bootstrap_auroc_difference(scores["atom"][1], scores[key][1], ye, B=cfg.bootstrap,
+                                           seed=int(ctx.seed), groups=f.sample_group()[ev])
+            metrics[f"auroc_diff_{key}"] = metric(d.estimate, "", True, f"AUROC(atom monitor) - AUROC({name})")
+            metrics[f"auroc_diff_{key}_ci_low"] = metric(d.low, "", True, "paired bootstrap 95% interval, low end")
+            metrics[f"auroc_diff_{key}_ci_high"] = metric(d.high, "", True, "paired bootstrap 95% interval, high end")
+            gap = f"difference {d.estimate:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
+            if d.low > 0:
+                verdicts.append(f"better than {name} ({o.estimate:.3f}; {gap})")
+            elif d.high < 0:
+                verdicts.append(f"worse than {name} ({o.estimate:.3f}; {gap})")
             else:
-                verdicts.append(f"not distinguishable from {name} ({o.estimate:.3f}; the intervals overlap)")
+                verdicts.append(f"not distinguishable from {name} ({o.estimate:.3f}; {gap} includes 0)")
         n_ref = int(fit["ref"]["atoms"].size)
         summary = (f"On the same {int(ev.sum())} evaluation samples ({int(ye.sum())} in scope, {int((~ye).sum())} out "
                    f"of scope; the distance monitors fitted on the {n_in} in-scope training samples) the atom monitor "
