@@ -124,6 +124,11 @@ claims:
         source: >-
           project requirement (ablation: the head fed only the contentful atoms' reconstruction
           stays within 10% of its MAE on the full reconstruction)
+      - metric: ablation.reliance.rel_mae_style
+        ">=": 0.10
+        source: >-
+          project requirement (ablation: fed only the stylistic atoms' reconstruction, the head
+          loses at least 10% of its accuracy; otherwise the ablation does not single out content)
 
   - id: CLM-OOMS
     title: Out-of-model-scope inputs are detected at run time

@@ -24,7 +24,7 @@ def bundle(tmp_path_factory):
         make_item("ksvd.fit", {"variance_explained": 0.95, "n_heldout_tokens": 100}, objectives=["EXP-03"],
                   title="Dictionary <fit> & \"quotes\""),
         make_item("reliance.split", {"content_share": 0.6}, objectives=["HF-01"]),
-        make_item("ablation.reliance", {"rel_mae_content": 0.05}, objectives=["HF-01"]),
+        make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5}, objectives=["HF-01"]),
         make_item("provenance.environment", {"unhashed_inputs": 0}),
     ]
     return read_bundle(bundle_from(tmp, items))

@@ -33,7 +33,7 @@ def rendered(tmp_path_factory):
                           {"title": "Per-epoch history", "columns": ["epoch", "loss"],
                            "rows": [[e, 1.0 / (e + 1)] for e in range(30)]}]),
         make_item("reliance.split", {"content_share": 0.6}, claims=["CLM-REL"], objectives=["HF-01"]),
-        make_item("ablation.reliance", {"rel_mae_content": 0.05}, objectives=["HF-01"]),
+        make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5}, objectives=["HF-01"]),
     ]
     root = bundle_from(tmp, items, stage)
     report = render_bundle(root)

@@ -64,7 +64,7 @@ def test_claim_verdicts():
     t = load_trace()
     metrics = {"ksvd.fit": {"variance_explained": {"value": 0.95}}, "embeddings.pool": {}, "codes.summary": {},
                "reliance.split": {"content_share": {"value": 0.5}},
-               "ablation.reliance": {"rel_mae_content": {"value": 0.05}},
+               "ablation.reliance": {"rel_mae_content": {"value": 0.05}, "rel_mae_style": {"value": 0.5}},
                "seeds.stability": {"content_share_std": {"value": 0.2}},
                "ooms.frontier": {}}
     verdicts = {v.claim.id: v.verdict for v in claim_verdicts(t, metrics)[0]}
