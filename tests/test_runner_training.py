@@ -89,6 +89,8 @@ def test_runner_trains_evaluates_and_emits_items(tmp_path):
     assert m["test_median_px"] == pytest.approx(med, rel=1e-5)
     assert m["baseline_test_median_px"] == pytest.approx(base_med, rel=1e-5)
     assert m["median_ratio_to_baseline"] == pytest.approx(med / base_med, rel=1e-5)
+    # the summary states both sample sizes (12 test and 24 train quads)
+    assert "over 12 test crops" in acc["summary"] and "24 crops" in acc["summary"]
 
     table_i = acc["tables"][0]
     assert table_i["columns"] == ["Model", "Train MAE", "Train median", "Test MAE", "Test median"]

@@ -368,8 +368,9 @@ def emit_items(ctx, res: TrainingResult, started: str | None = None) -> None:
 
     ctx.emit(
         id="training.accuracy", title="Keypoint accuracy (Table I layout)",
-        summary=(f"Test MAE {te['mae_px']:.2f} px, median {te['median_px']:.2f} px on {S}x{S} crops "
-                 f"(train {tr['mae_px']:.2f} / {tr['median_px']:.2f} px). Always predicting the mean training "
+        summary=(f"Test MAE {te['mae_px']:.2f} px, median {te['median_px']:.2f} px over "
+                 f"{te['n_samples_scored']} test crops of {S}x{S} px (train, {tr['n_samples_scored']} crops: "
+                 f"{tr['mae_px']:.2f} / {tr['median_px']:.2f} px). Always predicting the mean training "
                  f"keypoints gives a test median of {bt['median_px']:.2f} px; the model's median is "
                  f"{ratio:.1%} of it. Model: {origin}, {init}."),
         objectives=["LM-05", "LM-09"], started=started,
