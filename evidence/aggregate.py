@@ -164,8 +164,22 @@ def aggregate_runs(paths: Sequence[str | Path], out: str | Path, allow_config_mi
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise UserError(f"{out}: a bundle already exists here; pass --force to replace it")
+    resolved = out.absolute().resolve()
+    for p in paths:
+        q = Path(p).absolute().resolve()
+        if q == resolved or resolved in q.parents:
+            # replacing --out would delete the very runs being aggregated
+            raise UserError(f"--out {out}: contains the input {p}; write the aggregate elsewhere "
+                            f"(e.g. {out}/aggregate)")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise UserError(f"{out}: a bundle already exists here; pass --force to replace it")
+        if not (out / "manifest.json").is_file():
+            raise UserError(f"{out}: is not an evidence bundle (no manifest.json); --force replaces an earlier "
+                            f"aggregate bundle only, never another folder")
+        from .pipeline import check_bundle_replaceable
+
+        check_bundle_replaceable(out, force=False)  # files someone put into it are named and kept
     sources = load_sources(paths, no_verify)
     sources.sort(key=lambda s: s.seed if s.seed is not None else -1)
     notes = _check_same_experiment(sources, allow_config_mismatch)

@@ -39,8 +39,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     A crash or exception leaves any previous ``path`` untouched and no partial file.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as e:  # a read-only, full or special file system: name the path asked for
+        raise UserError(f"{path}: cannot write here: {e.strerror or e}") from None
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp's 0600 would make results unreadable to others
     tmp_path = Path(tmp)

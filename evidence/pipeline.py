@@ -177,8 +177,15 @@ def _run_locked(config: Config, out: Path, force: bool, render: bool, pdf: bool,
     statuses: list[StageStatus] = []
     (out / "stages").mkdir(parents=True, exist_ok=True)
 
+    # a subset run (``evidence train``) keeps the keys of the stages it does not run
+    kept = {}
+    if stages is not None and run_file.exists():
+        prev = load_json(run_file)
+        if prev.get("config_sha256") == cfg_sha and isinstance(prev.get("stages"), dict):
+            kept = {k: v for k, v in prev["stages"].items() if k not in set(stages)}
+
     def record() -> None:
-        write_json_atomic(run_file, {"config_sha256": cfg_sha, "stages": keys, "updated": now_iso()})
+        write_json_atomic(run_file, {"config_sha256": cfg_sha, "stages": {**kept, **keys}, "updated": now_iso()})
 
     # written before the first stage, so a run interrupted in it is recognised as ours
     record()
@@ -204,8 +211,17 @@ def _run_locked(config: Config, out: Path, force: bool, render: bool, pdf: bool,
         record()
     record()
 
-    bundle = assemble(config, trace, out, [r.name for r in runners], force=force)
-    log(f"bundle: {bundle}")
+    if stages is not None:
+        # a subset (``evidence train``) never replaces the full run's bundle with a partial one
+        return out / "bundle", statuses
+    names = [r.name for r in runners]
+    if all(st.cached for st in statuses) and _bundle_is_current(out / "bundle", config, trace, names):
+        # nothing changed: keep the bundle as it is, with its junit.xml and signature
+        bundle = out / "bundle"
+        log(f"bundle: {bundle} (unchanged)")
+    else:
+        bundle = assemble(config, trace, out, names, force=force)
+        log(f"bundle: {bundle}")
     if render:
         from .render import render_bundle
 
@@ -253,6 +269,23 @@ def _run_stage(runner: Runner, config: Config, trace: Trace, out: Path, key: str
                                          "inputs": inputs})
     replace_dir(tmp, stages / runner.name)
     return len(ids)
+
+
+def _bundle_is_current(dest: Path, config: Config, trace: Trace, stage_names: list[str]) -> bool:
+    """Whether ``dest`` is a verified bundle of exactly these stages, config and trace."""
+    from .bundle.store import TRACE_CATALOGUE, TRACE_CLAIMS, check_bundle
+
+    if not (dest / "manifest.json").is_file():
+        return False
+    try:
+        problems, _ = check_bundle(dest)
+        manifest = load_json(dest / "manifest.json")
+        same_trace = ((dest / TRACE_CATALOGUE).read_text("utf-8") == trace.catalogue_text
+                      and (dest / TRACE_CLAIMS).read_text("utf-8") == trace.claims_text)
+    except (UserError, OSError, UnicodeDecodeError):
+        return False
+    return (not problems and same_trace and manifest.get("config_sha256") == config.sha256()
+            and manifest.get("stages") == stage_names)
 
 
 def check_bundle_replaceable(dest: Path, force: bool) -> None:
@@ -388,6 +421,11 @@ def run_seeds(config: Config, seeds: list[int], out: str | Path, force: bool = F
     if (out / "run.json").is_file():
         raise UserError(f"{out}: holds a single run (run.json); --seeds writes one folder per seed under OUT "
                         f"(OUT/seed-N); choose another --out")
+    from .config import MAX_SEED
+
+    bad = [s for s in seeds if not 0 <= int(s) <= MAX_SEED]
+    if bad:  # before the first seed's hours of training, not after
+        raise UserError(f"--seeds: expected integers in [0, {MAX_SEED}], got {', '.join(map(str, bad))}")
     device = resolve_device(config.run.device)
     runners = plan(config)
     done: list[SeedRun] = []

@@ -37,10 +37,25 @@ def code_version() -> str:
             desc = subprocess.run(["git", "-C", str(repo), "describe", "--always", "--dirty", "--tags"],
                                   capture_output=True, text=True, timeout=5)
             if desc.returncode == 0 and desc.stdout.strip():
-                return f"{__version__}+git.{desc.stdout.strip()}"
+                ver = f"{__version__}+git.{desc.stdout.strip()}"
+                # "-dirty" alone would name every uncommitted state alike, and cached results of
+                # other (uncommitted) code would be reused: add a digest of the sources themselves
+                return ver + f".src-{_source_digest(repo)}" if ver.endswith("-dirty") else ver
         except (OSError, subprocess.TimeoutExpired):
             pass
     return __version__
+
+
+def _source_digest(repo: Path) -> str:
+    """sha256 (12 hex digits) over the package's code, templates and trace files."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for top in ("evidence", "templates", "requirements_trace"):
+        for p in sorted((repo / top).rglob("*")):
+            if p.is_file() and p.suffix in (".py", ".html", ".css", ".j2", ".yaml", ".json", ".md", ".txt"):
+                h.update(p.relative_to(repo).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def platform_facts() -> dict[str, str]:

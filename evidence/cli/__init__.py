@@ -55,21 +55,34 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted; run the same command again to resume", file=sys.stderr)
         return 130
+    except OSError as e:
+        if _was_interrupted(e):
+            print("interrupted; run the same command again to resume", file=sys.stderr)
+            return 130
+        if e.filename is not None:
+            # a path the user named cannot be read or written (permissions, read-only or full disk,
+            # a missing folder): the environment, not a bug
+            print(f"error: {e.filename}: {e.strerror or e}", file=sys.stderr)
+            return 2
+        return _bug()
     except Exception as e:  # a bug, not bad input: show it, but never exit 1 ("a check failed")
         if _was_interrupted(e):
             # a signal to the process group also kills DataLoader workers, and torch then
             # reports the dead worker instead of the interruption itself
             print("interrupted; run the same command again to resume", file=sys.stderr)
             return 130
-        import traceback
-
-        traceback.print_exc()
-        print("error: unexpected failure (a bug in evidence); please report the traceback above",
-              file=sys.stderr)
-        return 3
+        return _bug()
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _bug() -> int:
+    import traceback
+
+    traceback.print_exc()
+    print("error: unexpected failure (a bug in evidence); please report the traceback above", file=sys.stderr)
+    return 3
 
 
 _SIGNALLED = {"term": False}

@@ -66,7 +66,12 @@ def _cmd_render(a) -> int:
 def _cmd_gate(a) -> int:
     from ..gate import JUNIT_NAME, run_gate
 
-    _check_junit_target(Path(a.junit) if a.junit else Path(a.bundle) / JUNIT_NAME, a.force)
+    target = Path(a.junit) if a.junit else Path(a.bundle) / JUNIT_NAME
+    if a.junit and _inside(target, Path(a.bundle)) and target.absolute() != (Path(a.bundle) / JUNIT_NAME).absolute():
+        # any other file in the bundle would change what the manifest (and a signature) covers
+        raise UserError(f"--junit {target}: inside the bundle; the only report a bundle holds is "
+                        f"{Path(a.bundle) / JUNIT_NAME} (leave --junit out, or write it outside the bundle)")
+    _check_junit_target(target, a.force)
     outcome = run_gate(a.bundle, a.policy, a.junit, no_verify=a.no_verify)
     if outcome.unverified:
         print("warning: the bundle does not verify; the JUnit report is marked UNVERIFIED:\n  "
@@ -101,6 +106,10 @@ def _cmd_verify(a) -> int:
         trusted = " (the given --pubkey)" if pubkey is not None else \
             (" (pass --pubkey to check it is a key you trust)" if sig and sig.fingerprint else "")
         print(f"{a.bundle}: OK ({what}{signer}{trusted})")
+        if sig and sig.fingerprint:
+            # the signature covers the evidence (items, figures, trace), not the rendered pages
+            print("note: the signature covers the evidence files; the rendered dossier pages are not signed: "
+                  "re-render from the verified evidence to read pages you can trust", file=sys.stderr)
         return 0
     for p in problems:
         print(p)
@@ -112,10 +121,19 @@ def _cmd_pack(a) -> int:
     from ..bundle.store import pack_bundle, read_manifest
 
     out = Path(a.out) if a.out else Path(f"{read_manifest(Path(a.bundle))['bundle_id']}.tar.gz")
+    if _inside(out, Path(a.bundle)):
+        raise UserError(f"--out {out}: inside the bundle it packs (it would become an extra file of the bundle); "
+                        f"write the archive outside {a.bundle}")
     check_output_path(out, "--out", want_dir=False)
     pack_bundle(a.bundle, out, force=a.force)
     print(out)
     return 0
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` lies inside ``folder`` (both resolved; ``path`` need not exist)."""
+    p, f = path.absolute().resolve(), folder.absolute().resolve()
+    return p == f or f in p.parents
 
 
 #: the start of a report written by ``gate`` (see evidence.gate.junit_xml)

@@ -78,7 +78,7 @@ def integrity_view(bundle: Bundle, problems: list[str] | None, shown: int = 20) 
     (empty: the bundle verified; ``None``: not checked). At most ``shown`` are listed.
     """
     return {"verified": problems == [], "checked": problems is not None,
-            "n_files": len(bundle.manifest["files"]), "problems": list(problems or [])[:shown],
+            "n_files": len(_evidence_files(bundle.manifest)), "problems": list(problems or [])[:shown],
             "n_problems": len(problems or [])}
 
 
@@ -294,7 +294,9 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         "matrix_rows": matrix_rows,
         "gaps": gaps,
         "n_objectives": len(trace.objectives),
-        "files": sorted(bundle.manifest["files"].items()),
+        # the evidence files only: the dossier cannot state its own hash, and listing the previous
+        # render's would make every render differ and state hashes that match no file
+        "files": sorted(_evidence_files(bundle.manifest).items()),
         "software": (prov.get("provenance") or {}).get("software", {}),
         "config_text": bundle.items.get("provenance.config", {}).get("text", ""),
         "counts": {k: sum(1 for v in verdicts if v.verdict == k)
@@ -313,3 +315,10 @@ def _seed_text(manifest: dict) -> str:
         return ", ".join(str(s) for s in agg["seeds"]) + f" (aggregate of {len(agg['seeds'])} seeds)"
     seed = manifest.get("seed")
     return "none recorded" if seed is None else str(seed)
+
+
+def _evidence_files(manifest: dict) -> dict[str, str]:
+    """Manifest entries of the evidence itself (not the dossier, junit.xml or signature.json)."""
+    from ..bundle.signing import evidence_manifest
+
+    return evidence_manifest(manifest)["files"]

@@ -156,7 +156,7 @@ def verify_pdf(path: str | Path, public_key=None) -> tuple[list[str], SignatureC
     manifest_bytes = attachments[MANIFEST][0]
     try:
         manifest = json.loads(manifest_bytes)
-    except ValueError as e:
+    except (ValueError, RecursionError) as e:  # a hostile PDF may nest its JSON without end
         problems.append(f"{MANIFEST} (attached): not valid JSON ({e})")
         return problems, None
     errors = schema_errors(manifest, "manifest")
@@ -176,7 +176,7 @@ def verify_pdf(path: str | Path, public_key=None) -> tuple[list[str], SignatureC
     if SIGNATURE in attachments:
         try:
             sig = json.loads(attachments[SIGNATURE][0])
-        except ValueError as e:
+        except (ValueError, RecursionError) as e:
             problems.append(f"{SIGNATURE} (attached): not valid JSON ({e})")
             return problems, None
     check = check_signature(manifest_bytes, sig, public_key)
