@@ -156,7 +156,7 @@ def test_stale_render_scratch_is_named_and_removed_by_the_next_render(tmp_path):
     scratch = root / ".render-abc123"
     scratch.mkdir()
     (scratch / "dossier.pdf").write_bytes(b"half a pdf")
-    assert any("killed render" in p for p in verify_bundle(root))
+    assert any("was killed" in p for p in verify_bundle(root))
     render_bundle(root, pdf=False)
     assert not scratch.exists() and verify_bundle(root) == []
 

@@ -95,3 +95,28 @@ def test_the_dossier_renders_to_the_same_bytes_again(tmp_path):
     first = _sha(out / "bundle" / "dossier.html")
     assert main(["render", str(out / "bundle"), "--force", "--no-pdf"]) == 0
     assert _sha(out / "bundle" / "dossier.html") == first
+
+
+def test_a_second_render_waits_for_a_live_one_instead_of_deleting_its_scratch(tmp_path):
+    import json
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    assert main(["run", str(_config(tmp_path)), "--out", str(out), "--no-pdf"]) == 0
+    b = out / "bundle"
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        scratch = b / ".render-live"
+        scratch.mkdir()
+        (scratch / "owner.json").write_text(json.dumps({"pid": live.pid, "host": socket.gethostname()}))
+        assert main(["render", str(b), "--force", "--no-pdf"]) == 2
+        assert scratch.is_dir()  # left to its owner
+    finally:
+        live.kill()
+        live.wait()
+    (scratch / "owner.json").write_text(json.dumps({"pid": live.pid, "host": socket.gethostname()}))
+    assert main(["render", str(b), "--force", "--no-pdf"]) == 0  # its owner is dead: cleaned up
+    assert not scratch.exists() and os.listdir(b)

@@ -207,7 +207,8 @@ def verify_bundle(root: str | Path) -> list[str]:
         if rel not in present:
             problems.append(f"missing: {rel}")
         elif rel not in listed:
-            left = " (left by a killed render; the next render cleans it up)" \
+            left = (" (a render's scratch folder: a render of this bundle is in progress - run this again when "
+                    "it has finished - or was killed, and the next render cleans it up)") \
                 if rel.startswith(RENDER_TMP_PREFIX) else ""
             problems.append(f"extra: {rel} (not in the manifest){left}")
         elif present[rel] != listed[rel]:

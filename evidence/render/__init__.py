@@ -8,7 +8,9 @@ contents with page numbers, one bookmark per section) and reads figures through
 
 from __future__ import annotations
 
+import json
 import os
+import socket
 import shutil
 import signal
 from contextlib import contextmanager
@@ -52,12 +54,14 @@ def template_env() -> jinja2.Environment:
     return env
 
 
-def render_html(bundle, embed: bool, media: str, ctx: dict | None = None) -> str:
+def render_html(bundle, embed: bool, media: str, ctx: dict | None = None,
+                env: jinja2.Environment | None = None) -> str:
     """The dossier as an HTML string (``media`` is ``screen`` or ``print``).
 
     ``ctx`` is a :func:`build_context` result for the same ``embed``; built if absent.
+    ``env`` is a :func:`template_env` to reuse (its compiled templates with it).
     """
-    env = template_env()
+    env = template_env() if env is None else env
     ctx = build_context(bundle, embed=embed) if ctx is None else ctx
     ctx = {"signature": signature_view(bundle), **ctx}
     css = env.get_template("dossier.css").render(media=media)
@@ -93,14 +97,17 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
     html_ctx = build_context(bundle, embed=True, max_rows=max_rows, integrity=integrity)
     report = RenderReport(html=html_path, pdf=None, overall=html_ctx["overall"], verified=not problems)
     scratch = make_temp_dir(root, RENDER_TMP_PREFIX)
+    # the owner, so that a second render (or verify) can tell a live render from a killed one
+    (scratch / OWNER_FILE).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
     try:
         new = {HTML_NAME: scratch / HTML_NAME}
-        write_text_atomic(new[HTML_NAME], render_html(bundle, embed=True, media="screen", ctx=html_ctx))
+        env = template_env()  # one for both passes: the templates are compiled once
+        write_text_atomic(new[HTML_NAME], render_html(bundle, embed=True, media="screen", ctx=html_ctx, env=env))
         if pdf:
             fetcher = BundleFetcher(root)
             print_ctx = build_context(bundle, embed=False, max_rows=max_rows, integrity=integrity)
             new[PDF_NAME] = scratch / PDF_NAME
-            write_pdf(render_html(bundle, embed=False, media="print", ctx=print_ctx), root, new[PDF_NAME],
+            write_pdf(render_html(bundle, embed=False, media="print", ctx=print_ctx, env=env), root, new[PDF_NAME],
                       fetcher, bundle.manifest["bundle_id"], attachments=weasyprint_attachments(root, bundle.manifest))
             report.pdf = pdf_path
             report.refused = list(fetcher.refused)
@@ -126,6 +133,10 @@ def _remove_stale_scratch(root: Path) -> None:
     for stale in root.glob(RENDER_TMP_PREFIX + "*"):
         if not stale.is_dir() or any(rel.startswith(stale.name + "/") for rel in listed):
             continue
+        owner = render_owner(stale)
+        if owner is not None:
+            raise UserError(f"{root}: another render of this bundle is in progress (pid {owner['pid']}); "
+                            f"wait for it to finish, then run this command again")
         if (stale / MANIFEST).is_file():  # the commit had not reached the manifest
             for name in (HTML_NAME, PDF_NAME):
                 bak, dst = stale / f"{name}.previous", root / name
@@ -134,6 +145,22 @@ def _remove_stale_scratch(root: Path) -> None:
                 elif not (stale / name).exists() and name not in listed and dst.exists():
                     dst.unlink()  # moved in by the killed render, not there before it
         shutil.rmtree(stale, ignore_errors=True)
+
+
+#: written into a render's scratch folder: the pid and host of the render that owns it
+OWNER_FILE = "owner.json"
+
+
+def render_owner(scratch: Path) -> dict | None:
+    """The live render that owns scratch folder ``scratch`` ({pid, host}), or None (killed, or unknown)."""
+    from ..runlock import pid_alive
+
+    try:
+        owner = json.loads((scratch / OWNER_FILE).read_text())
+        pid, host = int(owner["pid"]), str(owner["host"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return owner if host == socket.gethostname() and pid != os.getpid() and pid_alive(pid) else None
 
 
 def write_pdf(html: str, root: Path, dest: Path, fetcher: BundleFetcher, bundle_id: str,
