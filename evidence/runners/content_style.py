@@ -283,7 +283,8 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
             table("Atoms per class", ["class", "atoms", "share of atoms", "mean agreement", "stable atoms"],
                   class_rows,
                   note="Each resample splits at its own median, so an atom leaving one class is matched by one "
-                       "entering it: while every atom stays active the two classes have the same mean agreement."),
+                       "entering it: with an even number of active atoms that all stay active, the two classes "
+                       "have the same mean agreement (not otherwise)."),
             table("Sample size", ["domain", "images", "tokens"], size_rows),
             table("Per-atom rates, CV and class",
                   ["atom", *[f"rate {d}" for d in domains], "CV", "class", "agreement", "near threshold"],
