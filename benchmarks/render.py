@@ -1,15 +1,35 @@
-"""Benchmark: render a 30-item, 20-figure bundle to HTML and PDF; then one huge table.
+"""Benchmark: render a bundle to HTML and PDF with today's renderer and a baseline, side by side.
 
-Target (issue 2): under 15 s on the 2-core reference machine. Prints the time of each
-phase and the ratio to the target. Second part (issue 14): a bundle whose one item
-holds a 1.2 M-row table renders in seconds, because the dossier shows the first
-``--max-rows`` rows only (target: under 15 s for HTML + PDF, verification and reading
-the 90 MB item file included). Run: ``.venv/bin/python benchmarks/render.py``
-(``--skip-huge`` for the first part only).
+Target (issue 13): the demo dossier, HTML and PDF, renders in under 4 s on the 2-core
+reference machine. Each render runs in a fresh Python process (as ``evidence render``
+does), once with the working tree's ``evidence`` package and once with the package as
+of a fixed earlier commit (``--base``, checked out with ``git archive`` into a
+temporary folder, no change to the repository), alternating, ``--repeat`` times; the
+best of each is printed with its wall-clock and CPU seconds (the CPU time is that of
+the child process, less disturbed when other jobs load the machine) and the ratio.
+
+Bundles: ``--bundle PATH`` times a given bundle (e.g. ``runs/demo/bundle``; it is
+copied, never changed); ``--base-bundle PATH`` gives the baseline its own bundle (the
+same run made by the baseline's runners, whose figures may differ). Without
+``--bundle``: a synthetic bundle of 30 items with 20 figures (10 SVG, 10 PNG), its
+figures saved as today's runners save them (``write_figure``) for today's renderer and
+as plain matplotlib SVGs for the baseline.
+
+Second part (issue 14; ``--skip-huge`` skips it): a bundle whose one item holds a 1.2 M-row table
+renders in seconds, because the dossier shows the first ``--max-rows`` rows only
+(target: under 15 s for HTML + PDF, verification and reading the 90 MB item file
+included; today's renderer only). Run:
+``.venv/bin/python benchmarks/render.py [--bundle runs/demo/bundle] [--skip-huge]``.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
+import resource
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -21,19 +41,51 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
 
 from evidence.bundle.items import build_item, figure_entry  # noqa: E402
 from evidence.bundle.store import write_bundle  # noqa: E402
-from evidence.render import render_bundle  # noqa: E402
+from evidence.runners.base import write_figure  # noqa: E402
 from evidence.trace import load_trace  # noqa: E402
 
-TARGET_S = 15.0
+TARGET_S = 4.0
+HUGE_TARGET_S = 15.0
+#: the renderer before the speed work of issue 13 (the commit it started from)
+BASE_COMMIT = "0df7242"
 PROV = {"seed": 0, "config_sha256": "0" * 64, "inputs": {}, "code_version": "bench", "software": {},
         "started": "", "finished": ""}
 
+#: run in the child: render HTML only, then HTML + PDF; print the timings as JSON
+CHILD = r"""
+import json, sys, time
+t0, c0 = time.perf_counter(), time.process_time()
+import evidence
+from evidence.render import render_bundle
+imp = (time.perf_counter() - t0, time.process_time() - c0)
+root = sys.argv[1]
+t0, c0 = time.perf_counter(), time.process_time()
+render_bundle(root, pdf=False, force=True)
+html = (time.perf_counter() - t0, time.process_time() - c0)
+t0, c0 = time.perf_counter(), time.process_time()
+rep = render_bundle(root, pdf=True, force=True)
+both = (time.perf_counter() - t0, time.process_time() - c0)
+import pypdf
+print(json.dumps({"import": imp, "html": html, "both": both, "pages": len(pypdf.PdfReader(rep.pdf).pages),
+                  "package": evidence.__file__}))
+"""
 
-def make_bundle(tmp: Path, n_items: int = 30, n_figures: int = 20) -> Path:
+
+def _plain_svg(fig, path: Path, salt: str) -> None:
+    """Save as the runners did at the baseline: every artist vector."""
+    with matplotlib.rc_context({"svg.hashsalt": f"evidence:{salt}"}):
+        fig.savefig(path, bbox_inches="tight", metadata={"Date": None} if path.suffix == ".svg" else {"Software": None},
+                    dpi=110)
+
+
+def make_bundle(tmp: Path, n_items: int = 30, n_figures: int = 20, save=write_figure) -> Path:
+    """A synthetic bundle under ``tmp``: ``n_items`` items, the first ``n_figures`` with a figure
+    (alternately PNG and SVG) saved by ``save(fig, path, salt)``."""
     trace = load_trace()
     claims = list(trace.claims.values())
     stage = tmp / "stage"
@@ -46,10 +98,11 @@ def make_bundle(tmp: Path, n_items: int = 30, n_figures: int = 20) -> Path:
         if i < n_figures:
             fig, ax = plt.subplots(figsize=(6, 3.5))
             ax.plot(np.cumsum(rng.normal(size=500)))
+            ax.plot(np.cumsum(rng.normal(size=40)), marker="o", ms=3)
             ax.hist(rng.normal(size=2000), bins=60, alpha=0.4)
             ax.set_title(f"figure {i}")
             name = f"f{i:02d}.svg" if i % 2 else f"f{i:02d}.png"
-            fig.savefig(stage / "figures" / name, metadata={"Date": None} if name.endswith("svg") else None)
+            save(fig, stage / "figures" / name, name)
             plt.close(fig)
             figs.append(figure_entry(stage, f"figures/{name}", f"Caption of figure {i}"))
         items.append(build_item(
@@ -74,43 +127,109 @@ def huge_table_bundle(tmp: Path, n_rows: int = 1_200_000) -> Path:
     return write_bundle(tmp / "huge", [item], {"bench.huge": tmp}, trace, "0" * 64, 0)
 
 
-def time_renders(root: Path) -> tuple[float, float, int, float]:
-    """Seconds to render ``root`` HTML only, then HTML + PDF; PDF pages; dossier.html MB."""
+def checkout(commit: str, dest: Path) -> Path:
+    """The importable ``evidence`` package as of ``commit``, laid out under ``dest`` (returned).
+
+    ``git archive`` reads the commit without touching the work tree or the index; the
+    packaged folders (templates, requirements_trace) are placed where the installed
+    package has them.
+    """
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", commit, "evidence", "templates",
+                              "requirements_trace"], capture_output=True, check=True).stdout
+    dest.mkdir(parents=True)
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+    for sub in ("templates", "requirements_trace"):
+        shutil.move(str(dest / sub), str(dest / "evidence" / sub))
+    return dest
+
+
+def run_child(src: Path, bundle: Path, work: Path) -> dict:
+    """Render a copy of ``bundle`` in a fresh process importing ``evidence`` from ``src``.
+
+    Returns the child's timings (``html``, ``both``, ``import``: (wall, cpu) seconds),
+    ``pages``, and ``process``: (wall, cpu) of the whole child, imports included.
+    """
+    if work.exists():
+        shutil.rmtree(work)
+    shutil.copytree(bundle, work, symlinks=True)
+    env = dict(os.environ, PYTHONPATH=str(src), MPLBACKEND="Agg")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    render_bundle(root, pdf=False)
-    t_html = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    rep = render_bundle(root, pdf=True, force=True)
-    t_both = time.perf_counter() - t0
-    pages = len(__import__("pypdf").PdfReader(rep.pdf).pages)
-    return t_html, t_both, pages, (root / "dossier.html").stat().st_size / 1e6
+    proc = subprocess.run([sys.executable, "-c", CHILD, str(work)], capture_output=True, text=True, env=env,
+                          cwd=work)  # not the repository: "-c" puts the cwd first on sys.path
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"render with {src} failed:\n{proc.stderr[-3000:]}")
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    if not Path(out["package"]).resolve().is_relative_to(src.resolve()):
+        raise RuntimeError(f"the child imported {out['package']}, not the package under {src}")
+    out["process"] = (wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+    return out
 
 
-def report(title: str, t_html: float, t_both: float, pages: int, html_mb: float) -> None:
-    print(title)
-    print(f"  HTML only          {t_html:6.2f} s   ({html_mb:.2f} MB dossier.html)")
-    print(f"  HTML + PDF         {t_both:6.2f} s   ({pages} pages)")
-    print(f"  target             {TARGET_S:6.2f} s   ratio to target {t_both / TARGET_S:.2f} "
-          f"({'OK' if t_both < TARGET_S else 'TOO SLOW'})")
+def compare(label: str, new_bundle: Path, base_bundle: Path | None, base_src: Path | None, work: Path,
+            repeat: int, target: float) -> None:
+    """Time today's renderer on ``new_bundle`` and the baseline on ``base_bundle``; print both."""
+    runs: dict[str, list[dict]] = {"today": [], "base": []}
+    for _ in range(repeat):  # alternate, so a burst of load hits both alike
+        runs["today"].append(run_child(REPO, new_bundle, work / "today"))
+        if base_src is not None:
+            try:
+                runs["base"].append(run_child(base_src, base_bundle, work / "base"))
+            except RuntimeError as e:
+                print(f"  baseline could not render this bundle; today's time only\n  {e}".rstrip())
+                base_src = None
+    print(label)
+    print(f"  {'':28s}{'HTML only':>18s}{'HTML + PDF':>20s}{'process':>20s}   pages")
+    print(f"  {'':28s}{'wall / CPU s':>18s}{'wall / CPU s':>20s}{'wall / CPU s':>20s}")
+    best = {}
+    for who, rs in runs.items():
+        if not rs:
+            continue
+        b = best[who] = {k: (min(r[k][0] for r in rs), min(r[k][1] for r in rs)) for k in ("html", "both", "process")}
+        name = "today (working tree)" if who == "today" else f"baseline ({BASE_COMMIT_USED})"
+        print(f"  {name:28s}{b['html'][0]:8.2f} /{b['html'][1]:6.2f}    {b['both'][0]:8.2f} /{b['both'][1]:6.2f}"
+              f"    {b['process'][0]:8.2f} /{b['process'][1]:6.2f}   {rs[0]['pages']}")
+    if "base" in best:
+        t, b = best["today"]["both"], best["base"]["both"]
+        print(f"  speed-up HTML + PDF: wall {b[0] / t[0]:.2f}x, CPU {b[1] / t[1]:.2f}x")
+    t = best["today"]["both"]
+    print(f"  target {target:.1f} s (HTML + PDF): wall {t[0]:.2f} s {'OK' if t[0] < target else 'TOO SLOW'}, "
+          f"CPU {t[1]:.2f} s {'OK' if t[1] < target else 'TOO SLOW'}  (best of {repeat}; load average now "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
 
 
-def bench_huge(n_rows: int = 1_200_000) -> None:
-    with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
-        root = huge_table_bundle(Path(d), n_rows)
-        t_write = time.perf_counter() - t0
-        size = (root / "items" / "bench.huge.json").stat().st_size
-        times = time_renders(root)
-    report(f"render benchmark: one item with a {n_rows:,}-row table ({size / 1e6:.0f} MB item file, "
-           f"assembled in {t_write:.1f} s)", *times)
+BASE_COMMIT_USED = BASE_COMMIT
 
 
-def main() -> None:
-    with tempfile.TemporaryDirectory() as d:
-        times = time_renders(make_bundle(Path(d)))
-    report("render benchmark: 30 items, 20 figures (10 SVG, 10 PNG)", *times)
-    if "--skip-huge" not in sys.argv:
-        bench_huge()
+def main(argv: list[str] | None = None) -> None:
+    global BASE_COMMIT_USED
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--bundle", type=Path, help="time this bundle (copied; default: a synthetic one)")
+    ap.add_argument("--base-bundle", type=Path, help="the baseline renders this bundle instead of --bundle")
+    ap.add_argument("--base", default=BASE_COMMIT, help=f"baseline commit (default {BASE_COMMIT})")
+    ap.add_argument("--no-base", action="store_true", help="today's renderer only")
+    ap.add_argument("--repeat", type=int, default=2, help="renders per side; the best is reported (default 2)")
+    ap.add_argument("--skip-huge", action="store_true", help="skip the 1.2 M-row table bundle (issue 14)")
+    args = ap.parse_args(argv)
+    BASE_COMMIT_USED = args.base
+    with tempfile.TemporaryDirectory(prefix="render-bench-") as d:
+        tmp = Path(d)
+        base_src = None if args.no_base else checkout(args.base, tmp / "base-src")
+        if args.bundle is not None:
+            new = args.bundle
+            base = args.base_bundle or args.bundle
+            label = f"render benchmark: {new}" + (f" (baseline: {base})" if base != new else "")
+        else:
+            new = make_bundle(tmp / "synthetic-today")
+            base = make_bundle(tmp / "synthetic-base", save=_plain_svg)
+            label = "render benchmark: synthetic bundle, 30 items, 20 figures (10 SVG, 10 PNG)"
+        compare(label, new, base, base_src, tmp / "work", args.repeat, TARGET_S)
+        if not args.skip_huge:
+            huge = huge_table_bundle(tmp / "huge-src")
+            compare("render benchmark: one item with a 1,200,000-row table", huge, huge, None, tmp / "work", 1,
+                    HUGE_TARGET_S)
 
 
 if __name__ == "__main__":

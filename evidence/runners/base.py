@@ -146,6 +146,52 @@ def pyplot():
     return plt
 
 
+#: resolution (dots per inch) of the data layers that :func:`rasterize_data_layers` turns into images
+SVG_RASTER_DPI = 200
+
+
+def rasterize_data_layers(fig: Any) -> None:
+    """Mark the data artists of every axes of ``fig`` (lines, markers, bars, images) as rasterized.
+
+    Saved as SVG, each run of them becomes one embedded PNG (at the savefig dpi) while
+    axes, tick labels, titles and legends stay vector. Why: a plot with hundreds of
+    markers or bars is thousands of SVG elements, which the PDF renderer draws one by
+    one (10 figures as in benchmarks/render.py, a 500-point line, 40 markers and 60
+    bars each: 0.9 s of CPU in the PDF, 0.5 s with their data rasterized, 0.3 s with
+    their text as text too). Text added with ``ax.text`` / ``annotate`` stays vector.
+    """
+    for ax in fig.axes:
+        for artist in (*ax.lines, *ax.collections, *ax.patches, *ax.images):
+            artist.set_rasterized(True)
+
+
+def write_figure(fig: Any, path: Path, salt: str) -> None:
+    """Save matplotlib ``fig`` at ``path`` (format from the suffix, svg or png), atomically.
+
+    Same figure and ``salt`` (the name under ``figures/``), same bytes. SVG data layers
+    are rasterized (:func:`rasterize_data_layers`).
+    """
+    import matplotlib
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fmt = path.suffix.lstrip(".")
+    # svg metadata carries a date by default; drop it so reruns give identical bytes
+    meta = {"Date": None} if fmt == "svg" else {"Software": None}
+    if fmt == "svg":
+        rasterize_data_layers(fig)
+    # SVG clip-path ids come from svg.hashsalt, a fresh uuid4 when unset: a fixed salt
+    # makes the same figure the same bytes (and the same sha256). Text stays <text>
+    # (svg.fonttype none) rather than a <use> of a glyph outline per character: searchable
+    # in the PDF and drawn faster there (DejaVu Sans, matplotlib's font, is the dossier's)
+    with matplotlib.rc_context({"svg.hashsalt": f"evidence:{salt}", "svg.fonttype": "none"}):
+        from ..fsutil import atomic_path
+
+        with atomic_path(path) as tmp:
+            # in an SVG the dpi is that of the rasterized data layers only
+            fig.savefig(tmp, format=fmt, bbox_inches="tight", metadata=meta,
+                        dpi=SVG_RASTER_DPI if fmt == "svg" else 110)
+
+
 def finite_or_none(x: Any) -> float | None:
     """``float(x)``, or None when ``x`` is None, NaN or infinite (JSON has no NaN)."""
     if x is None:
@@ -269,22 +315,8 @@ class StageContext:
         """Save a matplotlib figure under ``figures/`` (svg or png) and return its figure entry."""
         from ..bundle.items import figure_entry
 
-        path = self.figures_dir / filename
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fmt = path.suffix.lstrip(".")
-        # svg metadata carries a date by default; drop it so reruns give identical bytes
-        meta = {"Date": None} if fmt == "svg" else {"Software": None}
-        import matplotlib
-
-        plt = pyplot()
-        # SVG clip-path / glyph ids come from svg.hashsalt, a fresh uuid4 when unset:
-        # a fixed salt makes the same figure the same bytes (and the same sha256)
-        with matplotlib.rc_context({"svg.hashsalt": f"evidence:{filename}"}):
-            from ..fsutil import atomic_path
-
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, format=fmt, bbox_inches="tight", metadata=meta, dpi=110)
-        plt.close(fig)
+        write_figure(fig, self.figures_dir / filename, filename)
+        pyplot().close(fig)
         return figure_entry(self.out_dir, f"figures/{filename}", caption)
 
     def save_json(self, filename: str, data: Any) -> Path:
