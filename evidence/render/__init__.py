@@ -8,6 +8,7 @@ contents with page numbers, one bookmark per section) and reads figures through
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import socket
@@ -172,10 +173,30 @@ def write_pdf(html: str, root: Path, dest: Path, fetcher: BundleFetcher, bundle_
     """
     import weasyprint
 
-    doc = weasyprint.HTML(string=html, base_url=str(root.resolve()) + "/", url_fetcher=fetcher)
-    with atomic_path(dest) as tmp:
-        doc.write_pdf(tmp, pdf_identifier=bundle_id.encode(), custom_metadata=True, pdf_variant=PDF_VARIANT,
-                      pdf_tags=True, attachments=attachments or [])
+    with _gc_paused():
+        doc = weasyprint.HTML(string=html, base_url=str(root.resolve()) + "/", url_fetcher=fetcher)
+        with atomic_path(dest) as tmp:
+            doc.write_pdf(tmp, pdf_identifier=bundle_id.encode(), custom_metadata=True, pdf_variant=PDF_VARIANT,
+                          pdf_tags=True, attachments=attachments or [])
+
+
+@contextmanager
+def _gc_paused():
+    """Hold Python's cyclic garbage collector off for the block (and restore its state).
+
+    WeasyPrint allocates millions of objects (boxes, styles, PDF tokens) that live until
+    the document is written; each full collection walks them all again, ~20% of the
+    PDF's CPU time on the demo dossier (benchmarks/render.py). Almost nothing they hold
+    is garbage before the end (peak memory is the same within 2%), so nothing is lost by
+    collecting later; reference counting still frees everything acyclic at once.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def signature_view(bundle) -> dict:
