@@ -169,7 +169,7 @@ def run_child(src: Path, bundle: Path, work: Path) -> dict:
 
 
 def compare(label: str, new_bundle: Path, base_bundle: Path | None, base_src: Path | None, work: Path,
-            repeat: int, target: float) -> None:
+            repeat: int, target: float, base_name: str = BASE_COMMIT) -> None:
     """Time today's renderer on ``new_bundle`` and the baseline on ``base_bundle``; print both."""
     runs: dict[str, list[dict]] = {"today": [], "base": []}
     for _ in range(repeat):  # alternate, so a burst of load hits both alike
@@ -188,7 +188,7 @@ def compare(label: str, new_bundle: Path, base_bundle: Path | None, base_src: Pa
         if not rs:
             continue
         b = best[who] = {k: (min(r[k][0] for r in rs), min(r[k][1] for r in rs)) for k in ("html", "both", "process")}
-        name = "today (working tree)" if who == "today" else f"baseline ({BASE_COMMIT_USED})"
+        name = "today (working tree)" if who == "today" else f"baseline ({base_name})"
         print(f"  {name:28s}{b['html'][0]:8.2f} /{b['html'][1]:6.2f}    {b['both'][0]:8.2f} /{b['both'][1]:6.2f}"
               f"    {b['process'][0]:8.2f} /{b['process'][1]:6.2f}   {rs[0]['pages']}")
     if "base" in best:
@@ -200,11 +200,7 @@ def compare(label: str, new_bundle: Path, base_bundle: Path | None, base_src: Pa
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
 
 
-BASE_COMMIT_USED = BASE_COMMIT
-
-
 def main(argv: list[str] | None = None) -> None:
-    global BASE_COMMIT_USED
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--bundle", type=Path, help="time this bundle (copied; default: a synthetic one)")
     ap.add_argument("--base-bundle", type=Path, help="the baseline renders this bundle instead of --bundle")
@@ -213,7 +209,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeat", type=int, default=2, help="renders per side; the best is reported (default 2)")
     ap.add_argument("--skip-huge", action="store_true", help="skip the 1.2 M-row table bundle (issue 14)")
     args = ap.parse_args(argv)
-    BASE_COMMIT_USED = args.base
     with tempfile.TemporaryDirectory(prefix="render-bench-") as d:
         tmp = Path(d)
         base_src = None if args.no_base else checkout(args.base, tmp / "base-src")
@@ -225,7 +220,7 @@ def main(argv: list[str] | None = None) -> None:
             new = make_bundle(tmp / "synthetic-today")
             base = make_bundle(tmp / "synthetic-base", save=_plain_svg)
             label = "render benchmark: synthetic bundle, 30 items, 20 figures (10 SVG, 10 PNG)"
-        compare(label, new, base, base_src, tmp / "work", args.repeat, TARGET_S)
+        compare(label, new, base, base_src, tmp / "work", args.repeat, TARGET_S, args.base)
         if not args.skip_huge:
             huge = huge_table_bundle(tmp / "huge-src")
             compare("render benchmark: one item with a 1,200,000-row table", huge, huge, None, tmp / "work", 1,
