@@ -211,6 +211,10 @@ def _run_locked(config: Config, out: Path, force: bool, render: bool, pdf: bool,
         record()
     record()
 
+    timings = stage_timings(out, statuses)
+    log("stage timings: " + ", ".join(f"{t['stage']} {t['seconds']:.1f}s" + (" (cached)" if t["cached"] else "")
+                                      for t in timings if t["seconds"] is not None)
+        + f"; {sum(t['seconds'] or 0 for t in timings if not t['cached']):.1f}s run now")
     if stages is not None:
         # a subset (``evidence train``) never replaces the full run's bundle with a partial one
         return out / "bundle", statuses
@@ -220,7 +224,7 @@ def _run_locked(config: Config, out: Path, force: bool, render: bool, pdf: bool,
         bundle = out / "bundle"
         log(f"bundle: {bundle} (unchanged)")
     else:
-        bundle = assemble(config, trace, out, names, force=force)
+        bundle = assemble(config, trace, out, names, force=force, timings=timings)
         log(f"bundle: {bundle}")
     if render:
         from .render import render_bundle
@@ -251,7 +255,9 @@ def _run_stage(runner: Runner, config: Config, trace: Trace, out: Path, key: str
                          "software": software_versions(), "started": started, "finished": ""},
     )
     seed_everything(config.run.seed)
+    t0 = time.monotonic()
     runner.run(ctx)
+    seconds = time.monotonic() - t0
     finished = now_iso()
     ids = []
     for item in ctx.items:
@@ -266,7 +272,7 @@ def _run_stage(runner: Runner, config: Config, trace: Trace, out: Path, key: str
         write_json_atomic(tmp / "items" / f"{item['id']}.json", item)
     write_json_atomic(tmp / STAGE_FILE, {"key": key, "runner": runner.name, "version": runner.version,
                                          "items": ids, "started": started, "finished": finished,
-                                         "inputs": inputs})
+                                         "seconds": round(seconds, 3), "inputs": inputs})
     replace_dir(tmp, stages / runner.name)
     return len(ids)
 
@@ -302,7 +308,20 @@ def check_bundle_replaceable(dest: Path, force: bool) -> None:
                         f"to replace it anyway")
 
 
-def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str], force: bool = False) -> Path:
+def stage_timings(out: Path, statuses: list[StageStatus]) -> list[dict]:
+    """Per stage: its compute seconds when it ran (kept in its stage.json, so a cached stage
+    reports the run that made it) and whether it was cached this time."""
+    rows = []
+    for st in statuses:
+        rec = out / "stages" / st.name / STAGE_FILE
+        seconds = load_json(rec).get("seconds") if rec.is_file() else None
+        rows.append({"stage": st.name, "seconds": seconds if isinstance(seconds, (int, float)) else None,
+                     "cached": st.cached})
+    return rows
+
+
+def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str], force: bool = False,
+             timings: list[dict] | None = None) -> Path:
     """Collect the items and figures of the completed stages into ``OUT/bundle``.
 
     The previous bundle is replaced, but not when it holds files its manifest does not
@@ -319,7 +338,7 @@ def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str], fo
             roots[item["id"]] = sdir
     project = {k: v for k, v in vars(config.project).items()}
     return write_bundle(dest, items, roots, trace, config.sha256(), config.run.seed, force=True,
-                        extra={"project": project, "stages": stage_names,
+                        extra={"project": project, "stages": stage_names, "stage_timings": timings or [],
                                "config_sha256_without_seed": config_sha256_without_seed(config)})
 
 

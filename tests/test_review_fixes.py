@@ -120,3 +120,17 @@ def test_a_second_render_waits_for_a_live_one_instead_of_deleting_its_scratch(tm
     (scratch / "owner.json").write_text(json.dumps({"pid": live.pid, "host": socket.gethostname()}))
     assert main(["render", str(b), "--force", "--no-pdf"]) == 0  # its owner is dead: cleaned up
     assert not scratch.exists() and os.listdir(b)
+
+
+def test_stage_timings_are_printed_and_recorded(tmp_path, capsys):
+    import json
+
+    cfg = _config(tmp_path, ("qualification", "provenance"))
+    out = tmp_path / "run"
+    assert main(["run", str(cfg), "--out", str(out), "--no-render"]) == 0
+    err = capsys.readouterr().err
+    assert "stage timings: qualification" in err and "provenance" in err.split("stage timings:")[1]
+    timings = json.loads((out / "bundle" / "manifest.json").read_text())["stage_timings"]
+    assert [t["stage"] for t in timings] == ["qualification", "provenance"]
+    assert all(isinstance(t["seconds"], float) and not t["cached"] for t in timings)
+    assert timings[0]["seconds"] > 0  # the planted K-SVD fits take measurable time

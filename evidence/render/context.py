@@ -298,6 +298,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         # render's would make every render differ and state hashes that match no file
         "files": sorted(_evidence_files(bundle.manifest).items()),
         "software": (prov.get("provenance") or {}).get("software", {}),
+        "stage_timings": [t for t in (bundle.manifest.get("stage_timings") or []) if isinstance(t, dict)],
         "config_text": bundle.items.get("provenance.config", {}).get("text", ""),
         "counts": {k: sum(1 for v in verdicts if v.verdict == k)
                    for k in ("pass", "fail", "warning", "not evidenced")},
