@@ -121,10 +121,13 @@ def relative_margin(value: float, op: str, threshold: float) -> float | None:
         # the ceiling of a share or an indicator reached exactly (as "<= 0" at 0 for a count
         # of problems): there is no room to lack, so no margin is thin
         return None
+    m = margin(value, op, threshold)
     room = abs(threshold)
-    if op in (">=", ">") and 0 < threshold < 1 and value <= 1:
+    if op in (">=", ">") and 0 < threshold < 1 and value <= 1 and m >= 0:
+        # a failing value is measured against the threshold itself: "0.5 against 0.95" is
+        # 47 % short, not 900 % of the 0.05 left above the threshold
         room = min(threshold, 1 - threshold)
-    return margin(value, op, threshold) / room
+    return m / room
 
 
 def _metric(metrics: Mapping[str, Mapping[str, Any]], item: str, name: str) -> dict | None:

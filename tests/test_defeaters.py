@@ -43,6 +43,7 @@ def test_margin_signs():
     assert relative_margin(0.35, ">=", 0.25) == pytest.approx(0.4)
     assert relative_margin(1.0, ">=", 1) is None  # an indicator or share at its ceiling: nothing to lack
     assert relative_margin(2.0, ">=", 1) == pytest.approx(1.0)
+    assert relative_margin(0.5, ">=", 0.95) == pytest.approx(-0.45 / 0.95)  # a failure: against the threshold
 
 
 def test_clean_claim_has_no_defeater(trace):
