@@ -28,13 +28,12 @@ from ..config import MAX_SEED
 from ..progress import throttled
 from ..sections import config_section
 from ..artifacts.dataset_info import write_dataset_info
-from ..data.dataset import RunwayCropDataset, load_stage_dataset, stage_crop_dataset  # noqa: F401
 from ..data.lard import DOMAINS, EXTRA_DOMAINS, SPLITS, LardDataset, Sample, find_csvs, load_lard
 from ..errors import UserError
 from ..fsutil import sha256_file, write_json_atomic
 from .base import Runner, metric, register, table
 
-__all__ = ["DataConfig", "DataRunner", "load_stage_dataset", "stage_crop_dataset"]
+__all__ = ["DataConfig", "DataRunner"]
 
 @config_section("data")
 @dataclass
@@ -417,6 +416,8 @@ class DataRunner(Runner):
         used_splits = [sp for sp in ("test", "val", "train") if any(x.split == sp for x in samples)]
         kw = dict(size=cfg.crop_size, patch=cfg.patch, margin=cfg.margin, strict=cfg.strict, seed=cfg.crop_seed,
                   domains=cfg.domains)
+        from ..data.dataset import RunwayCropDataset  # torch: only when the stage runs
+
         bogo = RunwayCropDataset(samples, "all", mode="bogo", **kw)
         inv = RunwayCropDataset(samples, "all", mode="inverse", **kw)
         figures, shown = [], 0
