@@ -56,11 +56,15 @@ codes:
   n_viz: 4
   batch_size: 64
 content_style:
-  n_bootstrap: 200        # image resamples (within domains) for the split's stability; well under a second here
+  n_bootstrap: 200        # resamples for the split's stability; well under a second here
+  # the generator renders each camera pose in all four domains: resample poses (all four renderings
+  # together), not images within domains, which would turn pose-to-pose variation into domain variation
+  resample: pose
   near_width: 0.05
   stable_agreement: 0.95
 reliance:
-  n_bootstrap: 200        # the share's interval: same resampling, split recomputed in each resample
+  n_bootstrap: 200        # the share's interval: split recomputed in each resample
+  resample: pose          # as content_style
   top_n: 20
 ooms:
   split: test             # 1440 rows -> 2880 crops (BOGO + inverse), 2016 to fit and 864 to evaluate

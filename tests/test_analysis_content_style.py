@@ -142,3 +142,33 @@ def test_domain_rates_from_per_image_counts():
     counts = np.array([[1, 0], [3, 2], [0, 4]])  # 3 images x 2 atoms
     rates = domain_rates(counts, n_patches=[10, 10, 20], domain=[0, 0, 1])
     np.testing.assert_allclose(rates, [[4 / 20, 0 / 20], [2 / 20, 4 / 20]])
+
+
+def test_cluster_bootstrap_resamples_whole_clusters_and_removes_paired_noise():
+    """Each pose rendered in every domain (a cluster): drawing images independently per
+    domain turns pose-to-pose variation into apparent domain variation, drawing poses
+    keeps the domains paired. Planted: two atoms used equally in every domain, whose use
+    varies strongly from pose to pose."""
+    from evidence.analysis._checks import cluster_weights
+    from evidence.analysis.content_style import bootstrap_class_agreement
+
+    rng = np.random.default_rng(0)
+    n_pose, S = 60, 4
+    pose = np.repeat(np.arange(n_pose), S)
+    domain = np.tile(np.arange(S), n_pose)
+    strength = rng.gamma(0.5, 2.0, size=n_pose)  # pose-to-pose variation, shared by the domains
+    n_patches = np.full(pose.size, 50)
+    K = 8
+    counts = np.zeros((pose.size, K))
+    for j in range(K):
+        base = 0.05 + 0.02 * j
+        # even atoms: invariant across domains; odd atoms: one domain dominates
+        dom_factor = np.where((j % 2 == 1) & (domain == j % S), 3.0, 1.0)
+        counts[:, j] = np.round(n_patches * np.minimum(base * strength[pose] * dom_factor, 1.0))
+    w = cluster_weights(pose, domain, S, 3, np.random.default_rng(1))
+    for row in w:  # a pose's four renderings always move together
+        assert all(len(set(row[pose == p])) == 1 for p in range(n_pose))
+    paired = bootstrap_class_agreement(counts, n_patches, domain, B=100, seed=0, clusters=pose)
+    independent = bootstrap_class_agreement(counts, n_patches, domain, B=100, seed=0)
+    assert paired.stable_fraction >= independent.stable_fraction
+    assert np.nanmean(paired.agreement) > np.nanmean(independent.agreement)

@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._checks import (AnalysisInputError, as_generator, as_image_table, as_per_image, as_real, check_fraction,
-                      check_int, stratified_weights)
+                      check_int, resample_weights)
 
 # class codes used internally by the bootstrap (inactive, contentful, stylistic)
 _INACTIVE, _CONTENT, _STYLE = 0, 1, 2
@@ -218,7 +218,7 @@ def _class_codes(split: CVSplit) -> np.ndarray:
 
 
 def bootstrap_class_agreement(counts, n_patches, domain, *, B: int = 200, seed=0,
-                              min_agreement: float = 0.95, chunk: int = 50) -> SplitStability:
+                              min_agreement: float = 0.95, chunk: int = 50, clusters=None) -> SplitStability:
     """How stable the content/style split is under resampling images within each domain.
 
     ``counts`` [n_images, K]: per-image activation counts (scipy sparse, e.g. from
@@ -227,6 +227,10 @@ def bootstrap_class_agreement(counts, n_patches, domain, *, B: int = 200, seed=0
     draws, within every domain, as many images as it has, with replacement (seeded numpy
     Generator from ``seed``), recomputes rates and the split, and compares every atom's
     class with its full-sample class. Returns a :class:`SplitStability`.
+
+    With ``clusters`` [n_images] (ids), whole clusters are resampled instead (for images
+    that are not independent: one camera pose rendered in every domain, the frames of one
+    approach), see :func:`evidence.analysis._checks.cluster_weights`.
 
     An atom active on the full sample but inactive in a resample counts as a disagreement.
     Cost: about nnz(counts) x B multiply-adds, in chunks of ``chunk`` resamples.
@@ -245,7 +249,7 @@ def bootstrap_class_agreement(counts, n_patches, domain, *, B: int = 200, seed=0
     agree = np.zeros(m.shape[1])
     thresholds = np.empty(B)
     for start in range(0, B, chunk):
-        w = stratified_weights(dom, S, min(chunk, B - start), rng)
+        w = resample_weights(dom, S, min(chunk, B - start), rng, clusters)
         sums = blocks.sums(w)
         patches = np.stack([w[:, dom == s] @ n_p[dom == s] for s in range(S)], axis=1)  # [b, S]
         codes, thr = _classes(sums / patches[:, None, :])

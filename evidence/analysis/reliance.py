@@ -16,7 +16,7 @@ import numpy as np
 
 from ..sparse import reconstruct as _sparse_reconstruct
 from ._checks import (AnalysisInputError, as_generator, as_image_table, as_per_image, as_real, check_fraction,
-                      check_int, stratified_weights)
+                      check_int, resample_weights)
 from .content_style import _CONTENT, DomainBlocks, _classes
 
 
@@ -110,7 +110,8 @@ def cumulative_reliance(scores) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bootstrap_content_share(abs_sums, n_patches, domain, norms, *, contentful=None, counts=None,
-                            B: int = 200, seed=0, level: float = 0.95, chunk: int = 50) -> ShareInterval:
+                            B: int = 200, seed=0, level: float = 0.95, chunk: int = 50,
+                            clusters=None) -> ShareInterval:
     """Percentile interval of the content share over images resampled within each domain.
 
     ``abs_sums`` [n_images, K] (scipy sparse or dense): per image, the sum of |x_j| over
@@ -124,8 +125,9 @@ def bootstrap_content_share(abs_sums, n_patches, domain, norms, *, contentful=No
       includes the split's own fragility. This is the recommended choice.
     * ``contentful`` [K] bool: the split is held fixed and only ``E|x_j|`` varies.
 
-    Each resample draws every domain's images with replacement (seeded), recomputes
-    ``mean_abs`` over all resampled patches, the scores and the share. Returns a
+    Each resample draws every domain's images with replacement (seeded), or whole
+    ``clusters`` [n_images] of images that are not independent, recomputes ``mean_abs``
+    over all resampled patches, the scores and the share. Returns a
     :class:`ShareInterval` (``estimate`` from the full sample).
     """
     if (contentful is None) == (counts is None):
@@ -162,7 +164,7 @@ def bootstrap_content_share(abs_sums, n_patches, domain, norms, *, contentful=No
 
     estimate = float(shares(np.ones((1, n_p.size)))[0])
     rng = as_generator(seed)
-    samples = np.concatenate([shares(stratified_weights(dom, S, min(chunk, B - s), rng))
+    samples = np.concatenate([shares(resample_weights(dom, S, min(chunk, B - s), rng, clusters))
                               for s in range(0, B, chunk)])
     lo, hi = np.quantile(samples, [(1 - level) / 2, (1 + level) / 2])
     return ShareInterval(estimate, float(lo), float(hi), samples, level, counts is not None)

@@ -15,7 +15,7 @@ the per-atom table, the atoms near the threshold and the stable fraction.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -41,6 +41,9 @@ class ContentStyleConfig:
     near_width: float = field(default=0.05, metadata={"gt": 0, "max": 1,
                                                       "help": "relative width of the band around the threshold "
                                                               "whose atoms are reported as near it"})
+    resample: Literal["images", "pose", "scenario"] = field(default="images", metadata={
+        "help": "bootstrap unit: images within each domain, or whole groups of images that are not "
+                "independent ('pose': one camera pose rendered in every domain; 'scenario': one approach)"})
     stable_agreement: float = field(default=0.95, metadata={"gt": 0, "max": 1,
                                                             "help": "share of resamples an atom must keep its "
                                                                     "class in to count as stable"})
@@ -101,6 +104,29 @@ def per_image_tables(codes: Codes, split: str, chunk_tokens: int = _CHUNK_TOKENS
                        codes.image_domain[images].astype(np.int64), images)
 
 
+def image_clusters(ctx, codes: Codes, tables: ImageTables, resample: str) -> np.ndarray | None:
+    """Bootstrap cluster id per image of ``tables`` (None: resample images within domains).
+
+    Reads the ``data`` stage's dataset to find which images share a camera pose or an
+    approach (:mod:`evidence.data.groups`).
+    """
+    if resample == "images":
+        return None
+    from ..data.dataset import load_stage_dataset
+    from ..data.groups import dependence_groups
+
+    if "data" not in ctx.upstream_dirs:
+        raise ArtifactError(f"{ctx.runner}.resample: {resample!r} needs the data stage's dataset; add 'data' to "
+                            f"run.stages before {ctx.runner!r}")
+    by_id = {s.sample_id: s for s in load_stage_dataset(ctx.upstream("data")).samples}
+    ids = [str(codes.row_ids[i]) for i in tables.images]
+    missing = [i for i in ids if i not in by_id]
+    if missing:
+        raise ArtifactError(f"{ctx.upstream('data')}: the dataset has no row {missing[0]!r} of the codes "
+                            f"({len(missing)} missing); rerun the codes stage")
+    return dependence_groups([by_id[i] for i in ids], resample)
+
+
 def check_consistent(stats: AtomStats, codes: Codes, tables: ImageTables, where: str) -> int:
     """Check that the codes and the streamed statistics describe the same tokens.
 
@@ -143,7 +169,7 @@ def bootstrap_rng(seed: int, offset: int) -> np.random.Generator:
 class ContentStyleRunner(Runner):
     name = "content_style"
     version = "1"
-    requires = ("codes",)
+    requires = ("data", "codes")  # data: only to group images for the bootstrap (resample)
     description = "content / style split of the atoms by cross-domain CV, with an image bootstrap of its stability"
     config_class = ContentStyleConfig
     emits = {"content_style.split": (
@@ -167,7 +193,8 @@ class ContentStyleRunner(Runner):
                 f"bootstrap B={cfg.n_bootstrap} over {tables.images.size} images")
         stab = bootstrap_class_agreement(tables.counts, tables.n_patches, tables.domain, B=cfg.n_bootstrap,
                                          seed=bootstrap_rng(ctx.seed, cfg.seed_offset),
-                                         min_agreement=cfg.stable_agreement)
+                                         min_agreement=cfg.stable_agreement,
+                                         clusters=image_clusters(ctx, codes, tables, cfg.resample))
         # the bootstrap's reference split comes from the stored codes; it can differ from the
         # streamed one only through storage rounding, and then that atom's agreement is suspect
         differ = int(((stab.full.contentful != split.contentful) | (stab.full.active != split.active)).sum())

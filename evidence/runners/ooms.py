@@ -104,19 +104,10 @@ def forward_features(model, x, D: np.ndarray, k: int, coder: str = "mp"):
 
 
 def _row_groups(samples, group_by: str) -> np.ndarray:
-    """Dependence group id [n_rows] of each row: same scenario, same camera pose, or the row alone."""
-    keys = []
-    for s in samples:
-        if group_by == "scenario":
-            keys.append(f"{s.split}|{s.scenario}")
-        elif group_by == "pose":
-            m = s.meta
-            keys.append("|".join([s.split, s.scenario] + [str(m.get(c, "")) for c in ("lat_cam", "lon_cam", "alt_cam")]
-                                 if m.get("lat_cam") else [s.split, s.sample_id]))
-        else:
-            keys.append(s.sample_id)
-    _, gid = np.unique(np.array(keys), return_inverse=True)
-    return gid.astype(np.int32)
+    """Dependence group id [n_rows] of each row (see :mod:`evidence.data.groups`)."""
+    from ..data.groups import dependence_groups
+
+    return dependence_groups(samples, group_by)
 
 
 def _grouped_split(row_group: np.ndarray, fraction: float, rng: np.random.Generator, group_by: str) -> np.ndarray:
@@ -209,7 +200,6 @@ class OomsRunner(Runner):
         if D.shape[0] != model.head.W.shape[1]:
             raise UserError(f"{ctx.upstream('ksvd')}: the dictionary has atoms of width {D.shape[0]}, the model's "
                             f"tokens have width {model.head.W.shape[1]}; rerun the ksvd stage")
-        n_rows = len(rows)
         row_group = _row_groups([ds_in.samples[i] for i in rows], cfg.group_by)
         rng = np.random.default_rng(np.random.SeedSequence([int(ctx.seed), 0x00_0005]))
         train_row = _grouped_split(row_group, cfg.train_fraction, rng, cfg.group_by)
@@ -551,8 +541,8 @@ class OomsRunner(Runner):
                      f"{det.detection_rate:.0%} of the {int((~ye).sum())} out-of-scope ones. "
                      + ("With no atom the monitor gives every input the same p_IMS and flags none: at this "
                         "sample size it is no monitor. " if n_sel == 0 else "") +
-                     f"'evidence monitor export' writes it as monitor.json, bound by sha256 to the checkpoint and "
-                     f"dictionary recorded in this item's provenance."),
+                     "'evidence monitor export' writes it as monitor.json, bound by sha256 to the checkpoint and "
+                     "dictionary recorded in this item's provenance."),
             objectives=["IMP-08", "EXP-08"],
             metrics={"b": metric(ref["b"], "logit"), "k": metric(k, "atoms per code"),
                      "n_atoms": metric(int(f.n_atoms), "atoms"), "n_selected": metric(n_sel, "atoms"),

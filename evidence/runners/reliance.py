@@ -14,7 +14,7 @@ bootstrap shares). Evidence item ``reliance.split``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -38,6 +38,8 @@ class RelianceConfig:
                                                   "help": "bootstrap stream: numpy Generator seeded with "
                                                           "[run.seed, seed_offset]"})
     level: float = field(default=0.95, metadata={"gt": 0, "lt": 1, "help": "level of the percentile interval"})
+    resample: Literal["images", "pose", "scenario"] = field(default="images", metadata={
+        "help": "bootstrap unit (see content_style.resample)"})
     top_n: int = field(default=20, metadata={"min": 1, "max": 100_000, "help": "atoms in the top-atoms table"})
     share_required: float = field(default=0.75, metadata={"min": 0, "max": 1,
                                                           "help": "content share the CLM-REL check asks for "
@@ -95,7 +97,7 @@ def read_reliance_inputs(ctx) -> RelianceInputs:
 class RelianceRunner(Runner):
     name = "reliance"
     version = "1"
-    requires = ("training", "ksvd", "codes", "content_style")
+    requires = ("data", "training", "ksvd", "codes", "content_style")
     description = "head reliance per atom (||W d_j|| E|x_j|) and the share carried by contentful atoms"
     config_class = RelianceConfig
     emits = {"reliance.split": (
@@ -122,7 +124,9 @@ class RelianceRunner(Runner):
         tables = per_image_tables(codes, stats.stats_split)
         check_consistent(stats, codes, tables, str(codes_dir))
         ctx.log(f"content share {share:.4f}; bootstrap B={cfg.n_bootstrap} over {tables.images.size} images")
-        common = dict(B=cfg.n_bootstrap, level=cfg.level)
+        from .content_style import image_clusters
+
+        common = dict(B=cfg.n_bootstrap, level=cfg.level, clusters=image_clusters(ctx, codes, tables, cfg.resample))
         boot = bootstrap_content_share(tables.abs_sums, tables.n_patches, tables.domain, norms,
                                        counts=tables.counts, seed=bootstrap_rng(ctx.seed, cfg.seed_offset), **common)
         # same resamples (same seed), split held fixed: separates the split's fragility from E|x|'s noise
