@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ArtifactError
-from .npzio import check_array, read_npz, write_npz
+from .npzio import artifact_path, check_array, read_npz, write_npz
 
 FILENAME = "classes.npz"
 _WHAT = "atom classes"
@@ -82,16 +82,9 @@ class AtomClasses:
         return np.where(self.contentful, CONTENTFUL, np.where(self.active, STYLISTIC, INACTIVE))
 
 
-def _path(where: str | Path) -> Path:
-    # a path ending in .npz is the file itself, anything else the stage directory (which
-    # need not exist yet when writing)
-    p = Path(where)
-    return p if p.suffix == ".npz" else p / FILENAME
-
-
 def write_classes(where: str | Path, classes: AtomClasses) -> Path:
     """Validate ``classes`` and write them to ``where``: a stage directory (created if needed) or a ``.npz`` path."""
-    path = _path(where)
+    path = artifact_path(where, FILENAME)
     data = {k: np.asarray(getattr(classes, k)) for k in _KEYS}
     _validate(path, data)
     for k, dt in (("cv", np.float64), ("agreement", np.float64), ("rates", np.float64),
@@ -103,7 +96,7 @@ def write_classes(where: str | Path, classes: AtomClasses) -> Path:
 
 def read_classes(where: str | Path) -> AtomClasses:
     """Read and check ``classes.npz`` (a stage directory or a ``.npz`` path); ArtifactError names the problem."""
-    path = _path(where)
+    path = artifact_path(where, FILENAME)
     data = read_npz(path, _WHAT, _KEYS, stage="content_style")
     _validate(path, data)
     return AtomClasses(

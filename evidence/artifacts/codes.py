@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ArtifactError
-from .npzio import check_array, check_index, read_npz, write_npz
+from .npzio import artifact_path, check_array, check_index, read_npz, write_npz
 
 CODES_FILE = "codes.npz"
 STATS_FILE = "atom_stats.npz"
@@ -156,11 +156,6 @@ class AtomStats:
         return self.abs_sums.sum(axis=1) / n if n else np.full(self.n_atoms, np.nan)
 
 
-def _path(where: str | Path, filename: str) -> Path:
-    p = Path(where)
-    return p / filename if p.is_dir() else p
-
-
 # ---------------------------------------------------------------------------- codes
 def write_codes(where: str | Path, codes: Codes) -> Path:
     """Validate ``codes`` and write ``codes.npz`` into ``where`` (a stage directory or a file path).
@@ -170,7 +165,7 @@ def write_codes(where: str | Path, codes: Codes) -> Path:
     """
     K = int(codes.n_atoms)
     val16 = np.asarray(codes.val).dtype == np.float16
-    return _write(_path(where, CODES_FILE), codes, _CODES_KEYS, _validate_codes, {
+    return _write(artifact_path(where, CODES_FILE), codes, _CODES_KEYS, _validate_codes, {
         "idx": np.uint16 if K <= 65535 else np.int32, "val": np.float16 if val16 else np.float32,
         "image": np.int32, "patch": np.int16, "image_split": np.int8, "image_domain": np.int16,
         "n_atoms": np.int64, "grid": np.int64})
@@ -178,7 +173,7 @@ def write_codes(where: str | Path, codes: Codes) -> Path:
 
 def read_codes(where: str | Path) -> Codes:
     """Read and check ``codes.npz`` (a stage directory or the file); ArtifactError names the problem."""
-    data = _read(_path(where, CODES_FILE), "sparse codes", _CODES_KEYS, _validate_codes)
+    data = _read(artifact_path(where, CODES_FILE), "sparse codes", _CODES_KEYS, _validate_codes)
     return Codes(**{**data, "n_atoms": int(data["n_atoms"]), "grid": int(data["grid"])})
 
 
@@ -237,14 +232,14 @@ def _validate_codes(path: Path, d: dict[str, np.ndarray]) -> None:
 # ---------------------------------------------------------------------------- atom statistics
 def write_atom_stats(where: str | Path, stats: AtomStats) -> Path:
     """Validate ``stats`` and write ``atom_stats.npz`` into ``where`` (a stage directory or a file path)."""
-    return _write(_path(where, STATS_FILE), stats, _STATS_KEYS, _validate_stats, {
+    return _write(artifact_path(where, STATS_FILE), stats, _STATS_KEYS, _validate_stats, {
         "counts": np.int64, "abs_sums": np.float64, "n_tokens": np.int64, "n_images": np.int64,
         "top_val": np.float32, "top_image": np.int32, "top_patch": np.int16})
 
 
 def read_atom_stats(where: str | Path) -> AtomStats:
     """Read and check ``atom_stats.npz`` (a stage directory or the file); ArtifactError names the problem."""
-    data = _read(_path(where, STATS_FILE), "per-atom statistics", _STATS_KEYS, _validate_stats)
+    data = _read(artifact_path(where, STATS_FILE), "per-atom statistics", _STATS_KEYS, _validate_stats)
     return AtomStats(**{**data, "stats_split": str(data["stats_split"]), "topk_split": str(data["topk_split"])})
 
 

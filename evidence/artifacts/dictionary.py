@@ -40,12 +40,7 @@ def read_dictionary(where: str | Path) -> np.ndarray:
     """The dictionary ``D`` [d, K] float32 from a ``ksvd`` stage directory (or the file)."""
     p = Path(where)
     path = p / FILENAME if p.is_dir() else p
-    if not path.is_file():
-        raise ArtifactError(f"{path}: K-SVD dictionary not found (did the ksvd stage run?)")
-    try:
-        D = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as e:
-        raise ArtifactError(f"{path}: cannot read the K-SVD dictionary as .npy (truncated or corrupt?): {e}") from None
+    D = _load_npy(path, "the K-SVD dictionary")
     _check_D(path, D)
     return np.ascontiguousarray(D, dtype=np.float32)
 
@@ -53,14 +48,18 @@ def read_dictionary(where: str | Path) -> np.ndarray:
 def read_holdout_images(stage_dir: str | Path) -> np.ndarray:
     """Pool image ids held out of the K-SVD fit (int64 [m])."""
     path = Path(stage_dir) / HOLDOUT
-    if not path.is_file():
-        raise ArtifactError(f"{path}: held-out image list not found (did the ksvd stage run?)")
-    try:
-        a = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as e:
-        raise ArtifactError(f"{path}: cannot read as .npy: {e}") from None
+    a = _load_npy(path, "the held-out image list")
     check_array(path, "holdout_images", a, "iu", (None,))
     return a.astype(np.int64)
+
+
+def _load_npy(path: Path, what: str) -> np.ndarray:
+    if not path.is_file():
+        raise ArtifactError(f"{path}: {what} not found (did the ksvd stage run?)")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise ArtifactError(f"{path}: cannot read {what} as .npy (truncated or corrupt?): {e}") from None
 
 
 def _check_D(path: Path, D: np.ndarray) -> None:

@@ -17,6 +17,13 @@ from ..fsutil import atomic_path
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
+def artifact_path(where: str | Path, filename: str) -> Path:
+    """``where`` itself when it names a ``.npz`` file, else ``where / filename`` (a stage directory,
+    which need not exist yet when writing)."""
+    p = Path(where)
+    return p if p.suffix == ".npz" else p / filename
+
+
 def write_npz(path: str | Path, arrays: Mapping[str, Any]) -> None:
     """Write ``arrays`` (name -> array-like) as an uncompressed ``.npz``, atomically.
 

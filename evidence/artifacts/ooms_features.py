@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ArtifactError
-from .npzio import check_array, check_index, read_npz, write_npz
+from .npzio import artifact_path, check_array, check_index, read_npz, write_npz
 
 FILENAME = "ooms_features.npz"
 _WHAT = "OOMS monitor features"
@@ -92,14 +92,9 @@ class OomsFeatures:
         return a
 
 
-def _path(where: str | Path) -> Path:
-    p = Path(where)
-    return p if p.suffix == ".npz" else p / FILENAME
-
-
 def write_features(where: str | Path, f: OomsFeatures) -> Path:
     """Validate ``f`` and write it to ``where`` (a stage directory or a ``.npz`` path); returns the path."""
-    path = _path(where)
+    path = artifact_path(where, FILENAME)
     data = {k: np.asarray(getattr(f, k)) for k in _KEYS}
     _validate(path, data)
     for k, dt in _DTYPES.items():
@@ -110,7 +105,7 @@ def write_features(where: str | Path, f: OomsFeatures) -> Path:
 
 def read_features(where: str | Path) -> OomsFeatures:
     """Read and check ``ooms_features.npz`` (a stage directory or the file); ArtifactError names the problem."""
-    path = _path(where)
+    path = artifact_path(where, FILENAME)
     data = read_npz(path, _WHAT, _KEYS, stage="ooms")
     _validate(path, data)
     for k, dt in _DTYPES.items():

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ArtifactError
-from .npzio import check_array, check_index, read_npz, write_npz
+from .npzio import artifact_path, check_array, check_index, read_npz, write_npz
 
 FILENAME = "pool.npz"
 _WHAT = "dictionary pool"
@@ -52,14 +52,9 @@ class Pool:
         return int(self.Z.shape[1])
 
 
-def _path(where: str | Path) -> Path:
-    p = Path(where)
-    return p / FILENAME if p.is_dir() else p
-
-
 def write_pool(where: str | Path, pool: Pool) -> Path:
     """Validate ``pool`` and write it to ``where`` (a stage directory or a file path)."""
-    path = _path(where)
+    path = artifact_path(where, FILENAME)
     _validate(path, {k: np.asarray(getattr(pool, k)) for k in _KEYS})
     write_npz(path, {k: getattr(pool, k) for k in _KEYS})
     return path
@@ -67,7 +62,7 @@ def write_pool(where: str | Path, pool: Pool) -> Path:
 
 def read_pool(where: str | Path) -> Pool:
     """Read and check ``pool.npz`` (a stage directory or the file); ArtifactError names the problem."""
-    path = _path(where)
+    path = artifact_path(where, FILENAME)
     data = read_npz(path, _WHAT, _KEYS, stage="embeddings")
     _validate(path, data)
     data["Z"] = np.ascontiguousarray(data["Z"], dtype=np.float32)
