@@ -108,6 +108,13 @@ def test_runner_trains_evaluates_and_emits_items(tmp_path):
     assert (ctx.work_dir / "last.pt").is_file()
 
 
+def test_same_config_and_seed_give_the_same_checkpoint_bytes(tmp_path):
+    a, b = _ctx(tmp_path, _config(), "a"), _ctx(tmp_path, _config(), "b")
+    _QuadRunner().run(a)
+    _QuadRunner().run(b)
+    assert (a.out_dir / "model.pt").read_bytes() == (b.out_dir / "model.pt").read_bytes()
+
+
 def test_bring_your_own_checkpoint_skips_training(tmp_path):
     first = _ctx(tmp_path, _config(), "first")
     _QuadRunner().run(first)

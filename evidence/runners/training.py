@@ -228,9 +228,11 @@ def execute(model_cfg: ModelConfig, train_cfg: TrainingConfig, seed: int, datase
     model.cpu()
     from ..fsutil import atomic_path
 
-    with atomic_path(out_dir / "model.pt") as tmp:
+    # saved through a file object: given a path, torch names the archive's folder after the
+    # (random) temporary file, and the same model would not be the same bytes
+    with atomic_path(out_dir / "model.pt") as tmp, open(tmp, "wb") as f:
         torch.save({"model": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
-                    "model_config": mc, "epoch": int(epoch), "metrics": flat}, tmp)
+                    "model_config": mc, "epoch": int(epoch), "metrics": flat}, f)
     arrays = {k for k, v in ev.items() if isinstance(v, np.ndarray)}
     write_json_atomic(out_dir / "metrics.json", _finite({
         **{k: v for k, v in ev.items() if k not in arrays}, "flat": flat,

@@ -134,8 +134,8 @@ def _epoch_order(n: int, seed: int, epoch: int) -> list[int]:
 
 
 def _save_checkpoint(path: Path, state: dict) -> None:
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a file object: the archive name is fixed
+        torch.save(state, f)
 
 
 def _load_checkpoint(path: Path, log: Callable[[str], None] = print) -> dict | None:
