@@ -35,6 +35,9 @@ from .base import Runner, metric, register, table
 
 __all__ = ["DataConfig", "DataRunner"]
 
+#: the bound of each ``data.images_per_split`` count (that of ``images_per_domain``)
+MAX_IMAGES_PER_SPLIT = 100_000
+
 @config_section("data")
 @dataclass
 class DataConfig:
@@ -52,6 +55,9 @@ class DataConfig:
                                   metadata={"min": 16, "max": 8192, "help": "synth: image [width, height] px"})
     split_fractions: list[float] = field(default_factory=lambda: [0.7, 0.15, 0.15],
                                          metadata={"min": 0, "max": 1, "help": "synth: train/val/test shares"})
+    images_per_split: dict[str, int] = field(default_factory=dict, metadata={
+        "help": "synth: images per domain of the splits named (train/val/test), instead of their "
+                "share of images_per_domain; the airports are still cut by split_fractions"})
     synth_seed: int = field(default=0, metadata={"min": 0, "max": MAX_SEED, "help": "synth: generator seed (fixed across "
                                                                     "retraining seeds)"})
     crop_size: int = field(default=224, metadata={"min": 8, "max": 2048, "help": "crop side S in px (= model.img_size)"})
@@ -70,6 +76,12 @@ class DataConfig:
             out.append(f"synth_size: expected [width, height], got {len(self.synth_size)} numbers")
         if len(self.split_fractions) != 3 or abs(sum(self.split_fractions) - 1.0) > 1e-6:
             out.append(f"split_fractions: expected 3 shares summing to 1, got {self.split_fractions}")
+        for k, n in self.images_per_split.items():
+            if k not in SPLITS:
+                out.append(f"images_per_split.{k}: unknown split (expected some of {', '.join(SPLITS)})")
+            elif not 1 <= n <= MAX_IMAGES_PER_SPLIT:
+                out.append(f"images_per_split.{k}: expected an integer from 1 to {MAX_IMAGES_PER_SPLIT} "
+                           f"(images per domain), got {n}")
         if self.crop_size - 1 - 2 * self.margin <= 0:
             out.append(f"margin: {self.margin} px leaves no room in a {self.crop_size} px crop")
         if self.crop_size % self.patch:
@@ -86,6 +98,16 @@ class DataConfig:
             if not t or not d:
                 out.append(f"type_map: empty type or domain in {t!r}: {d!r}")
         return out
+
+
+def _synth_counts(cfg: DataConfig) -> str:
+    """The generated image counts in words, e.g. ``600 images per domain`` or the per-split counts."""
+    if not cfg.images_per_split:
+        return f"{cfg.images_per_domain} images per domain"
+    from ..data.synth import split_counts
+
+    n = split_counts(cfg.images_per_domain, cfg.split_fractions, cfg.images_per_split)
+    return "images per domain: " + ", ".join(f"{s} {k}" for s, k in zip(SPLITS, n))
 
 
 def _lard_root(path: Path) -> tuple[Path, str | None]:
@@ -142,12 +164,12 @@ class DataRunner(Runner):
             from ..data.synth import generate_dataset
 
             root = ctx.out_dir / "dataset"
-            ctx.log(f"generating {cfg.images_per_domain} images per domain at "
+            ctx.log(f"generating {_synth_counts(cfg)} at "
                     f"{cfg.synth_size[0]}x{cfg.synth_size[1]} (seed {cfg.synth_seed})")
             # the stage directory is fresh scratch owned by this stage: replacing is safe
             generate_dataset(root, cfg.images_per_domain, cfg.synth_seed, size=tuple(cfg.synth_size),
                              split_fractions=tuple(cfg.split_fractions), force=True,
-                             progress=throttled(ctx.log))
+                             progress=throttled(ctx.log), images_per_split=cfg.images_per_split or None)
             ds = load_lard(root, verify="header")
             rel_root, root_str, csv_path = True, "dataset", None
         else:
@@ -193,8 +215,8 @@ class DataRunner(Runner):
         odd_rows = [[d, p, v[0], v[1], v[2]] for d, params in summary["odd_ranges"].items()
                     if d in cfg.domains for p, v in params.items()]
         cat_rows = [[c, k, v] for c, vals in summary["odd_counts"].items() for k, v in vals.items()]
-        src = ("procedural generator (LARDv2 format, seed %d, %d images per domain)"
-               % (cfg.synth_seed, cfg.images_per_domain)) if cfg.source == "synth" else f"LARD dataset {cfg.path}"
+        src = ("procedural generator (LARDv2 format, seed %d, %s)"
+               % (cfg.synth_seed, _synth_counts(cfg))) if cfg.source == "synth" else f"LARD dataset {cfg.path}"
         n_rw = sum(len(s.runways) for s in chosen)
         ctx.emit(
             id="data.composition",

@@ -34,7 +34,8 @@ from ..lard import DOMAINS
 from .looks import DOMAIN_LOOKS, DomainLook, StyleParams, sample_style
 from .markings import _box_cov, _stripes_cov
 from .odd import ODD_BANDS, ODD_MARGINS, VPA_REF_M, OddBand, approach_geometry, label_rows, runway_in_cone, sample_pose
-from .plan import SPLITS, ItemSpec, assign_airports, item_uuid, parse_size, plan_dataset, render_item
+from .plan import (SPLITS, ItemSpec, assign_airports, check_images_per_split, item_uuid, parse_size, plan_dataset,
+                   render_item, split_counts)
 from .render import STRIP_HALF_WIDTH_M, Scene, render_scene
 from .textures import _build_atlas, _sample_atlas
 from .writer import (CSV_COLUMNS, FT_M, LARD_TYPE, NM_M, ORIGINAL_DATASET, csv_rows, generate_dataset)

@@ -3,7 +3,10 @@
 Airports (59 in the table) are shuffled with the seed and cut by
 ``split_fractions`` (default 70/15/15 %: 41/9/9 airports), every split getting at
 least one, so no airport is shared between splits. ``images_per_domain`` is cut
-the same way (each split >= 1 image). Within a split the airports are visited
+the same way (each split >= 1 image), unless ``images_per_split`` sets a split's
+image count directly: the airports are still cut by the fractions, so a larger
+evaluation split on the same airports leaves the other splits' items unchanged
+(the streams below depend on the split and the index, never on the counts). Within a split the airports are visited
 round robin in a seeded order and each airport's runway ends round robin from a
 seeded start. ``scenario`` is ``ICAO_RWY_<n>`` with ``n`` the number of images of
 that runway end in that split and domain; ``uuid`` is a deterministic version-4
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import math
 import uuid as uuidlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -88,13 +92,55 @@ def _check_fractions(split_fractions) -> tuple[float, float, float]:
     return tuple(f / s for f in fr)  # type: ignore[return-value]
 
 
+def check_images_per_split(images_per_split) -> dict[str, int]:
+    """Validate the per-split image counts -> ``{split: n}`` in split order (only the splits given).
+
+    ``images_per_split``: a mapping split name -> images per domain, or None / empty
+    (no override). UserError naming ``images_per_split`` for an unknown split or a
+    count that is not a positive integer.
+    """
+    if images_per_split is None:
+        return {}
+    if not isinstance(images_per_split, Mapping):
+        raise UserError(f"images_per_split: expected a mapping of split ({', '.join(SPLITS)}) to a positive "
+                        f"integer, got {images_per_split!r}")
+    unknown = [k for k in images_per_split if k not in SPLITS]
+    if unknown:
+        raise UserError(f"images_per_split: unknown split {unknown[0]!r} (expected some of {', '.join(SPLITS)})")
+    out = {}
+    for s in SPLITS:
+        if s not in images_per_split:
+            continue
+        n = images_per_split[s]
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise UserError(f"images_per_split.{s}: expected a positive integer (images per domain), got {n!r}")
+        out[s] = int(n)
+    return out
+
+
+def split_counts(images_per_domain: int, split_fractions, images_per_split=None) -> list[int]:
+    """Images per domain of each split (train, val, test).
+
+    ``images_per_domain`` cut by the (normalised) ``split_fractions`` with the largest
+    remainder rule, each split >= 1; a split named in ``images_per_split`` takes that
+    count instead (the other splits keep theirs, so the total changes).
+    """
+    counts = _largest_remainder(int(images_per_domain), _check_fractions(split_fractions), 1)
+    override = check_images_per_split(images_per_split)
+    return [override.get(s, n) for s, n in zip(SPLITS, counts)]
+
+
 def plan_dataset(images_per_domain: int, seed: int, size: tuple[int, int] = (512, 512),
-                 split_fractions=(0.7, 0.15, 0.15)) -> tuple[list[ItemSpec], dict[str, list[str]]]:
+                 split_fractions=(0.7, 0.15, 0.15), images_per_split=None
+                 ) -> tuple[list[ItemSpec], dict[str, list[str]]]:
     """Deterministic list of images to render and the airport assignment per split.
 
-    ``images_per_domain`` images per domain over all splits (>= 3, every split gets one).
-    Within a split, airports are visited in a seeded order, round robin, and each
-    airport's runway ends round robin, so small datasets still cover many runways.
+    ``images_per_domain`` images per domain over all splits (>= 3, every split gets one),
+    cut by ``split_fractions`` like the airports; ``images_per_split`` (split -> images
+    per domain, optional) sets the count of the splits it names instead, leaving the
+    airports and the other splits' items as they are. Within a split, airports are
+    visited in a seeded order, round robin, and each airport's runway ends round robin,
+    so small datasets still cover many runways.
     """
     if not isinstance(images_per_domain, (int, np.integer)) or images_per_domain < len(SPLITS):
         raise UserError(f"images_per_domain: expected an integer >= {len(SPLITS)}, got {images_per_domain!r}")
@@ -104,7 +150,7 @@ def plan_dataset(images_per_domain: int, seed: int, size: tuple[int, int] = (512
     fr = _check_fractions(split_fractions)
     airports = load_airports()
     assign = assign_airports(list(airports), seed, fr)
-    counts = _largest_remainder(int(images_per_domain), fr, 1)
+    counts = split_counts(int(images_per_domain), fr, images_per_split)
     specs: list[ItemSpec] = []
     for si, (split, n) in enumerate(zip(SPLITS, counts)):
         arng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA1, si]))

@@ -35,7 +35,7 @@ from ...errors import UserError
 from ...fsutil import write_json_atomic, write_text_atomic
 from ..lard import DOMAINS, V2_COLUMNS
 from ..runways import load_airports
-from .plan import SPLITS, ItemSpec, _check_fractions, item_uuid, plan_dataset, render_item
+from .plan import SPLITS, ItemSpec, _check_fractions, check_images_per_split, item_uuid, plan_dataset, render_item
 from .render import Scene
 
 #: domain -> LARDv2 ``type`` value
@@ -113,24 +113,27 @@ def _write_png(path: Path, rgb: np.ndarray) -> None:
 
 def generate_dataset(out_dir: Path, images_per_domain: int, seed: int, size: tuple[int, int] = (512, 512),
                      split_fractions=(0.7, 0.15, 0.15), force: bool = False,
-                     progress: Callable[[str], None] | None = None) -> dict:
+                     progress: Callable[[str], None] | None = None, images_per_split=None) -> dict:
     """Write a LARDv2-format synthetic dataset to ``out_dir`` and return a summary.
 
     ``images_per_domain``: images per domain over all splits; ``size``: (width, height)
     pixels; ``split_fractions``: (train, val, test) shares of both the airports and the
-    images. Refuses a non-empty ``out_dir`` unless ``force`` (which first removes the
+    images; ``images_per_split``: optional split -> images per domain, replacing the
+    share of the images (not of the airports) for the splits it names. Refuses a non-empty ``out_dir`` unless ``force`` (which first removes the
     ``metadata_synth_*.csv``, ``synth_summary.json`` and ``images/`` of an earlier run
     and nothing else). Images are written first, then ``synth_summary.json``, then the
     three CSVs atomically, so a crashed run never leaves a CSV pointing at missing images.
 
     Summary: ``{"generator", "seed", "size", "images_per_domain", "split_fractions",
     "airports": {split: [ICAO]}, "counts": {split: {domain: n_images}}, "rows": {split: n_rows},
-    "csv": {split: path}, "out_dir", "images_per_second", "seconds"}``; the same minus
-    the timings, with CSV file names, is written to ``synth_summary.json``.
+    "csv": {split: path}, "out_dir", "images_per_second", "seconds"}``, plus
+    ``"images_per_split"`` (the override as given) when one is set; the same minus the
+    timings, with CSV file names, is written to ``synth_summary.json``.
     """
     out_dir = Path(out_dir)
+    override = check_images_per_split(images_per_split)  # before anything is removed
     _clear_previous_run(out_dir, force)
-    specs, assign = plan_dataset(images_per_domain, seed, tuple(size), split_fractions)
+    specs, assign = plan_dataset(images_per_domain, seed, tuple(size), split_fractions, override)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     rows, counts = _write_images(out_dir, specs, progress)
@@ -142,6 +145,8 @@ def generate_dataset(out_dir: Path, images_per_domain: int, seed: int, size: tup
         "airports": assign, "counts": counts, "rows": {s: len(rows[s]) for s in SPLITS},
         "csv": {s: Path(p).name for s, p in csv_paths.items()},
     }
+    if override:  # only then: a dataset made without it keeps the bytes of its summary
+        manifest["images_per_split"] = override
     # the file holds no timings or absolute paths: same arguments, same bytes
     write_json_atomic(out_dir / "synth_summary.json", manifest)
     summary = dict(manifest, out_dir=str(out_dir), csv=csv_paths,
