@@ -115,3 +115,20 @@ def test_config_key_is_validated_and_enters_the_data_section_hash():
     # the data stage's cache key holds the section hash: a new count regenerates the data
     hashes = {_cfg(v).section_sha256("data") for v in ({}, {"test": 1800}, {"test": 1200})}
     assert len(hashes) == 3
+
+
+def test_cli_option(tmp_path, capsys):
+    from evidence.cli import main
+
+    out = tmp_path / "s"
+    assert main(["data", "synth", "--out", str(out), "--images-per-domain", "3", "--seed", "0", "--size", "48x40",
+                 "--images-per-split", "test=2"]) == 0
+    assert json.loads((out / "synth_summary.json").read_text())["images_per_split"] == {"test": 2}
+    capsys.readouterr()
+    for bad, words in [("test:2", "expected SPLIT=N"), ("test=x", "expected SPLIT=N"),
+                       ("tests=2", "unknown split 'tests'"), ("test=0", "expected a positive integer")]:
+        rc = main(["data", "synth", "--out", str(tmp_path / "t"), "--images-per-domain", "3", "--seed", "0",
+                   "--images-per-split", bad])
+        err = capsys.readouterr().err
+        assert rc == 2 and words in err and "images_per_split" in err.replace("-", "_"), err
+        assert not (tmp_path / "t").exists()

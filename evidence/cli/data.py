@@ -50,9 +50,29 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
     s.add_argument("--images-per-domain", type=int, required=True, metavar="N")
     s.add_argument("--seed", type=int, required=True, metavar="S")
     s.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512)")
+    s.add_argument("--images-per-split", action="append", default=[], metavar="SPLIT=N",
+                   help="N images per domain in SPLIT (train, val or test) instead of its share of "
+                        "--images-per-domain; the airports keep their split (repeatable)")
     s.add_argument("--force", action="store_true", help="replace an existing dataset at DIR")
     s.set_defaults(func=cmd_synth)
     return p
+
+
+def _parse_split_counts(items) -> dict[str, int]:
+    """``["test=1800", ...]`` -> ``{"test": 1800}``; UserError naming ``--images-per-split`` otherwise."""
+    out = {}
+    for it in items:
+        k, sep, v = it.partition("=")
+        try:
+            n = int(v)
+        except ValueError:
+            n = None
+        if not sep or not k.strip() or n is None:
+            raise UserError(f"--images-per-split {it!r}: expected SPLIT=N, e.g. test=1800")
+        if n > MAX_IMAGES_PER_DOMAIN:
+            raise UserError(f"--images-per-split {it!r}: expected N <= {MAX_IMAGES_PER_DOMAIN} (the limit)")
+        out[k.strip()] = n
+    return out
 
 
 def _parse_type_map(items) -> dict[str, str]:
@@ -94,9 +114,10 @@ def cmd_synth(args) -> int:
                             f"got {args.images_per_domain}")
         if not 0 <= args.seed <= MAX_SEED:
             raise UserError(f"--seed: expected an integer from 0 to {MAX_SEED}, got {args.seed}")
+        per_split = _parse_split_counts(args.images_per_split)
         check_output_path(args.out, "--out", want_dir=True)
         summary = generate_dataset(args.out, args.images_per_domain, args.seed, size=size,
-                                   force=args.force, progress=line_printer())
+                                   force=args.force, progress=line_printer(), images_per_split=per_split or None)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
