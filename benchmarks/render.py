@@ -6,7 +6,9 @@ does), once with the working tree's ``evidence`` package and once with the packa
 of a fixed earlier commit (``--base``, checked out with ``git archive`` into a
 temporary folder, no change to the repository), alternating, ``--repeat`` times; the
 best of each is printed with its wall-clock and CPU seconds (the CPU time is that of
-the child process, less disturbed when other jobs load the machine) and the ratio.
+the child process and the PDF layout process it forks, less disturbed when other jobs
+load the machine; with the layout beside the HTML, wall time can be below CPU time)
+and the ratio.
 
 Bundles: ``--bundle PATH`` times a given bundle (e.g. ``runs/demo/bundle``; it is
 copied, never changed); ``--base-bundle PATH`` gives the baseline its own bundle (the
@@ -58,18 +60,21 @@ PROV = {"seed": 0, "config_sha256": "0" * 64, "inputs": {}, "code_version": "ben
 
 #: run in the child: render HTML only, then HTML + PDF; print the timings as JSON
 CHILD = r"""
-import json, sys, time
-t0, c0 = time.perf_counter(), time.process_time()
+import json, resource, sys, time
+def cpu():  # this process and the children it waited for (the renderer forks the PDF layout off)
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + r.ru_utime + r.ru_stime
+t0, c0 = time.perf_counter(), cpu()
 import evidence
 from evidence.render import render_bundle
-imp = (time.perf_counter() - t0, time.process_time() - c0)
+imp = (time.perf_counter() - t0, cpu() - c0)
 root = sys.argv[1]
-t0, c0 = time.perf_counter(), time.process_time()
+t0, c0 = time.perf_counter(), cpu()
 render_bundle(root, pdf=False, force=True)
-html = (time.perf_counter() - t0, time.process_time() - c0)
-t0, c0 = time.perf_counter(), time.process_time()
+html = (time.perf_counter() - t0, cpu() - c0)
+t0, c0 = time.perf_counter(), cpu()
 rep = render_bundle(root, pdf=True, force=True)
-both = (time.perf_counter() - t0, time.process_time() - c0)
+both = (time.perf_counter() - t0, cpu() - c0)
 import pypdf
 print(json.dumps({"import": imp, "html": html, "both": both, "pages": len(pypdf.PdfReader(rep.pdf).pages),
                   "package": evidence.__file__}))

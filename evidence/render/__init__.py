@@ -27,6 +27,7 @@ from ..errors import UserError
 from ..fsutil import atomic_path, make_temp_dir, sha256_file, write_json_atomic, write_text_atomic
 from .context import DEFAULT_MAX_ROWS, build_context, integrity_view
 from .fetcher import BundleFetcher
+from .job import Job
 from .pdfa import PDF_VARIANT, weasyprint_attachments
 
 HTML_NAME, PDF_NAME = "dossier.html", "dossier.pdf"
@@ -95,27 +96,38 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
     if existing and not force:
         raise UserError(f"{existing[0]}: exists; pass --force to render again")
     integrity = integrity_view(bundle, problems)
-    html_ctx = build_context(bundle, embed=True, max_rows=max_rows, integrity=integrity)
-    report = RenderReport(html=html_path, pdf=None, overall=html_ctx["overall"], verified=not problems)
+    report = RenderReport(html=html_path, pdf=None, verified=not problems)
     scratch = make_temp_dir(root, RENDER_TMP_PREFIX)
     # the owner, so that a second render (or verify) can tell a live render from a killed one
     (scratch / OWNER_FILE).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
+    job = None
     try:
         new = {HTML_NAME: scratch / HTML_NAME}
         env = template_env()  # one for both passes: the templates are compiled once
-        write_text_atomic(new[HTML_NAME], render_html(bundle, embed=True, media="screen", ctx=html_ctx, env=env))
-        if pdf:
-            fetcher = BundleFetcher(root)
-            print_ctx = build_context(bundle, embed=False, max_rows=max_rows, integrity=integrity)
+        if pdf:  # the PDF first, in a child process (job.py): the HTML is written meanwhile
+            print_ctx = build_context(bundle, embed=False, max_rows=max_rows, integrity=integrity, listings=True)
             new[PDF_NAME] = scratch / PDF_NAME
-            write_pdf(render_html(bundle, embed=False, media="print", ctx=print_ctx, env=env), root, new[PDF_NAME],
-                      fetcher, bundle.manifest["bundle_id"], attachments=weasyprint_attachments(root, bundle.manifest))
+            job = Job(_pdf_job, render_html(bundle, embed=False, media="print", ctx=print_ctx, env=env), root,
+                      new[PDF_NAME], bundle.manifest)
+        html_ctx = build_context(bundle, embed=True, max_rows=max_rows, integrity=integrity)
+        report.overall = html_ctx["overall"]
+        write_text_atomic(new[HTML_NAME], render_html(bundle, embed=True, media="screen", ctx=html_ctx, env=env))
+        if job is not None:
+            report.refused = job.result()
             report.pdf = pdf_path
-            report.refused = list(fetcher.refused)
         _commit(root, scratch, new, remove=[] if pdf else [PDF_NAME])
     finally:
+        if job is not None:
+            job.cancel()
         shutil.rmtree(scratch, ignore_errors=True)
     return report
+
+
+def _pdf_job(html: str, root: Path, dest: Path, manifest: dict) -> list[tuple[str, str]]:
+    """Write the PDF of ``html`` at ``dest`` with the bundle's attachments; the (url, reason) refused."""
+    fetcher = BundleFetcher(root)
+    write_pdf(html, root, dest, fetcher, manifest["bundle_id"], attachments=weasyprint_attachments(root, manifest))
+    return list(fetcher.refused)
 
 
 def _remove_stale_scratch(root: Path) -> None:

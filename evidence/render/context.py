@@ -97,6 +97,48 @@ def table_view(item_id: str, table: dict, max_rows: int) -> dict:
     return view
 
 
+#: the widest line (characters) a listing may have: the A4 text width (180 mm) in 7 pt DejaVu Sans
+#: Mono (0.602 em per character), less the cell padding
+LISTING_MAX_CHARS = 118
+LISTING_GAP = "  "
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell.replace(" ", ""))  # fmt_value groups thousands with a space
+    except ValueError:
+        return False
+    return True
+
+
+def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LISTING_MAX_CHARS) -> dict | None:
+    """A table as fixed-width text lines, for the PDF's long listings; None when it does not fit.
+
+    ``columns``: n header labels; ``rows``: formatted cells (strings, as :func:`table_view`
+    makes them), at most n per row. Columns are as wide as their widest cell (header
+    included) and two spaces apart; a column whose every cell is a number (or ``null``)
+    is right-aligned. Returns ``{"header": str, "lines": [str]}``, or None when a line
+    would exceed ``max_chars`` characters or a cell holds a line break (the caller keeps
+    the table). A PDF lays out one text run per line instead of one per cell, several
+    times faster for listings of hundreds of rows, and the columns stay aligned.
+    """
+    n = len(columns)
+    cells = [[str(c) for c in columns]] + [[str(c) for c in r] + [""] * (n - len(r)) for r in rows]
+    if any(len(r) != n for r in cells) or any("\n" in c for r in cells for c in r):
+        return None
+    widths = [max(len(r[j]) for r in cells) for j in range(n)]
+    if sum(widths) + len(LISTING_GAP) * (n - 1) > max_chars:
+        return None
+    numeric = [all(_is_number(r[j]) or r[j] in ("", "null") for r in cells[1:]) and len(cells) > 1
+               for j in range(n)]
+
+    def line(r: list[str]) -> str:
+        return LISTING_GAP.join(c.rjust(w) if num else c.ljust(w)
+                                for c, w, num in zip(r, widths, numeric)).rstrip()
+
+    return {"header": line(cells[0]), "lines": [line(r) for r in cells[1:]]}
+
+
 def is_long(item_id: str, n_rows: int) -> bool:
     """Whether a table of ``n_rows`` rows of item ``item_id`` is printed in the appendix (see LONG_TABLE_ROWS)."""
     return item_id in APPENDIX_ITEMS or n_rows > LONG_TABLE_ROWS
@@ -168,13 +210,14 @@ def summary_row(v: ClaimVerdict, metrics: dict, defeaters: list[Defeater]) -> di
 
 
 def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFAULT_MAX_ROWS,
-                  integrity: dict | None = None) -> dict:
+                  integrity: dict | None = None, listings: bool = False) -> dict:
     """The template context for ``bundle``; ``embed`` inlines figures as data URIs.
 
     Tables show at most ``max_rows`` rows (:func:`table_view`); long tables and texts
     (:func:`is_long`) are listed in the appendix and their item links there;
     ``integrity`` is an :func:`integrity_view` (absent: the cover says the bundle was
-    not verified).
+    not verified). With ``listings`` (the PDF) the appendix tables and the file hashes
+    that fit the page are given as fixed-width listings too (:func:`listing_view`).
     """
     trace = bundle.trace
     verdicts, results, defeaters, argument = assess(bundle, checks)
@@ -214,7 +257,8 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
             if is_long(iid, len(t["rows"])):
                 view.update(anchor=f"appx-{anchor}-t{k}", item_id=iid, item_anchor=anchor, item_number=numbers[iid],
                             n_rows=fmt_value(len(t["rows"])))
-                appendix.append({"kind": "table", "caption": False, **view})  # its heading names it
+                appendix.append({"kind": "table", "caption": False, **view,  # its heading names it
+                                 "listing": listing_view(view["columns"], view["rows"]) if listings else None})
                 tables.append({"appendix": True, **view})
             else:
                 tables.append({"appendix": False, "caption": True, **view})
@@ -267,6 +311,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
     gaps = [r["objective"] for r in matrix_rows if r["n"] == 0]
 
     prov = bundle.items.get("provenance.environment", {})
+    files = sorted(_evidence_files(bundle.manifest).items())
     return {
         "title": _project(bundle, "title", "Certification evidence dossier"),
         "system": _project(bundle, "system", ""),
@@ -296,7 +341,8 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         "n_objectives": len(trace.objectives),
         # the evidence files only: the dossier cannot state its own hash, and listing the previous
         # render's would make every render differ and state hashes that match no file
-        "files": sorted(_evidence_files(bundle.manifest).items()),
+        "files": files,
+        "files_listing": listing_view(["File", "sha256"], [list(f) for f in files]) if listings else None,
         "software": (prov.get("provenance") or {}).get("software", {}),
         "stage_timings": [t for t in (bundle.manifest.get("stage_timings") or []) if isinstance(t, dict)],
         "config_text": bundle.items.get("provenance.config", {}).get("text", ""),
