@@ -11,7 +11,8 @@ from conftest import bundle_from, make_item
 from evidence.bundle.store import read_bundle
 from evidence.cli import main
 from evidence.render.context import assess
-from evidence.render.gsn import FONT, MAX_WIDTH, PT_PER_UNIT, claim_svg, gsn2x_mapping, overview_svg, wrap
+from evidence.render.gsn import (FONT, MAX_WIDTH, PT_PER_UNIT, claim_svg, gsn2x_mapping, overview_svg, print_overlay,
+                                 wrap)
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
 LINKS = ("supportedBy", "inContextOf", "challenges")
@@ -110,6 +111,32 @@ def test_svgs_parse_and_are_legible(argument):
     text = " ".join(t.text or "" for t in dict_svg.iter(SVG_NS + "text"))
     assert 'Dictionary <fit> & "quotes"' in text and "CG-CLM-DICT-1" in text and "small sample" in text
     assert PT_PER_UNIT * FONT >= 8
+
+
+def test_print_overlay_moves_every_text_to_the_same_point(argument):
+    """The PDF's diagrams: the SVG keeps its shapes, each <text> becomes HTML at its own x (pt), in order."""
+    import html as htmllib
+
+    _, _, _, arg = argument
+    for svg in [overview_svg(arg)] + [claim_svg(arg, gid) for gid in arg.claims]:
+        original = ET.fromstring(svg)
+        texts = [(float(t.get("x")), t.text or "", t.get("text-anchor"), t.get("font-weight"), float(t.get("y")))
+                 for t in original.iter(SVG_NS + "text")]
+        out = print_overlay(svg)
+        shapes = ET.fromstring(out[out.index("<svg"):out.index("</svg>") + 6])
+        assert not list(shapes.iter(SVG_NS + "text"))
+        assert len(list(shapes.iter())) == len(list(original.iter())) - len(texts)  # nothing else lost
+        spans = re.findall(r'<(?:span|a href="[^"]*") class="gsn-t" style="([^"]*)">(.*?)</(?:span|a)>', out)
+        assert [htmllib.unescape(t) for _, t in spans] == [t for _, t, _, _, _ in texts]
+        for (style, _), (x, _, anchor, weight, y) in zip(spans, texts):
+            top = float(re.search(r"top:([-\d.]+)pt", style).group(1))
+            # the baseline of a line box of line-height 1 lies 0.846 em below its top (DejaVu Sans)
+            assert top == pytest.approx((y - 0.846 * FONT) * PT_PER_UNIT, abs=0.01)
+            left = float(re.search(r"left:([-\d.]+)pt", style).group(1))
+            assert left == pytest.approx(x * PT_PER_UNIT - (120 if anchor == "middle" else 0), abs=0.01)
+            assert ("font-weight:bold" in style) == (weight == "bold")
+    # linked text stays linked: the claim boxes of the overview point at their sections
+    assert '<a href="#claim-clm-dict" class="gsn-t"' in print_overlay(overview_svg(arg))
 
 
 def test_undeveloped_marked_in_svg(argument):

@@ -105,7 +105,7 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
         new = {HTML_NAME: scratch / HTML_NAME}
         env = template_env()  # one for both passes: the templates are compiled once
         if pdf:  # the PDF first, in a child process (job.py): the HTML is written meanwhile
-            print_ctx = build_context(bundle, embed=False, max_rows=max_rows, integrity=integrity, listings=True)
+            print_ctx = build_context(bundle, embed=False, max_rows=max_rows, integrity=integrity, pdf=True)
             new[PDF_NAME] = scratch / PDF_NAME
             job = Job(_pdf_job, render_html(bundle, embed=False, media="print", ctx=print_ctx, env=env), root,
                       new[PDF_NAME], bundle.manifest)

@@ -19,7 +19,7 @@ from ..defeaters import margin as margin_of
 from ..fsutil import safe_join
 from ..policy import CheckResult
 from ..verdicts import ClaimVerdict, claim_verdicts, overall_verdict
-from .gsn import Argument, build_argument, claim_goal_id, claim_svg, overview_svg
+from .gsn import Argument, build_argument, claim_goal_id, claim_svg, overview_svg, print_overlay
 
 
 @dataclass
@@ -210,14 +210,16 @@ def summary_row(v: ClaimVerdict, metrics: dict, defeaters: list[Defeater]) -> di
 
 
 def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFAULT_MAX_ROWS,
-                  integrity: dict | None = None, listings: bool = False) -> dict:
+                  integrity: dict | None = None, pdf: bool = False) -> dict:
     """The template context for ``bundle``; ``embed`` inlines figures as data URIs.
 
     Tables show at most ``max_rows`` rows (:func:`table_view`); long tables and texts
     (:func:`is_long`) are listed in the appendix and their item links there;
     ``integrity`` is an :func:`integrity_view` (absent: the cover says the bundle was
-    not verified). With ``listings`` (the PDF) the appendix tables and the file hashes
-    that fit the page are given as fixed-width listings too (:func:`listing_view`).
+    not verified). With ``pdf`` the context is the PDF's: the appendix tables and the
+    file hashes that fit the page are given as fixed-width listings too
+    (:func:`listing_view`), and the GSN diagrams carry their text as HTML
+    (:func:`~.gsn.print_overlay`); both lay out several times faster in WeasyPrint.
     """
     trace = bundle.trace
     verdicts, results, defeaters, argument = assess(bundle, checks)
@@ -227,6 +229,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
 
     order = item_order(verdicts, bundle.items)
     numbers = {iid: n for n, iid in enumerate(order, start=1)}
+    diagram = print_overlay if pdf else (lambda svg: svg)
     fig_no = 0
     item_views: dict[str, dict] = {}
     appendix: list[dict] = []  #: long listings, in item order
@@ -258,7 +261,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
                 view.update(anchor=f"appx-{anchor}-t{k}", item_id=iid, item_anchor=anchor, item_number=numbers[iid],
                             n_rows=fmt_value(len(t["rows"])))
                 appendix.append({"kind": "table", "caption": False, **view,  # its heading names it
-                                 "listing": listing_view(view["columns"], view["rows"]) if listings else None})
+                                 "listing": listing_view(view["columns"], view["rows"]) if pdf else None})
                 tables.append({"appendix": True, **view})
             else:
                 tables.append({"appendix": False, "caption": True, **view})
@@ -291,7 +294,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
             "evidence_items": [item_views[i] for i in v.present],
             "missing": v.missing,
             "defeaters": [d for d in defeaters if d.claim_id == v.claim.id],
-            "gsn": claim_svg(argument, claim_goal_id(v.claim.id)),
+            "gsn": diagram(claim_svg(argument, claim_goal_id(v.claim.id))),
         })
     # items no claim cites still appear, so nothing in the bundle is hidden from a reviewer
     uncited = [item_views[i] for i in sorted(bundle.items) if i not in cited]
@@ -330,7 +333,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         "defeater_counts": {s: sum(1 for d in defeaters if d.severity == s) for s in ("major", "minor")},
         "defeater_rules": {"margin": f"{MARGIN_FRACTION:.0%}", "stable_fraction": f"{MIN_STABLE_FRACTION:.0%}",
                            "min_sample": [{"metric": k, "minimum": fmt_value(v)} for k, v in MIN_SAMPLE.items()]},
-        "gsn_overview": overview_svg(argument),
+        "gsn_overview": diagram(overview_svg(argument)),
         "appendix": appendix,
         "long_rows": LONG_TABLE_ROWS,
         "long_lines": LONG_TEXT_LINES,
@@ -342,7 +345,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         # the evidence files only: the dossier cannot state its own hash, and listing the previous
         # render's would make every render differ and state hashes that match no file
         "files": files,
-        "files_listing": listing_view(["File", "sha256"], [list(f) for f in files]) if listings else None,
+        "files_listing": listing_view(["File", "sha256"], [list(f) for f in files]) if pdf else None,
         "software": (prov.get("provenance") or {}).get("software", {}),
         "stage_timings": [t for t in (bundle.manifest.get("stage_timings") or []) if isinstance(t, dict)],
         "config_text": bundle.items.get("provenance.config", {}).get("text", ""),

@@ -427,3 +427,60 @@ def claim_svg(arg: Argument, goal_id: str) -> str:
     parts = [_draw(goal)] + parts + links + [_draw(b) for b in boxes]
     height = max(bottom, cy - 8, goal.y + goal.h + (16 if goal_el.undeveloped else 0)) + 4
     return _svg(parts, MAX_WIDTH, height, f"Assurance argument (GSN): {goal_el.label}")
+
+
+#: where the baseline of DejaVu Sans sits below the top of a line box of line-height 1 (em):
+#: ascent 0.928 em, descent 0.236 em, so the half-leading is -0.082 em
+_BASELINE_EM = 0.846
+_SVG_NS = "{http://www.w3.org/2000/svg}"
+
+
+def print_overlay(svg: str) -> str:
+    """A diagram of this module for the PDF: its shapes as SVG, its text as HTML laid over them.
+
+    ``svg`` is what :func:`overview_svg` or :func:`claim_svg` returns. WeasyPrint lays
+    SVG text out one letter at a time (a text layout per character), which made the
+    diagrams' few hundred lines cost 0.4 s of the demo dossier; positioned HTML text
+    is laid out once per line, is found by a PDF search and tagged like the rest of the
+    dossier. Each ``<text>`` (x, y baseline, anchor, weight, colour, link) becomes an
+    absolutely positioned element at the same point, in pt (``PT_PER_UNIT``); the
+    shapes, lines and links stay in the SVG. Returns HTML: a ``div.gsn-print`` of the
+    diagram's size holding the text-less SVG and the text.
+    """
+    import xml.etree.ElementTree as ET
+
+    ET.register_namespace("", _SVG_NS[1:-1])
+    root = ET.fromstring(svg)
+    width, height = (float(root.get(k).removesuffix("pt")) for k in ("width", "height"))
+    texts = []
+
+    def strip(parent, href):
+        for child in list(parent):
+            if child.tag == _SVG_NS + "text":
+                texts.append((child, href))
+                parent.remove(child)
+            else:
+                strip(child, child.get("href", href) if child.tag == _SVG_NS + "a" else href)
+
+    strip(root, None)
+    s = PT_PER_UNIT
+    size = FONT * s
+    spans = []
+    for t, href in texts:
+        x, y = float(t.get("x")), float(t.get("y"))
+        top = y * s - _BASELINE_EM * size
+        style = f"top:{top:.2f}pt;"
+        if t.get("text-anchor") == "middle":  # a box centred on x, wide enough for any label
+            style += f"left:{x * s - 120:.2f}pt;width:240pt;text-align:center;"
+        else:
+            style += f"left:{x * s:.2f}pt;"
+        if t.get("font-weight") == "bold":
+            style += "font-weight:bold;"
+        if t.get("fill"):
+            style += f"color:{t.get('fill')};"
+        text = escape(t.text or "")
+        tag = f'a href={quoteattr(href)}' if href else "span"
+        spans.append(f'<{tag} class="gsn-t" style="{style}">{text}</{tag.split()[0]}>')
+    shapes = ET.tostring(root, encoding="unicode")
+    return (f'<div class="gsn-print" style="width:{width:.1f}pt;height:{height:.1f}pt;font-size:{size:.2f}pt">'
+            f'{shapes}{"".join(spans)}</div>')
