@@ -26,7 +26,7 @@ from pathlib import Path
 
 from ..errors import BundleError, UserError
 from ..fsutil import load_json, sha256_bytes, write_json_atomic
-from .store import MANIFEST, add_to_manifest, check_bundle, read_manifest
+from .store import MANIFEST, add_to_manifest, check_bundle, manifest_lock, read_manifest
 
 SIGNATURE = "signature.json"
 ALGORITHM = "ed25519"
@@ -195,6 +195,11 @@ def sign_bundle(root: str | Path, key_path: str | Path, force: bool = False) -> 
         raise BundleError(f"{root}: bundle does not verify, refusing to sign it:\n  " + "\n  ".join(problems))
     if (root / SIGNATURE).exists() and not force:
         raise UserError(f"{root / SIGNATURE}: the bundle is already signed; pass --force to replace the signature")
+    with manifest_lock(root):  # no render or gate changes the manifest between reading and recording
+        return _sign_locked(root, key), warnings
+
+
+def _sign_locked(root: Path, key) -> str:
     manifest = read_manifest(root)
     data = evidence_manifest_bytes(manifest)
     fp = fingerprint(key.public_key())
@@ -210,7 +215,7 @@ def sign_bundle(root: str | Path, key_path: str | Path, force: bool = False) -> 
         "signature": base64.b64encode(key.sign(data)).decode("ascii"),
     })
     add_to_manifest(root, [SIGNATURE])
-    return fp, warnings
+    return fp
 
 
 def read_signature(root: str | Path) -> dict | None:

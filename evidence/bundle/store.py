@@ -18,12 +18,15 @@ from __future__ import annotations
 
 import gzip
 import io
+import os
 import shutil
 import tarfile
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Iterable, Iterator, Mapping
 
 from ..errors import BundleError, UserError
 from ..fsutil import load_json, make_temp_dir, replace_dir, safe_join, sha256_bytes, sha256_file, write_json_atomic, write_text_atomic
@@ -266,14 +269,60 @@ def require_verified(root: str | Path, no_verify: bool = False, action: str = "u
     return read_bundle(root), problems
 
 
+_held: dict[tuple[str, int], int] = {}  #: (bundle, thread) -> depth of manifest_lock
+_held_guard = threading.Lock()
+
+
+@contextmanager
+def manifest_lock(root: str | Path) -> Iterator[None]:
+    """Hold bundle ``root``'s manifest lock: one read-modify-write of ``manifest.json`` at a time.
+
+    ``render`` (its commit), ``gate`` (junit.xml) and ``sign`` (signature.json) each
+    read the manifest, add their file and write it back; two of them at once on one
+    bundle would lose one's entry. The lock is an exclusive ``flock`` on the bundle
+    folder itself (no lock file enters the bundle), released when the block ends or the
+    process dies; it waits for the holder, whose block takes milliseconds. Re-entrant
+    within a thread. Where ``fcntl`` does not exist (Windows) it does nothing.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on the platforms CI runs
+        yield
+        return
+    key = (str(Path(root).resolve()), threading.get_ident())
+    with _held_guard:
+        depth = _held.get(key, 0)
+        _held[key] = depth + 1
+    fd = None
+    try:
+        if depth == 0:
+            try:
+                fd = os.open(root, os.O_RDONLY)
+            except OSError as e:
+                raise BundleError(f"{root}: cannot open the bundle folder to lock it: {e.strerror or e}") from None
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        if fd is not None:
+            os.close(fd)  # releases the flock
+        with _held_guard:
+            _held[key] -= 1
+            if not _held[key]:
+                del _held[key]
+
+
 def add_to_manifest(root: Path, rel_paths: Iterable[str]) -> None:
-    """Record (or re-record) the sha256 of files written into the bundle after assembly."""
+    """Record (or re-record) the sha256 of files written into the bundle after assembly.
+
+    Under :func:`manifest_lock`, so that concurrent updates of one bundle all land.
+    """
     root = Path(root)
-    manifest = read_manifest(root)
-    for rel in rel_paths:
-        manifest["files"][rel] = sha256_file(safe_join(root, rel))
-    manifest["files"] = dict(sorted(manifest["files"].items()))
-    write_json_atomic(root / MANIFEST, manifest)
+    with manifest_lock(root):
+        manifest = read_manifest(root)
+        for rel in rel_paths:
+            manifest["files"][rel] = sha256_file(safe_join(root, rel))
+        manifest["files"] = dict(sorted(manifest["files"].items()))
+        write_json_atomic(root / MANIFEST, manifest)
 
 
 def pack_bundle(root: str | Path, out: str | Path, force: bool = False) -> Path:

@@ -22,7 +22,7 @@ from pathlib import Path
 import jinja2
 
 from ..bundle.signing import check_bundle_signature
-from ..bundle.store import MANIFEST, RENDER_TMP_PREFIX, read_manifest, require_verified
+from ..bundle.store import MANIFEST, RENDER_TMP_PREFIX, manifest_lock, read_manifest, require_verified
 from ..errors import UserError
 from ..fsutil import atomic_path, make_temp_dir, sha256_file, write_json_atomic, write_text_atomic
 from .context import DEFAULT_MAX_ROWS, build_context, integrity_view
@@ -234,8 +234,15 @@ def _commit(root: Path, scratch: Path, new: dict[str, Path], remove: list[str]) 
     The manifest listing the new hashes is written to ``scratch`` first and moved last.
     The moves take microseconds; SIGINT / SIGTERM are held back during them (delivered
     right after), and if a move fails the previous files and manifest are put back, so
-    the bundle verifies before and after, never in between.
+    the bundle verifies before and after, never in between. The manifest lock
+    (:func:`~evidence.bundle.store.manifest_lock`) is held throughout, so a ``gate`` or
+    ``sign`` of the same bundle at the same time waits rather than lose its entry.
     """
+    with manifest_lock(root):
+        _commit_locked(root, scratch, new, remove)
+
+
+def _commit_locked(root: Path, scratch: Path, new: dict[str, Path], remove: list[str]) -> None:
     manifest = read_manifest(root)
     for name, path in new.items():
         manifest["files"][name] = sha256_file(path)
