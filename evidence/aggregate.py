@@ -383,6 +383,33 @@ def _shared_features(sources: list[Source]) -> tuple[list[np.ndarray] | None, st
     return feats, ""
 
 
+def _without_claims(item: dict) -> dict:
+    return {k: v for k, v in item.items() if k != "claims"}
+
+
+def _stale_stages(source: Source, stages: Sequence[str]) -> list[str]:
+    """Where ``source``'s run folder holds stages other than those its bundle was assembled from.
+
+    Each stage folder keeps the items it emitted (``stages/<stage>/items/<id>.json``);
+    the bundle holds the same items, with only ``claims`` filled in at assembly. An item
+    that differs otherwise (other metrics, other start time) means the stage ran again
+    since, so its artifacts (dictionary, classes, pool) are not the bundle's evidence.
+    """
+    out = []
+    for stage in stages:
+        items_dir = source.run_dir / "stages" / stage / "items"  # type: ignore[operator]
+        for path in sorted(items_dir.glob("*.json")) if items_dir.is_dir() else []:
+            iid = path.stem
+            bundled = source.bundle.items.get(iid)
+            try:
+                staged = load_json(path)
+            except UserError:
+                staged = None
+            if bundled is None or not isinstance(staged, dict) or _without_claims(staged) != _without_claims(bundled):
+                out.append(f"{path} is not the item {iid} of {source.path}")
+    return out
+
+
 def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, str | None]:
     """(dictionaries, labels or None, why not) read from the run folders' stages."""
     from .artifacts.classes import read_classes
@@ -395,6 +422,10 @@ def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, str | N
     missing = [str(s.run_dir) for s in sources if not (s.run_dir / "stages" / "ksvd" / "dictionary.npy").is_file()]
     if missing:
         return [], None, f"seeds.stability not computed: no stages/ksvd/dictionary.npy in {', '.join(missing)}"
+    stale = [why for s in sources for why in _stale_stages(s, ("embeddings", "ksvd", "content_style"))]
+    if stale:
+        return [], None, ("seeds.stability not computed: " + "; ".join(stale) + " (a stage re-run after its bundle "
+                          "was assembled; run `evidence run` on that folder again so that bundle and stages agree)")
     dicts = [read_dictionary(s.run_dir / "stages" / "ksvd") for s in sources]
     if len({D.shape[0] for D in dicts}) > 1:
         return [], None, "seeds.stability not computed: the dictionaries have different feature dimensions"
