@@ -15,14 +15,19 @@ run:
   threads: 1            # 1 compute thread + 1 DataLoader worker keeps both cores busy without stalls
 data:
   source: synth
-  # all splits; the fractions cut both the 59 airports and the images, and no airport is shared
-  # between splits. 600 x [0.28, 0.12, 0.60] keeps the training split of 240 x 70 % (17 airports,
-  # 672 crops; training cost unchanged) and gives 1440 test crops on 35 unseen airports: the split's
-  # stability, the content-share interval (+-0.02 instead of +-0.09) and the OOMS fit (2016 samples
-  # instead of 202) need the sample; generating and coding it costs ~30 s on idle cores.
-  # val (7 airports, 288 crops) feeds only the dictionary pool and the galleries.
+  # the fractions cut the 59 airports (no airport shared between splits) and images_per_domain;
+  # images_per_split replaces the image count of the splits it names, on the same airports.
+  # 600 x [0.28, 0.12, 0.60]: train 17 airports, 168 images per domain (672 crops; the training
+  # cost of the earlier demo, whose model it reproduces), val 7 airports, 72 (288 crops; only the
+  # dictionary pool and the galleries). test: 35 unseen airports, 1200 images per domain (4800 crops)
+  # instead of 360: the content/style split's class stability grows slowly with the sample
+  # (0.66-0.72 at 360, 0.80-0.82 at 1200, 0.82-0.87 at 1500, 0.85-0.88 at 1800; two K-SVD seeds
+  # on the same model), the content-share interval stays under +-0.05 from 1200 on, and the OOMS
+  # fit gets 6720 samples. 1200 meets the 0.8 aim only just; 1500 would clear it but left make demo
+  # too close to its 6 minutes (5.8 measured from a fresh clone): docs/demo-levers.md
   images_per_domain: 600
   split_fractions: [0.28, 0.12, 0.60]
+  images_per_split: {test: 1200}
   synth_size: [256, 256]  # PNG decoding dominates an epoch at 512 px
   crop_size: 64
   patch: 8                # 8 x 8 = 64 patch tokens; the L/R/C cue block is 4 x 4 px
@@ -43,7 +48,7 @@ training:
   num_workers: 1
   curve_eval_samples: 64
 embeddings:
-  splits: [train, val, test]  # the demo's test split alone is too small a dictionary pool
+  splits: [train, val, test]  # chosen when the test split was 360 images per domain, too small a pool alone
 ksvd:
   n_atoms: 192            # K = 2 d (overcomplete)
   nnz: 8
@@ -67,11 +72,12 @@ reliance:
   resample: pose          # as content_style
   top_n: 20
 ooms:
-  split: test             # 1440 rows -> 2880 crops (BOGO + inverse), 2016 to fit and 864 to evaluate
+  split: test             # 4800 rows -> 9600 crops (BOGO + inverse), 6720 to fit and 2880 to evaluate
   lambdas: [0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500, 1000]
   # the paper's lambda = 300 in its convention (BCE summed over ~66,000 samples, 0.0045 per sample); on the
-  # demo's 2016 training samples it is 0.15 per sample and selects no atom: a finding the dossier states,
-  # not one to tune away. The grid shows where atoms enter (at lambda ~9, the paper's per-sample value, ~35).
+  # demo's 6720 training samples it is 0.045 per sample and selects no atom: a finding the dossier states,
+  # not one to tune away. The grid shows where atoms enter (at lambda ~30, the paper's per-sample value,
+  # between 60 atoms at 20 and 18 at 50).
   lambda_ref: 300
   # the generator renders each camera pose in all four domains: those four rows (and each row's two
   # crops) are one dependence group, kept on one side of the split and resampled together
