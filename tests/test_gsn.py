@@ -2,6 +2,7 @@
 and ``evidence argument`` (verified bundle, no silent overwrite)."""
 
 import re
+import shutil
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -113,6 +114,36 @@ def test_svgs_parse_and_are_legible(argument):
     assert PT_PER_UNIT * FONT >= 8
 
 
+@pytest.mark.skipif(shutil.which("pdftotext") is None, reason="needs poppler's pdftotext (Debian: poppler-utils)")
+def test_overlay_text_prints_where_the_svg_text_prints(argument, tmp_path):
+    """Independent oracle: poppler's word boxes in a PDF of the SVG text and of the overlay agree."""
+    import subprocess
+
+    import weasyprint
+
+    css = ('<style>@page{size:A4;margin:0} body{margin:0;font-family:"DejaVu Sans"} .gsn-print{position:relative;'
+           'line-height:1} .gsn-print svg{display:block;position:absolute;left:0;top:0} .gsn-print .gsn-t{'
+           'position:absolute;white-space:pre}</style>')
+    _, _, _, arg = argument
+    boxes = {}
+    for svg in (overview_svg(arg), claim_svg(arg, "G-CLM-DICT")):
+        for name, body in (("svg", svg), ("overlay", print_overlay(svg))):
+            pdf = tmp_path / f"{name}.pdf"
+            weasyprint.HTML(string=f"<html><head>{css}</head><body>{body}</body></html>").write_pdf(pdf)
+            out = subprocess.run(["pdftotext", "-bbox", str(pdf), "-"], capture_output=True, text=True,
+                                 check=True).stdout
+            boxes[name] = re.findall(r'<word xMin="([\d.]+)" yMin="([\d.]+)" xMax="[\d.]+" yMax="[\d.]+">(.*?)'
+                                     r'</word>', out)
+        assert len(boxes["svg"]) > 20 and [w for *_, w in boxes["svg"]] == [w for *_, w in boxes["overlay"]]
+        previous = previous_y = None
+        for (x0, y0, word), (x1, y1, _) in zip(boxes["svg"], boxes["overlay"]):
+            assert abs(float(y0) - float(y1)) < 0.25, word  # the same baseline
+            # where each line starts (SVG text advances letter by letter, so later words drift by a point)
+            if previous is None or float(x0) < previous or abs(float(y0) - previous_y) > 1:
+                assert abs(float(x0) - float(x1)) < 0.3, word
+            previous, previous_y = float(x0), float(y0)
+
+
 def test_print_overlay_moves_every_text_to_the_same_point(argument):
     """The PDF's diagrams: the SVG keeps its shapes, each <text> becomes HTML at its own x (pt), in order."""
     import html as htmllib
@@ -177,3 +208,21 @@ def test_cli_argument_refuses_unverified(tmp_path, capsys):
     assert "does not verify" in capsys.readouterr().err and not out.exists()
     assert main(["argument", str(root), "--out", str(out), "--no-verify"]) == 0
     assert "UNVERIFIED" in out.read_text().splitlines()[2]
+
+
+def test_control_characters_in_labels_keep_the_diagrams_readable(tmp_path):
+    """Item titles are untrusted: a control character becomes U+FFFD, never a broken diagram or render."""
+    import pypdf
+
+    from evidence.render import render_bundle
+
+    items = [make_item("ksvd.fit", {"variance_explained": 0.95}, claims=["CLM-DICT"], title="Bell\x07 and \x1b item")]
+    root = bundle_from(tmp_path, items)
+    _, _, _, arg = assess(read_bundle(root))
+    svg = claim_svg(arg, "G-CLM-DICT")
+    ET.fromstring(svg)  # well-formed XML
+    assert "Bell\ufffd" in svg and "\x07" not in svg and "\x1b" not in svg
+    assert "gsn-t" in print_overlay(svg)
+    render_bundle(root)
+    text = "".join(p.extract_text() for p in pypdf.PdfReader(root / "dossier.pdf").pages)
+    assert "Bell" in text.replace("\x00", "")  # (pypdf reads this font's text as UTF-16 here)

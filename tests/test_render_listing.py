@@ -10,7 +10,7 @@ from conftest import bundle_from, make_item
 from evidence.errors import UserError
 from evidence.render import render_bundle
 from evidence.render.context import LISTING_MAX_CHARS, listing_view
-from evidence.render.job import FORK, ChildDied, Job
+from evidence.render.job import FORK, ChildDied, Job, RemoteTraceback
 
 
 def test_listing_aligns_columns_and_right_aligns_numbers():
@@ -22,11 +22,15 @@ def test_listing_aligns_columns_and_right_aligns_numbers():
 
 
 def test_listing_short_rows_padded_and_refusals():
-    assert listing_view(["a", "b"], [["1"]]) == {"header": "a  b", "lines": ["1"]}  # trailing blanks dropped
+    short = listing_view(["a", "b"], [["1"]])
+    assert (short["header"], short["lines"]) == ("a  b", ["1"])  # trailing blanks dropped
     assert listing_view(["a"], [["x" * (LISTING_MAX_CHARS + 1)]]) is None  # wider than the page
     assert listing_view(["a", "b"], [["x" * 60, "y" * 56]], max_chars=118) is not None  # 60 + 2 + 56 = 118
     assert listing_view(["a", "b"], [["x" * 60, "y" * 57]], max_chars=118) is None
-    assert listing_view(["a"], [["two\nlines"]]) is None
+    for odd in ("two\nlines", "a\rb", "a\u2028b", "tab\there", "zero\u200bwidth", "e\u0301", "\u6f22\u5b57",
+                "\x0c"):
+        assert listing_view(["a"], [[odd]]) is None, repr(odd)  # not one monospace column per character
+    assert listing_view(["a"], [["λ = 0.5 ± 0.1"]]) is not None  # Greek and symbols are one column each
     assert listing_view(["a", "b"], [["1", "2", "3"]]) is None  # more cells than columns
 
 
@@ -34,17 +38,22 @@ def test_pdf_appendix_prints_long_tables_as_listings_and_html_keeps_tables(tmp_p
     rows = [[i, round(0.001 * i * i, 4), "stylistic" if i % 3 else "contentful"] for i in range(40)]
     wide = [[i, "w" * 70, "v" * 60] for i in range(12)]
     items = [make_item("ksvd.fit", {"variance_explained": 0.95}, claims=["CLM-DICT"],
-                       tables=[{"title": "Per-atom listing", "columns": ["atom", "rate", "class"], "rows": rows},
+                       tables=[{"title": "Per-atom listing", "columns": ["atom", "rate", "class"], "rows": rows,
+                                "note": "Rates per token of the test split."},
                                {"title": "Too wide to list", "columns": ["i", "w", "v"], "rows": wide}])]
     root = bundle_from(tmp_path, items)
     render_bundle(root)
     html = (root / "dossier.html").read_text()
     assert "<td>39</td>" in html and 'class="listing"' not in html  # the HTML keeps real tables
     text = "\n".join(p.extract_text(extraction_mode="layout") for p in pypdf.PdfReader(root / "dossier.pdf").pages)
-    listing = listing_view(["atom", "rate", "class"], [[str(a), f"{b:.4g}", c] for a, b, c in rows])
-    assert listing["lines"][39] in text  # 39 aligned: "  39  1.521  contentful"
+    assert "  39  1.521  contentful" in text and "atom   rate  class" in text  # numbers right-aligned
+    assert "Rates per token of the test split." in text
     # the wide one stays a table: its 70-character cells wrap, so no row is one line
     assert "wwwwwwwwww" in text and "w" * 70 not in text
+    # a listing cut at --max-rows says so, as the table would
+    render_bundle(root, force=True, max_rows=30)
+    text = "\n".join(p.extract_text() for p in pypdf.PdfReader(root / "dossier.pdf").pages)
+    assert "First 30 of 40 rows shown; every row is in items/ksvd.fit.json" in " ".join(text.split())
 
 
 def _double(x):
@@ -65,13 +74,62 @@ def test_job_returns_value_and_raises_the_childs_error():
         Job(_fail, "bad figure").result()
 
 
+def _lookup_missing():
+    return {}["no such key"]
+
+
 @pytest.mark.skipif(not FORK, reason="the PDF job forks on Linux only; elsewhere it runs in-process")
 def test_job_runs_in_a_child_and_reports_its_death(monkeypatch):
     assert Job(os.getpid).result() != os.getpid()
-    with pytest.raises(ChildDied, match="signal 9"):
+    with pytest.raises(ChildDied, match="signal 9 .most likely out of memory") as died:
         Job(_die).result()
+    assert isinstance(died.value, UserError)  # exit 2 with that message, not "a bug"
+    with pytest.raises(KeyError) as err:  # a bug in the child: its own traceback comes along
+        Job(_lookup_missing).result()
+    assert isinstance(err.value.__cause__, RemoteTraceback) and "_lookup_missing" in str(err.value.__cause__)
     monkeypatch.setenv("EVIDENCE_RENDER_INPROCESS", "1")
     assert Job(os.getpid).result() == os.getpid()
+
+
+@pytest.mark.skipif(not FORK, reason="forks on Linux only")
+def test_a_failed_fork_runs_the_job_in_process(monkeypatch):
+    def no_fork():
+        raise OSError(12, "Cannot allocate memory")
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    assert Job(os.getpid).result() == os.getpid()
+
+
+def _parent_of_a_sleeping_job(w):
+    import time
+
+    job = Job(time.sleep, 60)
+    os.write(w, str(job._pid).encode())
+    time.sleep(60)
+
+
+@pytest.mark.skipif(not FORK, reason="forks on Linux only")
+def test_the_child_dies_with_a_parent_killed_outright():
+    import multiprocessing
+    import time
+
+    r, w = os.pipe()
+    parent = multiprocessing.get_context("fork").Process(target=_parent_of_a_sleeping_job, args=(w,))
+    parent.start()
+    child = int(os.read(r, 32))
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.join(10)
+    for _ in range(100):  # PR_SET_PDEATHSIG: the kernel kills the orphan at once
+        try:
+            with open(f"/proc/{child}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    break  # dead, waiting for whichever init to reap it
+        except FileNotFoundError:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the PDF child outlived its killed parent")
 
 
 @pytest.mark.skipif(not FORK, reason="forks on Linux only")

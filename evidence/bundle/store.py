@@ -18,20 +18,18 @@ from __future__ import annotations
 
 import gzip
 import io
-import os
 import shutil
 import tarfile
-import threading
-from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Iterable, Iterator, Mapping
+from typing import Iterable, Mapping
 
 from ..errors import BundleError, UserError
 from ..fsutil import load_json, make_temp_dir, replace_dir, safe_join, sha256_bytes, sha256_file, write_json_atomic, write_text_atomic
 from ..trace import Trace, trace_from_texts
 from .items import SCHEMA_VERSION, schema_errors, validate_item
+from .lock import manifest_lock
 
 MANIFEST = "manifest.json"
 TRACE_CATALOGUE = "trace/catalogue.yaml"
@@ -267,48 +265,6 @@ def require_verified(root: str | Path, no_verify: bool = False, action: str = "u
                           f"(pass --no-verify to {action} it anyway; the output then says 'unverified'):\n  "
                           + "\n  ".join(problems))
     return read_bundle(root), problems
-
-
-_held: dict[tuple[str, int], int] = {}  #: (bundle, thread) -> depth of manifest_lock
-_held_guard = threading.Lock()
-
-
-@contextmanager
-def manifest_lock(root: str | Path) -> Iterator[None]:
-    """Hold bundle ``root``'s manifest lock: one read-modify-write of ``manifest.json`` at a time.
-
-    ``render`` (its commit), ``gate`` (junit.xml) and ``sign`` (signature.json) each
-    read the manifest, add their file and write it back; two of them at once on one
-    bundle would lose one's entry. The lock is an exclusive ``flock`` on the bundle
-    folder itself (no lock file enters the bundle), released when the block ends or the
-    process dies; it waits for the holder, whose block takes milliseconds. Re-entrant
-    within a thread. Where ``fcntl`` does not exist (Windows) it does nothing.
-    """
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not on the platforms CI runs
-        yield
-        return
-    key = (str(Path(root).resolve()), threading.get_ident())
-    with _held_guard:
-        depth = _held.get(key, 0)
-        _held[key] = depth + 1
-    fd = None
-    try:
-        if depth == 0:
-            try:
-                fd = os.open(root, os.O_RDONLY)
-            except OSError as e:
-                raise BundleError(f"{root}: cannot open the bundle folder to lock it: {e.strerror or e}") from None
-            fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        if fd is not None:
-            os.close(fd)  # releases the flock
-        with _held_guard:
-            _held[key] -= 1
-            if not _held[key]:
-                del _held[key]
 
 
 def add_to_manifest(root: Path, rel_paths: Iterable[str]) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import math
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -98,9 +99,20 @@ def table_view(item_id: str, table: dict, max_rows: int) -> dict:
 
 
 #: the widest line (characters) a listing may have: the A4 text width (180 mm) in 7 pt DejaVu Sans
-#: Mono (0.602 em per character), less the cell padding
-LISTING_MAX_CHARS = 118
+#: Mono (0.602 em per character), less the cell padding and a margin
+LISTING_MAX_CHARS = 116
 LISTING_GAP = "  "
+
+
+def _one_cell_each(text: str) -> bool:
+    """Whether every character of ``text`` takes exactly one column of a monospace font.
+
+    Not so: control and format characters (line breaks, tabs, zero-width spaces), marks
+    that combine with the previous character, and East Asian wide characters (two
+    columns, from a fallback font). A table holding any of them stays a table.
+    """
+    return all(ch.isprintable() and not unicodedata.category(ch).startswith("M")
+               and unicodedata.east_asian_width(ch) not in ("W", "F") for ch in text)
 
 
 def _is_number(cell: str) -> bool:
@@ -117,14 +129,15 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
     ``columns``: n header labels; ``rows``: formatted cells (strings, as :func:`table_view`
     makes them), at most n per row. Columns are as wide as their widest cell (header
     included) and two spaces apart; a column whose every cell is a number (or ``null``)
-    is right-aligned. Returns ``{"header": str, "lines": [str]}``, or None when a line
-    would exceed ``max_chars`` characters or a cell holds a line break (the caller keeps
-    the table). A PDF lays out one text run per line instead of one per cell, several
+    is right-aligned. Returns ``{"header": str, "lines": [str], "truncated": "", "note": ""}``
+    (the last two for the caller to fill in as for a table), or None when a line
+    would exceed ``max_chars`` characters or a cell holds a character that is not one
+    monospace column wide (:func:`_one_cell_each`; the caller keeps the table). A PDF lays out one text run per line instead of one per cell, several
     times faster for listings of hundreds of rows, and the columns stay aligned.
     """
     n = len(columns)
     cells = [[str(c) for c in columns]] + [[str(c) for c in r] + [""] * (n - len(r)) for r in rows]
-    if any(len(r) != n for r in cells) or any("\n" in c for r in cells for c in r):
+    if any(len(r) != n for r in cells) or not all(_one_cell_each(c) for r in cells for c in r):
         return None
     widths = [max(len(r[j]) for r in cells) for j in range(n)]
     if sum(widths) + len(LISTING_GAP) * (n - 1) > max_chars:
@@ -136,7 +149,7 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
         return LISTING_GAP.join(c.rjust(w) if num else c.ljust(w)
                                 for c, w, num in zip(r, widths, numeric)).rstrip()
 
-    return {"header": line(cells[0]), "lines": [line(r) for r in cells[1:]]}
+    return {"header": line(cells[0]), "lines": [line(r) for r in cells[1:]], "truncated": "", "note": ""}
 
 
 def is_long(item_id: str, n_rows: int) -> bool:
@@ -260,8 +273,11 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
             if is_long(iid, len(t["rows"])):
                 view.update(anchor=f"appx-{anchor}-t{k}", item_id=iid, item_anchor=anchor, item_number=numbers[iid],
                             n_rows=fmt_value(len(t["rows"])))
+                listing = listing_view(view["columns"], view["rows"]) if pdf else None
+                if listing:
+                    listing.update(truncated=view["truncated"], note=view["note"])
                 appendix.append({"kind": "table", "caption": False, **view,  # its heading names it
-                                 "listing": listing_view(view["columns"], view["rows"]) if pdf else None})
+                                 "listing": listing})
                 tables.append({"appendix": True, **view})
             else:
                 tables.append({"appendix": False, "caption": True, **view})

@@ -255,6 +255,19 @@ def _shape(b: _Box) -> str:
     return f'<rect x="{x}" y="{y}" width="{w}" height="{h}" {common}/>'
 
 
+#: characters XML 1.0 forbids (C0 controls but tab, line feed, carriage return; two non-characters)
+_NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ufffe\uffff]")
+
+
+def _esc(text: str) -> str:
+    """``text`` for SVG character data: escaped, characters XML forbids shown as U+FFFD.
+
+    Labels carry item titles and defeater messages, which are untrusted text; a control
+    character in one must not make the diagram unreadable as XML.
+    """
+    return escape(_NOT_XML.sub("\ufffd", text))
+
+
 def _text(b: _Box) -> str:
     parts = []
     centred = b.el.kind == "solution"
@@ -263,10 +276,10 @@ def _text(b: _Box) -> str:
     y = b.y + PAD + FONT + (8 if b.el.kind == "solution" else 0)
     for i, line in enumerate(b.label + b.body):
         weight = ' font-weight="bold"' if i < len(b.label) else ""
-        parts.append(f'<text x="{tx:.1f}" y="{y:.1f}"{anchor}{weight}>{escape(line)}</text>')
+        parts.append(f'<text x="{tx:.1f}" y="{y:.1f}"{anchor}{weight}>{_esc(line)}</text>')
         y += LINE
     if b.note:
-        parts.append(f'<text x="{tx:.1f}" y="{y:.1f}" fill="{_COUNTER[1]}" font-weight="bold">{escape(b.note)}</text>')
+        parts.append(f'<text x="{tx:.1f}" y="{y:.1f}" fill="{_COUNTER[1]}" font-weight="bold">{_esc(b.note)}</text>')
     return "".join(parts)
 
 
@@ -279,7 +292,7 @@ def _draw(b: _Box) -> str:
         body += (f'<rect x="{b.x + b.w - tw:.1f}" y="{b.y + b.h - LINE - 2:.1f}" width="{tw:.1f}" '
                  f'height="{LINE + 2}" fill="{stroke}"/>'
                  f'<text x="{b.x + b.w - tw / 2:.1f}" y="{b.y + b.h - 4:.1f}" text-anchor="middle" '
-                 f'font-weight="bold" fill="#ffffff">{escape(tag)}</text>')
+                 f'font-weight="bold" fill="#ffffff">{_esc(tag)}</text>')
     if b.el.undeveloped:  # GSN: a hollow diamond under an undeveloped goal
         cx, y = b.cx, b.y + b.h
         body += (f'<polygon points="{cx},{y} {cx + 7},{y + 7} {cx},{y + 14} {cx - 7},{y + 7}" fill="#ffffff" '
@@ -355,7 +368,7 @@ def _svg(parts: list[str], width: float, height: float, title: str) -> str:
     return (f'<svg xmlns="http://www.w3.org/2000/svg" class="gsn" viewBox="0 0 {w:.0f} {h:.0f}" '
             f'width="{w * PT_PER_UNIT:.1f}pt" height="{h * PT_PER_UNIT:.1f}pt" '
             f'font-family="DejaVu Sans, Liberation Sans, Helvetica, Arial, sans-serif" font-size="{FONT}" '
-            f'fill="{_INK}"><title>{escape(title)}</title>' + "".join(parts) + "</svg>")
+            f'fill="{_INK}"><title>{_esc(title)}</title>' + "".join(parts) + "</svg>")
 
 
 def overview_svg(arg: Argument) -> str:
@@ -391,7 +404,7 @@ def _legend(y: float) -> str:
                                   ("defeater (counter-goal)", _COUNTER)):
         dash = ' stroke-dasharray="4 3"' if label.startswith("defeater") else ""
         out.append(f'<rect x="{x}" y="{y - 9}" width="14" height="11" fill="{fill}" stroke="{stroke}"{dash}/>'
-                   f'<text x="{x + 18}" y="{y}">{escape(label)}</text>')
+                   f'<text x="{x + 18}" y="{y}">{_esc(label)}</text>')
         x += 18 + len(label) * FONT * CHAR_W + 14
     out.append(f'<polygon points="{x + 7},{y - 10} {x + 14},{y - 3} {x + 7},{y + 4} {x},{y - 3}" fill="#ffffff" '
                f'stroke="{_INK}"/><text x="{x + 18}" y="{y}">undeveloped</text>')
@@ -433,6 +446,7 @@ def claim_svg(arg: Argument, goal_id: str) -> str:
 #: ascent 0.928 em, descent 0.236 em, so the half-leading is -0.082 em
 _BASELINE_EM = 0.846
 _SVG_NS = "{http://www.w3.org/2000/svg}"
+_TEXT_ELEMENT = re.compile(r"<text\b[^>]*>[^<]*</text>")
 
 
 def print_overlay(svg: str) -> str:
@@ -449,20 +463,26 @@ def print_overlay(svg: str) -> str:
     """
     import xml.etree.ElementTree as ET
 
-    ET.register_namespace("", _SVG_NS[1:-1])
-    root = ET.fromstring(svg)
+    try:
+        root = ET.fromstring(svg)
+    except ET.ParseError:  # not one of ours after all: drawn as it is (slower, still right)
+        return svg
     width, height = (float(root.get(k).removesuffix("pt")) for k in ("width", "height"))
     texts = []
 
-    def strip(parent, href):
-        for child in list(parent):
+    def collect(parent, href):
+        for child in parent:
             if child.tag == _SVG_NS + "text":
                 texts.append((child, href))
-                parent.remove(child)
             else:
-                strip(child, child.get("href", href) if child.tag == _SVG_NS + "a" else href)
+                collect(child, child.get("href", href) if child.tag == _SVG_NS + "a" else href)
 
-    strip(root, None)
+    collect(root, None)
+    # the shapes: the same markup less its <text> elements (never nested in this module's SVG),
+    # cut from the string so that everything else stays byte for byte as drawn on screen
+    shapes, n = _TEXT_ELEMENT.subn("", svg)
+    if n != len(texts):
+        return svg
     s = PT_PER_UNIT
     size = FONT * s
     spans = []
@@ -481,6 +501,5 @@ def print_overlay(svg: str) -> str:
         text = escape(t.text or "")
         tag = f'a href={quoteattr(href)}' if href else "span"
         spans.append(f'<{tag} class="gsn-t" style="{style}">{text}</{tag.split()[0]}>')
-    shapes = ET.tostring(root, encoding="unicode")
     return (f'<div class="gsn-print" style="width:{width:.1f}pt;height:{height:.1f}pt;font-size:{size:.2f}pt">'
             f'{shapes}{"".join(spans)}</div>')
