@@ -13,7 +13,6 @@ import json
 import os
 import socket
 import shutil
-import signal
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
@@ -27,7 +26,7 @@ from ..errors import UserError
 from ..fsutil import atomic_path, make_temp_dir, sha256_file, write_json_atomic, write_text_atomic
 from .context import DEFAULT_MAX_ROWS, build_context, integrity_view
 from .fetcher import BundleFetcher
-from .job import Job
+from .job import Job, signals_held
 from .pdfa import PDF_VARIANT, weasyprint_attachments
 
 HTML_NAME, PDF_NAME = "dossier.html", "dossier.pdf"
@@ -254,7 +253,7 @@ def _commit_locked(root: Path, scratch: Path, new: dict[str, Path], remove: list
     moves += [(None, root / name) for name in remove if (root / name).exists()]
     moves.sort(key=lambda m: m[1].name == MANIFEST)  # the manifest last
     applied: list[tuple[Path, Path | None]] = []  #: (bundle file, its previous version) per move begun
-    with _signals_held():
+    with signals_held():
         try:
             for src, dst in moves:
                 bak = None
@@ -278,14 +277,3 @@ def _commit_locked(root: Path, scratch: Path, new: dict[str, Path], remove: list
             raise
 
 
-@contextmanager
-def _signals_held():
-    """Block SIGINT and SIGTERM in this thread for the block; pending ones arrive after it."""
-    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)

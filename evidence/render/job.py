@@ -49,8 +49,11 @@ class RemoteTraceback(Exception):
 
 
 @contextmanager
-def _signals_blocked() -> Iterator[None]:
-    """SIGINT / SIGTERM held back (delivered when the block ends) while the fork is booked."""
+def signals_held() -> Iterator[None]:
+    """Block SIGINT and SIGTERM in this thread for the block; pending ones arrive after it."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
     old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
     try:
         yield
@@ -111,7 +114,7 @@ class Job:
             except (OSError, ValueError):
                 pass
         parent = os.getpid()
-        with _signals_blocked():  # no interrupt between the fork and the bookkeeping of its pid
+        with signals_held():  # no interrupt between the fork and the bookkeeping of its pid
             r, w = os.pipe()
             try:
                 pid = os.fork()
@@ -155,7 +158,7 @@ class Job:
         with os.fdopen(self._fd, "rb") as f:
             self._fd = None
             data = f.read()
-        with _signals_blocked():  # the pid is reaped and forgotten together
+        with signals_held():  # the pid is reaped and forgotten together
             _, status = os.waitpid(self._pid, 0)
             self._pid = None
         if not data:
@@ -177,7 +180,7 @@ class Job:
             os.close(self._fd)
             self._fd = None
         if self._pid is not None:
-            with _signals_blocked():
+            with signals_held():
                 try:
                     os.kill(self._pid, signal.SIGKILL)
                     os.waitpid(self._pid, 0)
