@@ -10,6 +10,12 @@ the child process and the PDF layout process it forks, less disturbed when other
 load the machine; with the layout beside the HTML, wall time can be below CPU time)
 and the ratio.
 
+Last measured (2026-12-15, 2 idle cores, the 66-page demo dossier): 6.3 s HTML + PDF
+against 9.2 s for the baseline, so the 4 s target is not met. Profiled, the rest is
+WeasyPrint's work per text box (the body's ~3600 table cells cost ~3 s across layout,
+painting, writing and tags), the PDF tags ~0.7 s and the figures' SVG text ~0.45 s
+(WeasyPrint lays SVG text out letter by letter).
+
 Bundles: ``--bundle PATH`` times a given bundle (e.g. ``runs/demo/bundle``; it is
 copied, never changed); ``--base-bundle PATH`` gives the baseline its own bundle (the
 same run made by the baseline's runners, whose figures may differ). Without
