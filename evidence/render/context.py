@@ -132,8 +132,9 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
     is right-aligned. Returns ``{"header": str, "lines": [str], "truncated": "", "note": ""}``
     (the last two for the caller to fill in as for a table), or None when a line
     would exceed ``max_chars`` characters or a cell holds a character that is not one
-    monospace column wide (:func:`_one_cell_each`; the caller keeps the table). A PDF lays out one text run per line instead of one per cell, several
-    times faster for listings of hundreds of rows, and the columns stay aligned.
+    monospace column wide (:func:`_one_cell_each`; the caller keeps the table). A PDF
+    lays out one text run per line instead of one per cell, several times faster for
+    listings of hundreds of rows, and the columns stay aligned.
     """
     n = len(columns)
     cells = [[str(c) for c in columns]] + [[str(c) for c in r] + [""] * (n - len(r)) for r in rows]
