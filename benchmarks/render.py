@@ -54,7 +54,7 @@ sys.path.insert(0, str(REPO))
 
 from evidence.bundle.items import build_item, figure_entry  # noqa: E402
 from evidence.bundle.store import write_bundle  # noqa: E402
-from evidence.runners.base import write_figure  # noqa: E402
+from evidence.runners.base import PRINT_DPI, write_figure  # noqa: E402
 from evidence.trace import load_trace  # noqa: E402
 
 TARGET_S = 4.0
@@ -113,9 +113,11 @@ def make_bundle(tmp: Path, n_items: int = 30, n_figures: int = 20, save=write_fi
             ax.hist(rng.normal(size=2000), bins=60, alpha=0.4)
             ax.set_title(f"figure {i}")
             name = f"f{i:02d}.svg" if i % 2 else f"f{i:02d}.png"
-            save(fig, stage / "figures" / name, name)
+            rendition = save(fig, stage / "figures" / name, name)  # today's: an SVG's PNG copy for the PDF
             plt.close(fig)
-            figs.append(figure_entry(stage, f"figures/{name}", f"Caption of figure {i}"))
+            figs.append(figure_entry(stage, f"figures/{name}", f"Caption of figure {i}",
+                                     print_path=f"figures/{rendition.name}" if rendition else None,
+                                     print_dpi=PRINT_DPI))
         items.append(build_item(
             id=f"bench.item_{i:02d}", runner="bench", title=f"Benchmark item {i}",
             summary="A paragraph of summary text. " * 6, objectives=list(claim.objectives[:2]),

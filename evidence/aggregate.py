@@ -24,7 +24,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .bundle.items import SCHEMA_VERSION, build_item
+from .bundle.items import SCHEMA_VERSION, build_item, figure_files
 from .bundle.store import MANIFEST, Bundle, require_verified, write_bundle
 from .errors import BundleError, UserError
 from .fsutil import load_json, make_temp_dir
@@ -295,9 +295,10 @@ def _aggregate_item(iid: str, sources: list[Source], staging: Path, prov: dict, 
 
 
 def _copy_figure(root: Path, staging: Path, fig: dict, caption: str) -> dict:
-    src, dst = root / fig["path"], staging / fig["path"]
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, dst)
+    for rel, _digest in figure_files(fig):  # the figure and its print copy
+        src, dst = root / rel, staging / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
     return dict(fig, caption=caption)
 
 

@@ -1,13 +1,22 @@
 """How runners' figures are saved (evidence.runners.base.write_figure): SVG with its data
-layers rasterized and its text kept as text, the same bytes for the same figure."""
+layers rasterized and its text kept as text, an opaque PNG copy of it for the PDF, the same
+bytes for the same figure."""
 
 import base64
 import re
+import shutil
 import struct
+import subprocess
 
 import numpy as np
 
-from evidence.runners.base import SVG_RASTER_DPI, pyplot, write_figure
+import pytest
+from PIL import Image
+
+from evidence.bundle.items import figure_entry, validate_item
+from evidence.errors import BundleError
+from evidence.render.fastpdf import png_idat
+from evidence.runners.base import PRINT_DPI, SVG_RASTER_DPI, print_rendition_path, pyplot, write_figure
 
 
 def _figure():
@@ -45,3 +54,79 @@ def test_same_figure_same_bytes(tmp_path):
     write_figure(_figure(), tmp_path / "a.png", "f.png")
     write_figure(_figure(), tmp_path / "b.png", "f.png")
     assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+
+
+def test_svg_figure_gets_an_opaque_print_copy_of_its_size(tmp_path):
+    path = tmp_path / "figures" / "f.svg"
+    rendition = write_figure(_figure(), path, "f.svg")
+    assert rendition == print_rendition_path(path) == tmp_path / "figures" / "f.print.png"
+    width_pt = float(re.search(r'<svg[^>]* width="([0-9.]+)pt"', path.read_text()).group(1))
+    im = Image.open(rendition)
+    assert im.mode == "RGB"
+    assert abs(im.width - width_pt * PRINT_DPI / 72) <= 2  # the SVG's size on paper at PRINT_DPI
+    # an 8-bit RGB PNG without transparency: the PDF takes its data as it is
+    assert png_idat(rendition.read_bytes()) is not None
+    # the same drawing: dark ink where the SVG's axes are, a white background
+    px = np.asarray(im)
+    assert px[0, 0].tolist() == [255, 255, 255] and (px.min(axis=2) < 60).mean() > 0.005
+
+
+def test_png_figure_is_opaque_rgb_with_no_print_copy(tmp_path):
+    fig = _figure()
+    fig.patch.set_alpha(0.0)  # a transparent background comes out white, not black
+    assert write_figure(fig, tmp_path / "f.png", "f.png") is None
+    im = Image.open(tmp_path / "f.png")
+    assert im.mode == "RGB" and np.asarray(im)[0, 0].tolist() == [255, 255, 255]
+    assert not (tmp_path / "f.print.png").exists()
+
+
+def test_figure_entry_records_the_print_copy_and_the_schema_checks_it(tmp_path):
+    fig_dir = tmp_path / "figures"
+    write_figure(_figure(), fig_dir / "f.svg", "f.svg")
+    entry = figure_entry(tmp_path, "figures/f.svg", "cap", print_path="figures/f.print.png", print_dpi=PRINT_DPI)
+    assert entry["print"]["path"] == "figures/f.print.png" and entry["print"]["dpi"] == PRINT_DPI
+    assert len(entry["print"]["sha256"]) == 64
+    item = {"schema_version": 1, "id": "x.y", "runner": "x", "title": "t", "summary": "", "objectives": [],
+            "claims": [], "metrics": {}, "tables": [], "figures": [entry],
+            "provenance": {"seed": 0, "config_sha256": "0" * 64, "inputs": {}, "code_version": "t", "software": {},
+                           "started": "", "finished": ""}}
+    validate_item(item)
+    for bad, says in ((dict(entry["print"], path="figures/f.svg"), "print"),
+                      (dict(entry["print"], dpi=0), "dpi"),
+                      (dict(entry["print"], path="figures/../f.print.png"), "escapes")):
+        with pytest.raises(BundleError, match=says):
+            validate_item(dict(item, figures=[dict(entry, print=bad)]))
+    with pytest.raises(BundleError, match="not written"):
+        figure_entry(tmp_path, "figures/f.svg", "cap", print_path="figures/none.png", print_dpi=PRINT_DPI)
+
+
+def test_bundle_carries_the_print_copy_and_the_pdf_shows_it(tmp_path):
+    import pypdf
+
+    from conftest import bundle_from, make_item
+    from evidence.bundle.store import read_bundle
+    from evidence.render import render_bundle
+
+    stage = tmp_path / "stage"
+    write_figure(_figure(), stage / "figures" / "f.svg", "f.svg")
+    entry = figure_entry(stage, "figures/f.svg", "A curve", print_path="figures/f.print.png", print_dpi=PRINT_DPI)
+    root = bundle_from(tmp_path, [make_item("ksvd.fit", {"variance_explained": 0.9}, claims=["CLM-DICT"],
+                                            figures=[entry])], figure_dir=stage)
+    assert (root / "figures" / "f.print.png").read_bytes() == (stage / "figures" / "f.print.png").read_bytes()
+    render_bundle(root)
+    html = (root / "dossier.html").read_text()
+    srcs = re.findall(r'<img src="([^"]{0,40})', html)
+    assert srcs and all(s.startswith("data:image/svg+xml;base64,") for s in srcs)  # the HTML keeps the SVG
+    reader = pypdf.PdfReader(root / "dossier.pdf")
+    images = {im.name: im.image for p in reader.pages for im in p.images}
+    src = Image.open(stage / "figures" / "f.print.png")
+    assert any(im.size == src.size and np.array_equal(np.asarray(im.convert("RGB")), np.asarray(src))
+               for im in images.values())  # the very pixels of the copy
+    if shutil.which("pdfimages"):  # poppler: on paper it is as large as the SVG, PRINT_DPI pixels per inch
+        listed = subprocess.run(["pdfimages", "-list", str(root / "dossier.pdf")], capture_output=True, text=True,
+                                check=True).stdout.splitlines()[2:]
+        ppi = [(int(r.split()[3]), float(r.split()[12])) for r in listed]
+        assert (src.width, PRINT_DPI) in [(w, round(p)) for w, p in ppi]
+    (root / "figures" / "f.print.png").unlink()
+    with pytest.raises(BundleError, match=r"figures\[0\]\.print\.path: figures/f\.print\.png is missing"):
+        read_bundle(root)

@@ -9,7 +9,7 @@ import pytest
 from conftest import bundle_from, make_item
 from evidence.errors import UserError
 from evidence.render import render_bundle
-from evidence.render.context import LISTING_MAX_CHARS, listing_view
+from evidence.render.context import LISTING_MAX_CHARS, listing_view, matrix_listing
 from evidence.render.job import FORK, ChildDied, Job, RemoteTraceback
 
 
@@ -54,6 +54,43 @@ def test_pdf_appendix_prints_long_tables_as_listings_and_html_keeps_tables(tmp_p
     render_bundle(root, force=True, max_rows=30)
     text = "\n".join(p.extract_text() for p in pypdf.PdfReader(root / "dossier.pdf").pages)
     assert "First 30 of 40 rows shown; every row is in items/ksvd.fit.json" in " ".join(text.split())
+
+
+class _Obj:
+    def __init__(self, id, phase, anticipated=False):
+        self.id, self.phase, self.anticipated = id, phase, anticipated
+
+
+def test_matrix_listing_puts_each_mark_under_its_column():
+    rows = [{"objective": _Obj("DA-02", "requirements"), "cells": [False, True, False, True], "n": 2},
+            {"objective": _Obj("DM-07", "data", anticipated=True), "cells": [False] * 4, "n": 0},
+            {"objective": _Obj("DM-08", "data"), "cells": [True, False, False, False], "n": 1}]
+    v = matrix_listing([1, 2, 9, 10], rows)
+    assert [(l["kind"], l["text"].split()[0]) for l in v["lines"]] == [
+        ("phase", "requirements"), ("row", "DA-02"), ("phase", "data"), ("gap", "DM-07*"), ("row", "DM-08")]
+    header = v["header"]
+    assert header.split() == ["Objective", "E1", "E2", "E9", "E10", "#"]
+    # a mark sits under the last character of its column's label, the count under "#"
+    ends = [header.index(lab) + len(lab) - 1 for lab in ("E1", "E2", "E9", "E10")]
+    for line, row in ((v["lines"][1], rows[0]), (v["lines"][4], rows[2])):
+        text = line["text"]
+        marks = [i for i, ch in enumerate(text) if ch == "\u25cf"]
+        assert marks == [e for e, c in zip(ends, row["cells"]) if c]
+        assert text.rstrip()[-1] == str(row["n"]) and len(text.rstrip()) == len(header)
+    assert matrix_listing(list(range(1, 40)), [dict(rows[0], cells=[True] * 39)]) is None  # wider than a page
+    assert matrix_listing([1], [{"objective": _Obj("DA\t02", "x"), "cells": [True], "n": 1}]) is None
+
+
+def test_pdf_prints_the_matrix_as_lines_and_html_keeps_its_table(tmp_path):
+    items = [make_item("ksvd.fit", {"variance_explained": 0.95}, claims=["CLM-DICT"])]
+    root = bundle_from(tmp_path, items)
+    render_bundle(root)
+    html = (root / "dossier.html").read_text()
+    assert '<table class="matrix">' in html and "matrix-listing" not in html
+    reader = pypdf.PdfReader(root / "dossier.pdf")
+    lines = [line.split() for p in reader.pages for line in p.extract_text(extraction_mode="layout").splitlines()]
+    assert ["Objective", "E1", "#"] in lines
+    assert ["CM-01", "\u25cf", "1"] in lines and ["DM-07", "0"] in lines  # tagged, and a gap
 
 
 def _double(x):

@@ -122,9 +122,11 @@ def validate_item(item: Any, source: str = "item", objectives: Iterable[str] | N
     problems += schema_errors(item, "item")
     if isinstance(item, dict):
         for j, fig in enumerate(item.get("figures") or []):
-            path = fig.get("path") if isinstance(fig, dict) else None
-            if isinstance(path, str) and ".." in path.split("/"):
-                problems.append(f"figures[{j}].path: {path!r} escapes the bundle ('..' is not allowed)")
+            printed = fig.get("print") if isinstance(fig, dict) else None
+            for where, path in ((f"figures[{j}].path", fig.get("path") if isinstance(fig, dict) else None),
+                                (f"figures[{j}].print.path", printed.get("path") if isinstance(printed, dict) else None)):
+                if isinstance(path, str) and ".." in path.split("/"):
+                    problems.append(f"{where}: {path!r} escapes the bundle ('..' is not allowed)")
         if objectives is not None:
             known = set(objectives)
             for i, o in enumerate(item.get("objectives") or []):
@@ -139,12 +141,33 @@ def validate_item(item: Any, source: str = "item", objectives: Iterable[str] | N
         raise BundleError(f"{source}: invalid evidence item:\n  " + "\n  ".join(problems))
 
 
-def figure_entry(root: Path, rel_path: str, caption: str) -> dict:
-    """Figure entry (path, caption, sha256) for file ``root / rel_path``."""
-    path = safe_join(root, rel_path)
-    if not path.is_file():
-        raise BundleError(f"figure {rel_path!r} was not written under {root}")
-    return {"path": rel_path, "caption": caption, "sha256": sha256_file(path)}
+def figure_entry(root: Path, rel_path: str, caption: str, print_path: str | None = None,
+                 print_dpi: float | None = None) -> dict:
+    """Figure entry (path, caption, sha256) for file ``root / rel_path``.
+
+    ``print_path`` (with its resolution ``print_dpi``, dots per inch) names a PNG copy of
+    the figure that the PDF shows instead (an SVG's raster copy, see
+    :func:`evidence.runners.base.write_figure`); it becomes the entry's ``print`` object.
+    """
+    entry = {"path": rel_path, "caption": caption}
+    for rel in (rel_path, print_path):
+        if rel is not None and not safe_join(root, rel).is_file():
+            raise BundleError(f"figure {rel!r} was not written under {root}")
+    entry["sha256"] = sha256_file(safe_join(root, rel_path))
+    if print_path is not None:
+        if not print_dpi or print_dpi <= 0:
+            raise BundleError(f"figure {rel_path!r}: print copy {print_path!r} needs its resolution (dpi > 0)")
+        entry["print"] = {"path": print_path, "sha256": sha256_file(safe_join(root, print_path)),
+                          "dpi": float(print_dpi)}
+    return entry
+
+
+def figure_files(fig: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """(path, sha256) of each file of figure entry ``fig``: the figure, then its print copy if any."""
+    files = [(fig["path"], fig["sha256"])]
+    if isinstance(fig.get("print"), Mapping):
+        files.append((fig["print"]["path"], fig["print"]["sha256"]))
+    return files
 
 
 def build_item(*, id: str, runner: str, title: str, summary: str, objectives: Sequence[str],

@@ -28,7 +28,7 @@ from typing import Iterable, Mapping
 from ..errors import BundleError, UserError
 from ..fsutil import load_json, make_temp_dir, replace_dir, safe_join, sha256_bytes, sha256_file, write_json_atomic, write_text_atomic
 from ..trace import Trace, trace_from_texts
-from .items import SCHEMA_VERSION, schema_errors, validate_item
+from .items import SCHEMA_VERSION, figure_files, schema_errors, validate_item
 from .lock import manifest_lock
 
 MANIFEST = "manifest.json"
@@ -88,13 +88,13 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
             # claims.yaml alone ties items to claims: the item's list is derived from it here
             item = {**item, "claims": trace.claims_for_item(iid)}
             validate_item(item, source=f"item {iid!r}", objectives=objective_ids, claims=claim_ids)
-            for fig in item["figures"]:
-                src = safe_join(figure_roots[iid], fig["path"])
-                if sha256_file(src) != fig["sha256"]:
-                    raise BundleError(f"item {iid!r}: figure {fig['path']} changed after it was recorded")
-                target = tmp / fig["path"]
-                if target.exists() and sha256_file(target) != fig["sha256"]:
-                    raise BundleError(f"item {iid!r}: figure path {fig['path']} is used by another item "
+            for rel, digest in (f for fig in item["figures"] for f in figure_files(fig)):
+                src = safe_join(figure_roots[iid], rel)
+                if sha256_file(src) != digest:
+                    raise BundleError(f"item {iid!r}: figure {rel} changed after it was recorded")
+                target = tmp / rel
+                if target.exists() and sha256_file(target) != digest:
+                    raise BundleError(f"item {iid!r}: figure path {rel} is used by another item "
                                       f"with different content")
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(src, target)
@@ -171,12 +171,13 @@ def read_bundle(root: str | Path) -> Bundle:
         if path.stem != item["id"]:
             raise BundleError(f"{rel}: id: file name says {path.stem!r} but the item id is {item['id']!r}")
         for j, fig in enumerate(item["figures"]):
-            try:
-                fpath = safe_join(root, fig["path"])
-            except UserError as e:
-                raise BundleError(f"{rel}: figures[{j}].path: {e}") from None
-            if not fpath.is_file():
-                raise BundleError(f"{rel}: figures[{j}].path: {fig['path']} is missing from the bundle")
+            for field, (frel, _digest) in zip(("path", "print.path"), figure_files(fig)):
+                try:
+                    fpath = safe_join(root, frel)
+                except UserError as e:
+                    raise BundleError(f"{rel}: figures[{j}].{field}: {e}") from None
+                if not fpath.is_file():
+                    raise BundleError(f"{rel}: figures[{j}].{field}: {frel} is missing from the bundle")
         items[item["id"]] = item
     return Bundle(root=root, manifest=manifest, items=items, trace=trace)
 

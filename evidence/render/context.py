@@ -29,6 +29,8 @@ class FigureView:
     caption: str
     src: str  #: data URI (HTML) or bundle-relative URL (PDF)
     number: int
+    #: dots per inch of a raster the PDF shows for an SVG figure (its ``print`` copy), else None
+    resolution: float | None = None
 
 
 def fmt_value(v: Any) -> str:
@@ -153,6 +155,39 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
     return {"header": line(cells[0]), "lines": [line(r) for r in cells[1:]], "truncated": "", "note": ""}
 
 
+def matrix_listing(numbers: list[int], rows: list[dict], max_chars: int = LISTING_MAX_CHARS) -> dict | None:
+    """The traceability matrix as fixed-width text lines, for the PDF; None when it does not fit.
+
+    ``numbers``: the item column numbers (E1, E2, ...) in column order; ``rows``: the
+    matrix rows in phase order, each ``{"objective", "cells": [bool] per column, "n"}``
+    as :func:`build_context` makes them. Each objective is one line (its id, a mark
+    under each item column it is tagged to, its item count); a line naming the phase
+    opens each run of objectives of one phase, in place of a phase column. Returns
+    ``{"header": str, "lines": [{"text", "kind"}]}`` (kind ``phase``, ``gap`` for an
+    objective without evidence, or ``row``). Why: as a table the matrix is a thousand
+    cells, each laid out on its own, about 0.4 s of the demo PDF; as lines it is forty.
+    """
+    label = max([len("Objective")] + [len(r["objective"].id) + 1 for r in rows])  # +1: the "*" of anticipated
+    width = max([3] + [len(f"E{n}") for n in numbers])
+    count = max([1] + [len(str(r["n"])) for r in rows])
+
+    def line(head: str, cols: list[str], tail: str) -> str:
+        return (head.ljust(label) + "  " + " ".join(c.rjust(width) for c in cols) + "  " + tail.rjust(count)).rstrip()
+
+    header = line("Objective", [f"E{n}" for n in numbers], "#")
+    if len(header) > max_chars or any(not _one_cell_each(r["objective"].id) for r in rows):
+        return None
+    lines, phase = [], None
+    for r in rows:
+        o = r["objective"]
+        if o.phase != phase:
+            phase = o.phase
+            lines.append({"text": str(phase), "kind": "phase"})
+        lines.append({"text": line(o.id + ("*" if o.anticipated else ""), ["\u25cf" if c else "" for c in r["cells"]],
+                                   str(r["n"])), "kind": "gap" if r["n"] == 0 else "row"})
+    return {"header": header, "lines": lines}
+
+
 def is_long(item_id: str, n_rows: int) -> bool:
     """Whether a table of ``n_rows`` rows of item ``item_id`` is printed in the appendix (see LONG_TABLE_ROWS)."""
     return item_id in APPENDIX_ITEMS or n_rows > LONG_TABLE_ROWS
@@ -253,7 +288,10 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         figs = []
         for f in it["figures"]:
             fig_no += 1
-            figs.append(FigureView(f["path"], f["caption"], figure_src(bundle.root, f["path"], embed), fig_no))
+            # the PDF shows a figure's raster copy where it has one: an SVG costs the PDF
+            # renderer tens of ms each (runners/base.py write_figure), the HTML keeps it
+            shown, dpi = (f["print"]["path"], f["print"]["dpi"]) if pdf and f.get("print") else (f["path"], None)
+            figs.append(FigureView(shown, f["caption"], figure_src(bundle.root, shown, embed), fig_no, dpi))
         metrics = []
         for name, m in it["metrics"].items():
             checks_here = by_metric.get(f"{iid}.{name}", [])
@@ -357,6 +395,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         "uncited": uncited,
         "items": [item_views[i] for i in order],
         "matrix_rows": matrix_rows,
+        "matrix_listing": matrix_listing([item_views[i]["number"] for i in order], matrix_rows) if pdf else None,
         "gaps": gaps,
         "n_objectives": len(trace.objectives),
         # the evidence files only: the dossier cannot state its own hash, and listing the previous

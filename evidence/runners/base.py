@@ -60,6 +60,7 @@ external files returned by ``input_files``. The walk-through is
 from __future__ import annotations
 
 import abc
+import io
 import math
 import sys
 from dataclasses import dataclass, field
@@ -165,31 +166,62 @@ def rasterize_data_layers(fig: Any) -> None:
             artist.set_rasterized(True)
 
 
-def write_figure(fig: Any, path: Path, salt: str) -> None:
+#: resolution of PNG figures, and of the raster copy of an SVG figure that the PDF shows
+PNG_DPI = 110
+PRINT_DPI = 200
+
+
+def print_rendition_path(path: Path) -> Path:
+    """Where :func:`write_figure` puts the PDF's raster copy of SVG figure ``path`` (``x.svg`` -> ``x.print.png``)."""
+    return path.with_name(path.stem + ".print.png")
+
+
+def write_figure(fig: Any, path: Path, salt: str) -> Path | None:
     """Save matplotlib ``fig`` at ``path`` (format from the suffix, svg or png), atomically.
 
     Same figure and ``salt`` (the name under ``figures/``), same bytes. SVG data layers
-    are rasterized (:func:`rasterize_data_layers`).
+    are rasterized (:func:`rasterize_data_layers`). A PNG is opaque RGB (on white).
+
+    An SVG figure also gets a raster copy for the PDF, an RGB PNG at :data:`PRINT_DPI`
+    dots per inch at :func:`print_rendition_path`, whose path is returned (None for a
+    PNG figure). Why: the PDF renderer draws an SVG element by element and lays its text
+    out a letter at a time (a dozen plots cost 0.75 s of the demo PDF), while an opaque
+    8-bit PNG goes into the PDF as it is (render/fastpdf.py). The HTML keeps the SVG.
     """
     import matplotlib
 
+    from ..fsutil import atomic_path
+
     path.parent.mkdir(parents=True, exist_ok=True)
     fmt = path.suffix.lstrip(".")
-    # svg metadata carries a date by default; drop it so reruns give identical bytes
-    meta = {"Date": None} if fmt == "svg" else {"Software": None}
-    if fmt == "svg":
-        rasterize_data_layers(fig)
+    if fmt == "png":
+        with atomic_path(path) as tmp:
+            _save_rgb_png(fig, tmp, PNG_DPI)
+        return None
+    rasterize_data_layers(fig)
     # SVG clip-path ids come from svg.hashsalt, a fresh uuid4 when unset: a fixed salt
     # makes the same figure the same bytes (and the same sha256). Text stays <text>
     # (svg.fonttype none) rather than a <use> of a glyph outline per character: searchable
-    # in the PDF and drawn faster there (DejaVu Sans, matplotlib's font, is the dossier's)
+    # in the HTML (DejaVu Sans, matplotlib's font, is the dossier's)
     with matplotlib.rc_context({"svg.hashsalt": f"evidence:{salt}", "svg.fonttype": "none"}):
-        from ..fsutil import atomic_path
-
         with atomic_path(path) as tmp:
-            # in an SVG the dpi is that of the rasterized data layers only
-            fig.savefig(tmp, format=fmt, bbox_inches="tight", metadata=meta,
-                        dpi=SVG_RASTER_DPI if fmt == "svg" else 110)
+            # in an SVG the dpi is that of the rasterized data layers only; no date, so
+            # that reruns give identical bytes
+            fig.savefig(tmp, format=fmt, bbox_inches="tight", metadata={"Date": None}, dpi=SVG_RASTER_DPI)
+    rendition = print_rendition_path(path)
+    with atomic_path(rendition) as tmp:
+        _save_rgb_png(fig, tmp, PRINT_DPI)
+    return rendition
+
+
+def _save_rgb_png(fig: Any, dest: Path, dpi: float) -> None:
+    """``fig`` as an 8-bit RGB PNG at ``dest``, transparent parts on white (no date or software tag)."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight", metadata={"Software": None}, dpi=dpi)
+    rgba = Image.open(io.BytesIO(buf.getvalue())).convert("RGBA")
+    Image.alpha_composite(Image.new("RGBA", rgba.size, "white"), rgba).convert("RGB").save(dest, format="PNG")
 
 
 def finite_or_none(x: Any) -> float | None:
@@ -315,9 +347,10 @@ class StageContext:
         """Save a matplotlib figure under ``figures/`` (svg or png) and return its figure entry."""
         from ..bundle.items import figure_entry
 
-        write_figure(fig, self.figures_dir / filename, filename)
+        rendition = write_figure(fig, self.figures_dir / filename, filename)
         pyplot().close(fig)
-        return figure_entry(self.out_dir, f"figures/{filename}", caption)
+        return figure_entry(self.out_dir, f"figures/{filename}", caption,
+                            print_path=rendition.relative_to(self.out_dir).as_posix() if rendition else None, print_dpi=PRINT_DPI)
 
     def save_json(self, filename: str, data: Any) -> Path:
         """Write ``data`` as canonical JSON under ``out_dir`` atomically (NaN / inf become null)."""
