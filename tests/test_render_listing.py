@@ -34,6 +34,24 @@ def test_listing_short_rows_padded_and_refusals():
     assert listing_view(["a", "b"], [["1", "2", "3"]]) is None  # more cells than columns
 
 
+def test_listing_wraps_long_labels_when_the_line_would_not_fit():
+    cols = ["lambda (summed BCE)", "atoms selected", "KKT violation / n", "threshold_above_far", "name"]
+    row = ["0.1", "187", "8.951e-10", "5", "xplane"]
+    assert listing_view(cols, [row])["header"] == "  ".join(cols)  # fits: one header line, as before
+    v = listing_view(cols, [row], max_chars=50)
+    head = v["header"].split("\n")
+    # labels wrapped at spaces and after "_", bottom-aligned over their columns
+    assert head == [" lambda                  KKT",
+                    "(summed     atoms  violation  threshold_",
+                    "   BCE)  selected        / n   above_far  name"]
+    assert v["lines"] == ["    0.1       187  8.951e-10           5  xplane"]
+    width = max(len(x) for x in head + v["lines"])
+    assert width <= 50
+    # each column's label ends where its cells end (numbers right-aligned under them)
+    assert head[-1].index("selected") + len("selected") == v["lines"][0].index("187") + 3
+    assert listing_view(cols, [row], max_chars=40) is None  # still too wide: the table stays
+
+
 def test_pdf_appendix_prints_long_tables_as_listings_and_html_keeps_tables(tmp_path):
     rows = [[i, round(0.001 * i * i, 4), "stylistic" if i % 3 else "contentful"] for i in range(40)]
     wide = [[i, "w" * 70, "v" * 60] for i in range(12)]

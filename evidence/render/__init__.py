@@ -11,6 +11,7 @@ from __future__ import annotations
 import gc
 import json
 import os
+import re
 import socket
 import shutil
 from contextlib import contextmanager
@@ -66,7 +67,30 @@ def render_html(bundle, embed: bool, media: str, ctx: dict | None = None,
     ctx = build_context(bundle, embed=embed) if ctx is None else ctx
     ctx = {"signature": signature_view(bundle), **ctx}
     css = env.get_template("dossier.css").render(media=media)
+    if media == "print":
+        css = inline_css_variables(css)
     return env.get_template("dossier.html").render(css=css, media=media, **ctx)
+
+
+_ROOT_RULE = re.compile(r":root\s*\{([^{}]*)\}")
+_CUSTOM_PROPERTY = re.compile(r"--([A-Za-z0-9_-]+)\s*:\s*([^;{}]+?)\s*(?:;|$)")
+_VAR = re.compile(r"var\(\s*--([A-Za-z0-9_-]+)\s*\)")
+
+
+def inline_css_variables(css: str) -> str:
+    """``css`` with every ``var(--name)`` replaced by the value its ``:root`` rule gives ``name``.
+
+    WeasyPrint resolves a custom property again for each element that uses it, about
+    0.1 s of the demo PDF (benchmarks/render.py); the values are constants, so the
+    PDF's stylesheet gets them written out. A ``var()`` of a name the ``:root`` rule
+    does not declare is left as it is, and so is the rule then.
+    """
+    root = _ROOT_RULE.search(css)
+    if root is None:
+        return css
+    values = dict(_CUSTOM_PROPERTY.findall(root.group(1)))
+    out = _VAR.sub(lambda m: values.get(m.group(1), m.group(0)), css)
+    return out if _VAR.search(out) else out.replace(root.group(0), "", 1)
 
 
 def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_verify: bool = False,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import math
+import re
 import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,28 +132,64 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
     ``columns``: n header labels; ``rows``: formatted cells (strings, as :func:`table_view`
     makes them), at most n per row. Columns are as wide as their widest cell (header
     included) and two spaces apart; a column whose every cell is a number (or ``null``)
-    is right-aligned. Returns ``{"header": str, "lines": [str], "truncated": "", "note": ""}``
-    (the last two for the caller to fill in as for a table), or None when a line
-    would exceed ``max_chars`` characters or a cell holds a character that is not one
-    monospace column wide (:func:`_one_cell_each`; the caller keeps the table). A PDF
-    lays out one text run per line instead of one per cell, several times faster for
-    listings of hundreds of rows, and the columns stay aligned.
+    is right-aligned. When that is wider than ``max_chars``, labels wider than their
+    column's cells are wrapped (at spaces, and after ``_``, ``/`` and ``-``) over
+    several header lines, bottom-aligned, and the columns are as wide as their widest
+    cell or label word. Returns ``{"header": str (lines joined by newlines), "lines":
+    [str], "truncated": "", "note": ""}`` (the last two for the caller to fill in as for
+    a table), or None when a line would still exceed ``max_chars`` characters or a cell
+    holds a character that is not one monospace column wide (:func:`_one_cell_each`; the
+    caller keeps the table). A PDF lays out one text run per line instead of one per
+    cell, several times faster for listings of hundreds of rows, and the columns stay
+    aligned.
     """
     n = len(columns)
-    cells = [[str(c) for c in columns]] + [[str(c) for c in r] + [""] * (n - len(r)) for r in rows]
-    if any(len(r) != n for r in cells) or not all(_one_cell_each(c) for r in cells for c in r):
+    labels = [str(c) for c in columns]
+    body = [[str(c) for c in r] + [""] * (n - len(r)) for r in rows]
+    if any(len(r) != n for r in body) or not all(_one_cell_each(c) for r in [labels] + body for c in r):
         return None
-    widths = [max(len(r[j]) for r in cells) for j in range(n)]
-    if sum(widths) + len(LISTING_GAP) * (n - 1) > max_chars:
+    data = [max([len(r[j]) for r in body] + [0]) for j in range(n)]
+    widths = [max(d, len(lab)) for d, lab in zip(data, labels)]
+    header_lines = [labels]
+    if _line_width(widths) > max_chars:  # labels over several lines, as narrow as their words allow
+        wrapped = [_wrap_label(lab, d) for lab, d in zip(labels, data)]
+        widths = [max([d] + [len(x) for x in w]) for d, w in zip(data, wrapped)]
+        depth = max(len(w) for w in wrapped)
+        header_lines = [[(w[i - (depth - len(w))] if i >= depth - len(w) else "") for w in wrapped]
+                        for i in range(depth)]
+    if _line_width(widths) > max_chars:
         return None
-    numeric = [all(_is_number(r[j]) or r[j] in ("", "null") for r in cells[1:]) and len(cells) > 1
-               for j in range(n)]
+    numeric = [all(_is_number(r[j]) or r[j] in ("", "null") for r in body) and len(body) > 0 for j in range(n)]
 
     def line(r: list[str]) -> str:
         return LISTING_GAP.join(c.rjust(w) if num else c.ljust(w)
                                 for c, w, num in zip(r, widths, numeric)).rstrip()
 
-    return {"header": line(cells[0]), "lines": [line(r) for r in cells[1:]], "truncated": "", "note": ""}
+    return {"header": "\n".join(line(h) for h in header_lines), "lines": [line(r) for r in body],
+            "truncated": "", "note": ""}
+
+
+def _line_width(widths: list[int]) -> int:
+    return sum(widths) + len(LISTING_GAP) * (len(widths) - 1)
+
+
+def _wrap_label(label: str, width: int) -> list[str]:
+    """``label`` in lines of at most ``width`` characters, or of its longest piece if that is longer.
+
+    A label breaks at its spaces and, inside a word, after ``_``, ``/`` and ``-`` (which
+    stay on the line they end).
+    """
+    pieces = [(i > 0 and j == 0, p) for i, word in enumerate(label.split())
+              for j, p in enumerate(x for x in re.split(r"(?<=[_/-])(?=.)", word) if x)]
+    width = max([width] + [len(p) for _, p in pieces])
+    lines: list[str] = []
+    for spaced, p in pieces:
+        joined = (" " if spaced else "") + p
+        if lines and len(lines[-1]) + len(joined) <= width:
+            lines[-1] += joined
+        else:
+            lines.append(p)
+    return lines or [""]
 
 
 def matrix_listing(numbers: list[int], rows: list[dict], max_chars: int = LISTING_MAX_CHARS) -> dict | None:
