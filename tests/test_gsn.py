@@ -12,8 +12,8 @@ from conftest import bundle_from, make_item
 from evidence.bundle.store import read_bundle
 from evidence.cli import main
 from evidence.render.context import assess
-from evidence.render.gsn import (FONT, MAX_WIDTH, PT_PER_UNIT, claim_svg, gsn2x_mapping, overview_svg, print_overlay,
-                                 wrap)
+from evidence.render.gsn import (FONT, LINE, MAX_WIDTH, PT_PER_UNIT, claim_svg, gsn2x_mapping, overview_svg,
+                                 print_overlay, wrap)
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
 LINKS = ("supportedBy", "inContextOf", "challenges")
@@ -157,12 +157,19 @@ def test_print_overlay_moves_every_text_to_the_same_point(argument):
         shapes = ET.fromstring(out[out.index("<svg"):out.index("</svg>") + 6])
         assert not list(shapes.iter(SVG_NS + "text"))
         assert len(list(shapes.iter())) == len(list(original.iter())) - len(texts)  # nothing else lost
-        spans = re.findall(r'<(?:span|a href="[^"]*") class="gsn-t" style="([^"]*)">(.*?)</(?:span|a)>', out)
-        assert [htmllib.unescape(t) for _, t in spans] == [t for _, t, _, _, _ in texts]
-        for (style, _), (x, _, anchor, weight, y) in zip(spans, texts):
+        spans = re.findall(r'<(?:span|a href="[^"]*") class="gsn-t" style="([^"]*)">(.*?)</(?:span|a)>', out, re.S)
+        lines = [(style, i, n, line) for style, t in spans
+                 for i, n, line in ((i, len(t.split("\n")), line) for i, line in enumerate(t.split("\n")))]
+        assert [htmllib.unescape(line) for *_, line in lines] == [t for _, t, _, _, _ in texts]
+        assert len(spans) < 0.6 * len(texts)  # a box's lines share one element
+        for (style, i, n, _), (x, _, anchor, weight, y) in zip(lines, texts):
             top = float(re.search(r"top:([-\d.]+)pt", style).group(1))
-            # the baseline of a line box of line-height 1 lies 0.846 em below its top (DejaVu Sans)
-            assert top == pytest.approx((y - 0.846 * FONT) * PT_PER_UNIT, abs=0.01)
+            step = float(re.search(r"line-height:([\d.]+)pt", style).group(1)) if n > 1 else FONT * PT_PER_UNIT
+            # the baseline of a line box of line-height 1 lies 0.846 em below its top (DejaVu Sans), that of
+            # one of line-height L (L - 1 em) / 2 lower; line i of an element is i line heights down
+            assert step == pytest.approx(LINE * PT_PER_UNIT, abs=0.01) or n == 1
+            expect = (y - 0.846 * FONT) * PT_PER_UNIT - (step - FONT * PT_PER_UNIT) / 2 - i * step
+            assert top == pytest.approx(expect, abs=0.02)
             left = float(re.search(r"left:([-\d.]+)pt", style).group(1))
             assert left == pytest.approx(x * PT_PER_UNIT - (120 if anchor == "middle" else 0), abs=0.01)
             assert ("font-weight:bold" in style) == (weight == "bold")

@@ -456,10 +456,12 @@ def print_overlay(svg: str) -> str:
     SVG text out one letter at a time (a text layout per character), which made the
     diagrams' few hundred lines cost 0.4 s of the demo dossier; positioned HTML text
     is laid out once per line, is found by a PDF search and tagged like the rest of the
-    dossier. Each ``<text>`` (x, y baseline, anchor, weight, colour, link) becomes an
-    absolutely positioned element at the same point, in pt (``PT_PER_UNIT``); the
-    shapes, lines and links stay in the SVG. Returns HTML: a ``div.gsn-print`` of the
-    diagram's size holding the text-less SVG and the text.
+    dossier. Each ``<text>`` (x, y baseline, anchor, weight, colour, link) is placed at
+    the same point, in pt (``PT_PER_UNIT``): the consecutive lines of one box (alike in
+    all but y, one ``LINE`` apart) as one absolutely positioned element of that line
+    height, a lone line as one of its own; the shapes, lines and links stay in the
+    SVG. Returns HTML: a ``div.gsn-print`` of the diagram's size holding the text-less
+    SVG and the text.
     """
     import xml.etree.ElementTree as ET
 
@@ -485,20 +487,34 @@ def print_overlay(svg: str) -> str:
         return svg
     s = PT_PER_UNIT
     size = FONT * s
-    spans = []
+    step = LINE * s  # pt between the baselines of a box's lines
+    # the lines of one box (same x, anchor, weight, colour and link, one LINE apart) become
+    # one element: an absolutely positioned box costs the PDF far more than a line in it
+    runs: list[list] = []
     for t, href in texts:
-        x, y = float(t.get("x")), float(t.get("y"))
-        top = y * s - _BASELINE_EM * size
+        key = (t.get("x"), t.get("text-anchor"), t.get("font-weight"), t.get("fill"), href)
+        y = float(t.get("y"))
+        if runs and runs[-1][0] == key and abs(y - runs[-1][1] - LINE * (len(runs[-1][2]))) < 1e-6:
+            runs[-1][2].append(t.text or "")
+        else:
+            runs.append([key, y, [t.text or ""]])
+    spans = []
+    for (x, anchor, weight, fill, href), y, lines in runs:
+        x = float(x)
+        # a line box of line-height ``step`` puts its baseline (step - size) / 2 lower than one of 1
+        top = y * s - _BASELINE_EM * size - (step - size) / 2 * (len(lines) > 1)
         style = f"top:{top:.2f}pt;"
-        if t.get("text-anchor") == "middle":  # a box centred on x, wide enough for any label
+        if len(lines) > 1:
+            style += f"line-height:{step:.2f}pt;"
+        if anchor == "middle":  # a box centred on x, wide enough for any label
             style += f"left:{x * s - 120:.2f}pt;width:240pt;text-align:center;"
         else:
             style += f"left:{x * s:.2f}pt;"
-        if t.get("font-weight") == "bold":
+        if weight == "bold":
             style += "font-weight:bold;"
-        if t.get("fill"):
-            style += f"color:{t.get('fill')};"
-        text = escape(t.text or "")
+        if fill:
+            style += f"color:{fill};"
+        text = "\n".join(escape(line) for line in lines)
         tag = f'a href={quoteattr(href)}' if href else "span"
         spans.append(f'<{tag} class="gsn-t" style="{style}">{text}</{tag.split()[0]}>')
     return (f'<div class="gsn-print" style="width:{width:.1f}pt;height:{height:.1f}pt;font-size:{size:.2f}pt">'
