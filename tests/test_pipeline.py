@@ -117,7 +117,8 @@ def test_figures_are_byte_identical_across_runs(tmp_path):
         fig, ax = plt.subplots()
         ax.plot([0, 1, 2], [1, 0, 1])
         ax.set_title("same figure")
-        shas.append(ctx.save_figure(fig, "f.svg", "c")["sha256"])
+        entry = ctx.save_figure(fig, "f.svg", "c")
+        shas.append((entry["sha256"], entry["print"]["sha256"]))  # the SVG and its PNG copy for the PDF
     assert shas[0] == shas[1]
 
 
