@@ -56,6 +56,8 @@ def test_aggregate_of_bundles(tmp_path, seeds):
     assert "null in at least one seed" in b.items["ksvd.fit"]["summary"]
     fig = b.items["ooms.frontier"]["figures"][0]
     assert fig["path"] == "figures/seeds/ooms_frontier_overlay.svg" and "faint" in fig["caption"]
+    assert fig["print"]["path"] == "figures/seeds/ooms_frontier_overlay.print.png"  # its PNG copy for the PDF
+    assert (rep.bundle / fig["print"]["path"]).is_file()
     from evidence.render import render_bundle
 
     assert render_bundle(rep.bundle, pdf=False, force=True).html.is_file()
