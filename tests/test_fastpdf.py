@@ -130,8 +130,9 @@ def test_serialize_once_writes_the_same_bytes(tmp_path, monkeypatch):
 def test_fast_pdf_shows_the_same_pixels_and_text(tmp_path):
     pypdf = pytest.importorskip("pypdf")
     sources = {}
-    for name, mode, save in [("rgb", "RGB", {}), ("grey", "L", {}), ("alpha", "RGBA", {}),
-                             ("palette", "P", {})]:
+    # compress_level 1: bytes that Pillow's own re-encoding (level 6) would not give again
+    for name, mode, save in [("rgb", "RGB", {"compress_level": 1}), ("grey", "L", {"compress_level": 1}),
+                             ("alpha", "RGBA", {}), ("palette", "P", {})]:
         data, pixels = _png(mode, **save)
         (tmp_path / f"{name}.png").write_bytes(data)
         sources[name] = pixels
@@ -152,16 +153,67 @@ def test_fast_pdf_shows_the_same_pixels_and_text(tmp_path):
     rgb = [np.asarray(Image.fromarray(p).convert("RGB")) for p in sources.values()]
     assert any(np.array_equal(g, rgb[0]) for g in got["fast"][1])  # the passed-through RGB image
     assert any(np.array_equal(g, rgb[1]) for g in got["fast"][1])  # and the grey one
+    # the RGB and grey images are stored as their files' own IDAT data (copied, not re-encoded)
+    raw = {bytes(o._data) for o in _image_streams(pypdf, fast)}
+    for name in ("rgb", "grey"):
+        assert png_idat((tmp_path / f"{name}.png").read_bytes()) in raw
+    assert not {png_idat((tmp_path / f"{n}.png").read_bytes()) for n in ("rgb", "grey")} & \
+        {bytes(o._data) for o in _image_streams(pypdf, plain)}  # WeasyPrint's own way encodes anew
+
+
+def _image_streams(pypdf, data: bytes) -> list:
+    reader = pypdf.PdfReader(io.BytesIO(data))
+    out = []
+    for i in range(1, len(reader.xref_objStm) + 4000):
+        try:
+            obj = reader.get_object(i)
+        except Exception:
+            continue
+        if isinstance(obj, pypdf.generic.StreamObject) and obj.get("/Subtype") == "/Image":
+            out.append(obj)
+    return out
+
+
+def test_objects_are_kept_only_while_a_pdf_is_written():
+    """Outside PDF.write an object changed after serialization serializes anew (nothing stale)."""
+    with fast_paths():
+        d = pydyf.Dictionary({"A": 1})
+        d.number = 7  # an indirect object
+        assert d.data == b"<</A 1>>"
+        d["A"] = 2
+        assert d.data == b"<</A 2>>"
+
+
+def test_a_second_thread_waits_for_the_first_block():
+    import threading
+
+    inside, order = threading.Event(), []
+
+    def other():
+        inside.wait()
+        with fast_paths() as applied:
+            order.append(("other", bool(applied)))
+
+    t = threading.Thread(target=other)
+    t.start()
+    with fast_paths() as applied:
+        inside.set()
+        t.join(0.3)  # cannot get in meanwhile
+        order.append(("first", bool(applied)))
+    t.join()
+    assert order == [("first", True), ("other", True)]
+    with fast_paths() as outer, fast_paths() as inner:  # nested in one thread: applied once
+        assert outer and inner == []
 
 
 def test_fast_paths_are_put_back():
-    before = (pydyf.Stream.__dict__["data"], pydyf.Dictionary.__dict__["data"], pydyf.PDF.__dict__["write"],
-              pydyf.zlib, weasyprint.images.RasterImage.__dict__["_get_png_data"])
+    before = tuple(c.__dict__["data"] for c in (pydyf.Stream, pydyf.Dictionary, pydyf.Array, pydyf.String)) + (
+        pydyf.PDF.__dict__["write"], pydyf.zlib, weasyprint.images.RasterImage.__dict__["_get_png_data"])
     with pytest.raises(RuntimeError), fast_paths():
         assert pydyf.Stream.__dict__["data"] is not before[0]
         raise RuntimeError("an error inside the block")
-    after = (pydyf.Stream.__dict__["data"], pydyf.Dictionary.__dict__["data"], pydyf.PDF.__dict__["write"],
-             pydyf.zlib, weasyprint.images.RasterImage.__dict__["_get_png_data"])
+    after = tuple(c.__dict__["data"] for c in (pydyf.Stream, pydyf.Dictionary, pydyf.Array, pydyf.String)) + (
+        pydyf.PDF.__dict__["write"], pydyf.zlib, weasyprint.images.RasterImage.__dict__["_get_png_data"])
     assert after == before
 
 

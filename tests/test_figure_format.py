@@ -92,7 +92,7 @@ def test_figure_entry_records_the_print_copy_and_the_schema_checks_it(tmp_path):
                            "started": "", "finished": ""}}
     validate_item(item)
     for bad, says in ((dict(entry["print"], path="figures/f.svg"), "print"),
-                      (dict(entry["print"], dpi=0), "dpi"),
+                      (dict(entry["print"], dpi=0), "dpi"), (dict(entry["print"], dpi=1e300), "dpi"),
                       (dict(entry["print"], path="figures/../f.print.png"), "escapes")):
         with pytest.raises(BundleError, match=says):
             validate_item(dict(item, figures=[dict(entry, print=bad)]))
@@ -127,6 +127,30 @@ def test_bundle_carries_the_print_copy_and_the_pdf_shows_it(tmp_path):
                                 check=True).stdout.splitlines()[2:]
         ppi = [(int(r.split()[3]), float(r.split()[12])) for r in listed]
         assert (src.width, PRINT_DPI) in [(w, round(p)) for w, p in ppi]
+    # PDF/A: no image asks the viewer to interpolate
+    interpolate = [o.get("/Interpolate") for o in (reader.get_object(i) for i in range(1, 3000)
+                                                     if _exists(reader, i)) if hasattr(o, "get")
+                   and o.get("/Subtype") == "/Image"]
+    assert interpolate and all(v == False for v in interpolate), interpolate  # noqa: E712 (pypdf BooleanObject)
     (root / "figures" / "f.print.png").unlink()
     with pytest.raises(BundleError, match=r"figures\[0\]\.print\.path: figures/f\.print\.png is missing"):
         read_bundle(root)
+    (stage / "figures" / "f.print.png").unlink()  # a stage that lost its copy: said, not a crash
+    with pytest.raises(BundleError, match=r"figure figures/f\.print\.png is missing from"):
+        bundle_from(tmp_path, [make_item("ksvd.fit", {"variance_explained": 0.9}, claims=["CLM-DICT"],
+                                         figures=[entry])], figure_dir=stage, name="again")
+
+
+def _exists(reader, i):
+    try:
+        reader.get_object(i)
+        return True
+    except Exception:
+        return False
+
+
+def test_figure_of_another_format_is_refused(tmp_path):
+    from evidence.errors import UserError
+
+    with pytest.raises(UserError, match=r"\.svg or \.png, not \.jpg"):
+        write_figure(_figure(), tmp_path / "f.jpg", "f.jpg")

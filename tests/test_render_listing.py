@@ -196,3 +196,18 @@ def test_cancel_kills_a_running_child():
     job.cancel()
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)  # reaped: gone
+
+
+def test_print_stylesheet_has_its_variables_written_out(tmp_path):
+    from evidence.bundle.store import read_bundle
+    from evidence.render import inline_css_variables, render_html
+
+    css = ":root { --ink: #111; --line: 1px solid #ccc; }\np { color: var(--ink); border: var( --line ) }"
+    assert inline_css_variables(css) == "\np { color: #111; border: 1px solid #ccc }"
+    kept = ":root { --ink: #111; }\np { color: var(--ink); background: var(--other) }"
+    assert inline_css_variables(kept) == ":root { --ink: #111; }\np { color: #111; background: var(--other) }"
+    root = bundle_from(tmp_path, [make_item("ksvd.fit", {"variance_explained": 0.95}, claims=["CLM-DICT"])])
+    bundle = read_bundle(root)
+    printed, screen = render_html(bundle, embed=False, media="print"), render_html(bundle, embed=True, media="screen")
+    assert "var(--" not in printed and ":root" not in printed
+    assert "var(--ink)" in screen  # the HTML's stylesheet keeps them

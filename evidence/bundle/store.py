@@ -90,6 +90,8 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
             validate_item(item, source=f"item {iid!r}", objectives=objective_ids, claims=claim_ids)
             for rel, digest in (f for fig in item["figures"] for f in figure_files(fig)):
                 src = safe_join(figure_roots[iid], rel)
+                if not src.is_file():
+                    raise BundleError(f"item {iid!r}: figure {rel} is missing from {figure_roots[iid]}")
                 if sha256_file(src) != digest:
                     raise BundleError(f"item {iid!r}: figure {rel} changed after it was recorded")
                 target = tmp / rel

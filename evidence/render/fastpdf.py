@@ -18,15 +18,16 @@ Measured on the demo dossier (benchmarks/render.py), they take about 1 s off a 6
 
 Each shortcut is applied only where the library has the shape it was written against
 (checked, not assumed); otherwise that shortcut is skipped and the PDF is written the
-slower way. Everything is put back when the block ends. The PDF is laid out in a child
-process or, in-process, under the render's own control, so no other thread writes a
-PDF meanwhile.
+slower way. Everything is put back when the block ends, and a lock keeps a second
+thread from writing a PDF meanwhile.
 """
 
 from __future__ import annotations
 
 import io
+import os
 import struct
+import threading
 import zlib
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
@@ -101,9 +102,44 @@ class _Zlib:
         return zlib.compressobj(ZLIB_LEVEL, *args, **kwargs)
 
 
+#: one block at a time per process: the shortcuts replace attributes of library classes
+_LOCK = threading.RLock()
+
+
 @contextmanager
 def fast_paths() -> Iterator[list[str]]:
-    """Apply the shortcuts of this module for the block; yields the names of those applied."""
+    """Apply the shortcuts of this module for the block; yields the names of those applied.
+
+    Blocks in other threads of the process wait for this one to end (the shortcuts are
+    process-wide); a nested block in the same thread applies nothing more.
+    """
+    with _LOCK:
+        if getattr(_NESTED, "depth", 0):
+            yield []
+            return
+        _NESTED.depth = 1
+        try:
+            with _applied() as applied:
+                yield applied
+        finally:
+            _NESTED.depth = 0
+
+
+_NESTED = threading.local()
+
+
+def _fresh_lock_in_child() -> None:
+    # a child forked while another thread held the lock would otherwise wait for ever
+    global _LOCK, _NESTED
+    _LOCK, _NESTED = threading.RLock(), threading.local()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_fresh_lock_in_child)
+
+
+@contextmanager
+def _applied() -> Iterator[list[str]]:
     import pydyf
 
     undo: list[tuple[Any, str, Any]] = []

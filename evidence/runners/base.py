@@ -192,8 +192,10 @@ def write_figure(fig: Any, path: Path, salt: str) -> Path | None:
 
     from ..fsutil import atomic_path
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     fmt = path.suffix.lstrip(".")
+    if fmt not in ("svg", "png"):
+        raise UserError(f"{path.name}: a figure is saved as .svg or .png, not {path.suffix or 'without a suffix'}")
+    path.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "png":
         with atomic_path(path) as tmp:
             _save_rgb_png(fig, tmp, PNG_DPI)
