@@ -211,3 +211,18 @@ def test_print_stylesheet_has_its_variables_written_out(tmp_path):
     printed, screen = render_html(bundle, embed=False, media="print"), render_html(bundle, embed=True, media="screen")
     assert "var(--" not in printed and ":root" not in printed
     assert "var(--ink)" in screen  # the HTML's stylesheet keeps them
+
+
+def test_short_body_tables_print_as_lines_when_they_fit(tmp_path):
+    rows = [["xplane", 1200, 4.113], ["ges", 1200, 4.559]]
+    wide = [["w" * 60, "v" * 50]]  # 112 characters: more than a body listing takes at 8 pt
+    items = [make_item("ablation.reliance", {"mae_px_all": 4.6}, claims=["CLM-REL"],
+                       tables=[{"title": "MAE per domain", "columns": ["domain", "images", "MAE px"], "rows": rows},
+                               {"title": "Too wide for the body", "columns": ["a", "b"], "rows": wide}])]
+    root = bundle_from(tmp_path, items)
+    render_bundle(root)
+    html = (root / "dossier.html").read_text()
+    assert "<td>xplane</td>" in html and 'class="listing' not in html
+    text = "\n".join(p.extract_text(extraction_mode="layout") for p in pypdf.PdfReader(root / "dossier.pdf").pages)
+    assert "domain  images  MAE px" in text and "xplane    1200   4.113" in text and "MAE per domain" in text
+    assert "w" * 60 + "  " + "v" * 50 not in text  # the wide one stays a table (its cells wrap)

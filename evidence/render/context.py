@@ -104,6 +104,8 @@ def table_view(item_id: str, table: dict, max_rows: int) -> dict:
 #: the widest line (characters) a listing may have: the A4 text width (180 mm) in 7 pt DejaVu Sans
 #: Mono (0.602 em per character), less the cell padding and a margin
 LISTING_MAX_CHARS = 116
+#: the same for the short tables of the body, printed in 8 pt
+SHORT_LISTING_MAX_CHARS = 101
 LISTING_GAP = "  "
 
 
@@ -136,10 +138,11 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
     column's cells are wrapped (at spaces, and after ``_``, ``/`` and ``-``) over
     several header lines, bottom-aligned, and the columns are as wide as their widest
     cell or label word. Returns ``{"header": str (lines joined by newlines), "lines":
-    [str], "truncated": "", "note": ""}`` (the last two for the caller to fill in as for
-    a table), or None when a line would still exceed ``max_chars`` characters or a cell
-    holds a character that is not one monospace column wide (:func:`_one_cell_each`; the
-    caller keeps the table). A PDF lays out one text run per line instead of one per
+    [str], "truncated": "", "note": "", "caption": "", "short": False}`` (the last four
+    for the caller to fill in: as for a table, and ``short`` for a body table printed in
+    8 pt), or None when a line would still exceed ``max_chars``
+    characters or a cell holds a character that is not one monospace column wide
+    (:func:`_one_cell_each`; the caller keeps the table). A PDF lays out one text run per line instead of one per
     cell, several times faster for listings of hundreds of rows, and the columns stay
     aligned.
     """
@@ -166,7 +169,7 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
                                 for c, w, num in zip(r, widths, numeric)).rstrip()
 
     return {"header": "\n".join(line(h) for h in header_lines), "lines": [line(r) for r in body],
-            "truncated": "", "note": ""}
+            "truncated": "", "note": "", "caption": "", "short": False}
 
 
 def _line_width(widths: list[int]) -> int:
@@ -356,7 +359,13 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
                                  "listing": listing})
                 tables.append({"appendix": True, **view})
             else:
-                tables.append({"appendix": False, "caption": True, **view})
+                # the PDF prints a short table as lines too when it fits: a cell costs the PDF
+                # about 0.8 ms, and the body's tables were a seventh of the demo dossier's time
+                listing = listing_view(view["columns"], view["rows"], SHORT_LISTING_MAX_CHARS) if pdf else None
+                if listing:
+                    listing.update(truncated=view["truncated"], note=view["note"], caption=view["title"],
+                                   short=True)
+                tables.append({"appendix": False, "caption": True, **view, "listing": listing})
         text, text_link = it.get("text", ""), None
         if text and (iid in APPENDIX_ITEMS or len(text.splitlines()) > LONG_TEXT_LINES):
             text_link = {"anchor": f"appx-{anchor}-text", "n_lines": len(text.splitlines())}
