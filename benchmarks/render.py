@@ -10,14 +10,15 @@ the child process and the PDF layout process it forks, less disturbed when other
 load the machine; with the layout beside the HTML, wall time can be below CPU time)
 and the ratio.
 
-Last measured (2026-12-15, 2 idle cores, the demo dossier, best of 3): 3.83 s HTML + PDF
-(64 pages) against 9.53 s for the baseline (74 pages), so the 4 s target is met. What
+Last measured (2026-12-15, 2 idle cores, the demo dossier, best of 5): 3.53 s HTML + PDF
+(64 pages) against 9.30 s for the baseline (73 pages), so the 4 s target is met. What
 took it there from 6.2 s (profiled: WeasyPrint's work per box, per table cell above all):
 the PDF writer's shortcuts of render/fastpdf.py (each object serialized once, zlib level
 6, opaque PNGs copied as they are; -0.6 s), SVG figures shown from their PNG copy (-0.5
-s), the traceability matrix and the long listings as lines of text (-0.5 s), metrics
-tables in three columns (-0.25 s), a GSN box's text as one element (-0.4 s) and smaller
-CSS costs (-0.2 s). What remains is about 0.3 s per claim section, mostly its tables.
+s), the traceability matrix, the long listings and the short body tables as lines of
+text (-0.7 s), metrics tables in three columns (-0.25 s), a GSN box's text as one
+element (-0.4 s) and smaller CSS costs (-0.2 s). What remains is about 0.25 s per claim
+section, mostly its metrics tables.
 
 Bundles: ``--bundle PATH`` times a given bundle (e.g. ``runs/demo/bundle``; it is
 copied, never changed); ``--base-bundle PATH`` gives the baseline its own bundle (the

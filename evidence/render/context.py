@@ -305,10 +305,11 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
     Tables show at most ``max_rows`` rows (:func:`table_view`); long tables and texts
     (:func:`is_long`) are listed in the appendix and their item links there;
     ``integrity`` is an :func:`integrity_view` (absent: the cover says the bundle was
-    not verified). With ``pdf`` the context is the PDF's: the appendix tables and the
-    file hashes that fit the page are given as fixed-width listings too
-    (:func:`listing_view`), and the GSN diagrams carry their text as HTML
-    (:func:`~.gsn.print_overlay`); both lay out several times faster in WeasyPrint.
+    not verified). With ``pdf`` the context is the PDF's: the tables (appendix and body)
+    and the file hashes that fit the page are given as fixed-width listings too
+    (:func:`listing_view`), the traceability matrix as lines (:func:`matrix_listing`),
+    figures by their PNG copy where they have one, and the GSN diagrams carry their text
+    as HTML (:func:`~.gsn.print_overlay`); all lay out several times faster in WeasyPrint.
     """
     trace = bundle.trace
     verdicts, results, defeaters, argument = assess(bundle, checks)
