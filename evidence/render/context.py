@@ -140,9 +140,9 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
     cell or label word. Returns ``{"header": str (lines joined by newlines), "lines":
     [str], "truncated": "", "note": "", "caption": "", "short": False}`` (the last four
     for the caller to fill in: as for a table, and ``short`` for a body table printed in
-    8 pt), or None when a line would still exceed ``max_chars``
-    characters or a cell holds a character that is not one monospace column wide
-    (:func:`_one_cell_each`; the caller keeps the table). A PDF lays out one text run per line instead of one per
+    8 pt), or None when a line would still exceed ``max_chars`` characters or a cell
+    holds a character that is not one monospace column wide (:func:`_one_cell_each`;
+    the caller keeps the table). A PDF lays out one text run per line instead of one per
     cell, several times faster for listings of hundreds of rows, and the columns stay
     aligned.
     """

@@ -1,6 +1,7 @@
 """Three shortcuts in how WeasyPrint writes a PDF, applied for one render (:func:`fast_paths`).
 
-Measured on the demo dossier (benchmarks/render.py), they take about 1 s off a 6 s PDF:
+Measured on the demo dossier (benchmarks/render.py), the first two took 0.6 s off a 6.3 s
+render, and the third most of the cost of its opaque PNG figures:
 
 * **Each indirect object is serialized once.** With a file identifier (PDF/A needs
   one) pydyf serializes every object twice: once to write it, once more to hash the
