@@ -154,3 +154,31 @@ def test_figure_of_another_format_is_refused(tmp_path):
 
     with pytest.raises(UserError, match=r"\.svg or \.png, not \.jpg"):
         write_figure(_figure(), tmp_path / "f.jpg", "f.jpg")
+
+
+def test_a_print_copy_of_another_size_is_refused(tmp_path):
+    """The PDF shows the copy in the figure's place: a copy that is not the SVG's size is an error."""
+    from conftest import bundle_from, make_item
+    from evidence.bundle.store import read_bundle
+
+    stage = tmp_path / "stage"
+    write_figure(_figure(), stage / "figures" / "f.svg", "f.svg")
+    fig, ax = pyplot().subplots(figsize=(8, 2))  # another drawing, of another shape
+    ax.plot([0, 1])
+    other = stage / "figures" / "g.svg"
+    write_figure(fig, other, "g.svg")
+    entry = figure_entry(stage, "figures/f.svg", "A curve", print_path="figures/f.print.png", print_dpi=PRINT_DPI)
+    items = [make_item("ksvd.fit", {"variance_explained": 0.9}, claims=["CLM-DICT"], figures=[entry])]
+    root = bundle_from(tmp_path, items, figure_dir=stage)
+    assert read_bundle(root).items["ksvd.fit"]["figures"][0]["print"]  # its own copy: fine
+    wrong = dict(entry, print=dict(entry["print"], path="figures/g.print.png",
+                                   sha256=figure_entry(stage, "figures/g.print.png", "")["sha256"]))
+    root2 = bundle_from(tmp_path, [dict(items[0], figures=[wrong])], figure_dir=stage, name="wrong")
+    with pytest.raises(BundleError, match=r"figures\[0\]\.print: figures/g\.print\.png is \d+ px wide, .* "
+                                          r"not a copy of the figure"):
+        read_bundle(root2)
+    # the same copy at a resolution it was not drawn at is refused too
+    root3 = bundle_from(tmp_path, [dict(items[0], figures=[dict(entry, print=dict(entry["print"], dpi=100.0))])],
+                        figure_dir=stage, name="dpi")
+    with pytest.raises(BundleError, match="not a copy of the figure"):
+        read_bundle(root3)

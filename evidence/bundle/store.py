@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import gzip
 import io
+import re
 import shutil
 import tarfile
 from dataclasses import dataclass
@@ -180,8 +181,43 @@ def read_bundle(root: str | Path) -> Bundle:
                     raise BundleError(f"{rel}: figures[{j}].{field}: {e}") from None
                 if not fpath.is_file():
                     raise BundleError(f"{rel}: figures[{j}].{field}: {frel} is missing from the bundle")
+            mismatch = print_copy_mismatch(root, fig)
+            if mismatch:
+                raise BundleError(f"{rel}: figures[{j}].print: {mismatch}")
         items[item["id"]] = item
     return Bundle(root=root, manifest=manifest, items=items, trace=trace)
+
+
+_SVG_SIZE = re.compile(rb'<svg\b[^>]*?\swidth="([0-9.]+)(pt|px)?"[^>]*?\sheight="([0-9.]+)(pt|px)?"')
+
+
+def print_copy_mismatch(root: Path, fig: Mapping) -> str | None:
+    """Why the PNG copy of SVG figure entry ``fig`` (its ``print``) is not the figure's size, or None.
+
+    The PDF shows the copy in the figure's place: at its ``dpi`` it must be as large as
+    the SVG says it is (width and height in pt or px), within 2 % or 4 px (tight
+    bounding boxes of the two drawings differ by a pixel or so). A copy of another
+    figure is caught this way unless the two are of one size; the signature is what
+    binds the files. Entries without a copy, and SVGs that state no size, pass.
+    """
+    printed = fig.get("print")
+    if not isinstance(printed, Mapping) or not str(fig.get("path", "")).endswith(".svg"):
+        return None
+    head = safe_join(root, fig["path"]).read_bytes()[:4096]
+    png = safe_join(root, printed["path"]).read_bytes()[:24]
+    m = _SVG_SIZE.search(head)
+    if m is None or png[12:16] != b"IHDR":
+        return None if m is None else f"{printed['path']} is not a PNG file"
+    to_pt = {b"pt": 1.0, b"px": 0.75, None: 0.75}
+    want = [float(m.group(1)) * to_pt[m.group(2)], float(m.group(3)) * to_pt[m.group(4)]]
+    got_px = [int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")]
+    dpi = float(printed["dpi"])
+    for axis, pt, px in zip(("wide", "high"), want, got_px):
+        expect = pt * dpi / 72
+        if abs(px - expect) > max(4.0, 0.02 * expect):
+            return (f"{printed['path']} is {px} px {axis}, which at {dpi:g} dpi is {px * 72 / dpi:.1f} pt, "
+                    f"but {fig['path']} is {pt:.1f} pt {axis}: not a copy of the figure")
+    return None
 
 
 def read_bundle_trace(root: Path) -> Trace:
