@@ -172,6 +172,14 @@ def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LIS
             "truncated": "", "note": "", "caption": "", "short": False}
 
 
+def _table_listing(view: dict, max_chars: int, **extra: Any) -> dict | None:
+    """:func:`listing_view` of a :func:`table_view` result, with its truncation and note (and ``extra``)."""
+    listing = listing_view(view["columns"], view["rows"], max_chars)
+    if listing:
+        listing.update(truncated=view["truncated"], note=view["note"], **extra)
+    return listing
+
+
 def _line_width(widths: list[int]) -> int:
     return sum(widths) + len(LISTING_GAP) * (len(widths) - 1)
 
@@ -205,7 +213,7 @@ def matrix_listing(numbers: list[int], rows: list[dict], max_chars: int = LISTIN
     opens each run of objectives of one phase, in place of a phase column. Returns
     ``{"header": str, "lines": [{"text", "kind"}]}`` (kind ``phase``, ``gap`` for an
     objective without evidence, or ``row``). Why: as a table the matrix is a thousand
-    cells, each laid out on its own, about 0.4 s of the demo PDF; as lines it is forty.
+    cells, each laid out on its own, about 0.4 s of the demo PDF; as lines it is about fifty.
     """
     label = max([len("Objective")] + [len(r["objective"].id) + 1 for r in rows])  # +1: the "*" of anticipated
     width = max([3] + [len(f"E{n}") for n in numbers])
@@ -353,19 +361,15 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
             if is_long(iid, len(t["rows"])):
                 view.update(anchor=f"appx-{anchor}-t{k}", item_id=iid, item_anchor=anchor, item_number=numbers[iid],
                             n_rows=fmt_value(len(t["rows"])))
-                listing = listing_view(view["columns"], view["rows"]) if pdf else None
-                if listing:
-                    listing.update(truncated=view["truncated"], note=view["note"])
+                listing = _table_listing(view, LISTING_MAX_CHARS) if pdf else None
                 appendix.append({"kind": "table", "caption": False, **view,  # its heading names it
                                  "listing": listing})
                 tables.append({"appendix": True, **view})
             else:
                 # the PDF prints a short table as lines too when it fits: a cell costs the PDF
                 # about 0.8 ms, and the body's tables were a seventh of the demo dossier's time
-                listing = listing_view(view["columns"], view["rows"], SHORT_LISTING_MAX_CHARS) if pdf else None
-                if listing:
-                    listing.update(truncated=view["truncated"], note=view["note"], caption=view["title"],
-                                   short=True)
+                listing = _table_listing(view, SHORT_LISTING_MAX_CHARS, caption=view["title"], short=True) \
+                    if pdf else None
                 tables.append({"appendix": False, "caption": True, **view, "listing": listing})
         text, text_link = it.get("text", ""), None
         if text and (iid in APPENDIX_ITEMS or len(text.splitlines()) > LONG_TEXT_LINES):

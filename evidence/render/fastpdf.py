@@ -107,6 +107,10 @@ class _Zlib:
 _LOCK = threading.RLock()
 
 
+#: whether the thread holding :data:`_LOCK` is inside a block (only that thread reads or sets it)
+_active = False
+
+
 @contextmanager
 def fast_paths() -> Iterator[list[str]]:
     """Apply the shortcuts of this module for the block; yields the names of those applied.
@@ -114,25 +118,23 @@ def fast_paths() -> Iterator[list[str]]:
     Blocks in other threads of the process wait for this one to end (the shortcuts are
     process-wide); a nested block in the same thread applies nothing more.
     """
+    global _active
     with _LOCK:
-        if getattr(_NESTED, "depth", 0):
+        if _active:
             yield []
             return
-        _NESTED.depth = 1
+        _active = True
         try:
             with _applied() as applied:
                 yield applied
         finally:
-            _NESTED.depth = 0
-
-
-_NESTED = threading.local()
+            _active = False
 
 
 def _fresh_lock_in_child() -> None:
     # a child forked while another thread held the lock would otherwise wait for ever
-    global _LOCK, _NESTED
-    _LOCK, _NESTED = threading.RLock(), threading.local()
+    global _LOCK, _active
+    _LOCK, _active = threading.RLock(), False
 
 
 if hasattr(os, "register_at_fork"):
