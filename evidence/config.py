@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
-import yaml
-
 from .errors import ConfigError
 from .sections import config_section, section_name, sections_registered_so_far  # noqa: F401  (re-exported)
 
@@ -155,27 +153,18 @@ def load_config(path: str | Path) -> Config:
     """Read and validate a YAML config file; raises :class:`ConfigError` naming the key."""
     path = Path(path)
     text = read_yaml_text(path, "config", ConfigError)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
-    except RecursionError:  # the YAML composer recurses once per nesting level
-        raise ConfigError(f"{path}: YAML nested too deeply (a config is a mapping of flat sections)") from None
+    from .safeload import load_yaml
+
+    data = load_yaml(text, str(path), ConfigError)
     return config_from_dict(data if data is not None else {}, source=path.resolve())
 
 
 def read_yaml_text(path: Path, what: str, error: type[Exception]) -> str:
-    """The UTF-8 text of a YAML file; ``error(message naming the file)`` when unreadable or not UTF-8."""
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise error(f"{path}: cannot read {what}: {e.strerror or e}") from None
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        line = raw[:e.start].count(b"\n") + 1
-        raise error(f"{path}: line {line}: not UTF-8 text (invalid byte {raw[e.start:e.start + 1]!r}); "
-                    f"expected a UTF-8 YAML {what}") from None
+    """The UTF-8 text of a YAML file; ``error(message naming the file)`` when unreadable,
+    not a regular file, over 8 MiB or not UTF-8 (:func:`evidence.safeload.read_text_bounded`)."""
+    from .safeload import read_text_bounded
+
+    return read_text_bounded(path, f"YAML {what}", error)
 
 
 def config_from_dict(data: Any, source: Path | None = None) -> Config:

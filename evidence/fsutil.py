@@ -85,10 +85,6 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
     write_text_atomic(path, dumps_json(data))
 
 
-def _reject_constant(name: str):
-    raise ValueError(f"{name} is not allowed (write null and explain in the summary)")
-
-
 #: deeper nesting than this is refused: no bundle or run file comes close, and the
 #: recursive readers after json.loads (schema checks, rendering) would overflow the stack
 MAX_JSON_DEPTH = 64
@@ -119,15 +115,15 @@ def json_text_depth(raw: bytes) -> int:
 
 
 def load_json(path: str | Path) -> Any:
-    """Read strict UTF-8 JSON (NaN / Infinity rejected); raises UserError naming the file.
+    """Read strict UTF-8 JSON (NaN / Infinity, numbers beyond a float and duplicate keys
+    rejected); raises UserError naming the file.
 
     Nesting deeper than :data:`MAX_JSON_DEPTH` levels is refused too.
     """
+    from .safeload import read_regular_bytes
+
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise UserError(f"{path}: cannot read: {e.strerror or e}") from None
+    raw = read_regular_bytes(path, "JSON")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
@@ -136,7 +132,11 @@ def load_json(path: str | Path) -> Any:
     if json_text_depth(raw) > MAX_JSON_DEPTH:
         raise UserError(f"{path}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)")
     try:
-        return json.loads(text, parse_constant=_reject_constant)
+        from .safeload import loads_json_strict
+
+        return loads_json_strict(text)
+    except RecursionError:
+        raise UserError(f"{path}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)") from None
     except ValueError as e:
         raise UserError(f"{path}: invalid JSON: {e}") from None
 

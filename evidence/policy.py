@@ -29,6 +29,7 @@ import yaml
 
 from .config import read_yaml_text
 from .errors import PolicyError
+from .safeload import compose_yaml, load_yaml
 
 COMPARATORS = {
     ">=": operator.ge,
@@ -139,13 +140,8 @@ def load_policy(path: str | Path) -> list[Check]:
     """Read a gate policy YAML file (``checks:`` list); errors name the file and line."""
     path = Path(path)
     text = read_yaml_text(path, "policy", PolicyError)
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader that refuses duplicate keys
-    except yaml.YAMLError as e:
-        raise PolicyError(f"{path}: not valid YAML: {e}") from None
-    except RecursionError:  # the YAML composer recurses once per nesting level
-        raise PolicyError(f"{path}: YAML nested too deeply (expected 'checks:' with a list of flat mappings)") from None
+    data = load_yaml(text, str(path), PolicyError)  # bounded: duplicate keys, depth and aliases refused
+    root = compose_yaml(text)  # for the line of each check (the text parsed above, so this cannot fail)
     if not isinstance(data, dict) or "checks" not in data:
         raise PolicyError(f"{path}: expected a mapping with a 'checks' list")
     if not data["checks"]:
@@ -155,20 +151,6 @@ def load_policy(path: str | Path) -> list[Check]:
     if extra:
         raise PolicyError(f"{path}: unknown top-level key(s) {sorted(map(str, extra))}; expected 'checks'")
     return parse_checks(data["checks"], f"{path}: checks", lines=_entry_lines(root, "checks"))
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that rejects a key repeated in one mapping (YAML would keep the last)."""
-
-    def construct_mapping(self, node, deep=False):
-        seen: dict = {}
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"duplicate key {key!r} (first on line {seen[key]})", key_node.start_mark)
-            seen[key] = key_node.start_mark.line + 1
-        return super().construct_mapping(node, deep=deep)
 
 
 def _entry_lines(root: Any, key: str) -> list[int]:

@@ -13,8 +13,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from .errors import TraceError, UserError
 from .policy import Check, parse_checks
 
@@ -79,12 +77,9 @@ def read_trace_file(ref: str, base: Path | None = None) -> tuple[str, str]:
 
 
 def _yaml(text: str, origin: str) -> Any:
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise TraceError(f"{origin}: not valid YAML: {e}") from None
-    except RecursionError:  # the YAML composer recurses once per nesting level
-        raise TraceError(f"{origin}: YAML nested too deeply") from None
+    from .safeload import load_yaml
+
+    return load_yaml(text, origin, TraceError)
 
 
 def parse_catalogue(text: str, origin: str) -> tuple[dict, list[str], dict[str, Objective]]:

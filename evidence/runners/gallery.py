@@ -103,14 +103,9 @@ def load_reviews(path: Path, shown: set[int]) -> dict[int, Review]:
     real YYYY-MM-DD date, an empty reviewer, or a key other than disposition, reviewer,
     date, comment. An empty file holds no reviews.
     """
-    import yaml
+    from ..safeload import load_yaml_file
 
-    try:
-        data = yaml.safe_load(Path(path).read_text("utf-8"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise ReviewsError(f"{path}: cannot read the reviews file: {e}") from None
-    except yaml.YAMLError as e:
-        raise ReviewsError(f"{path}: not valid YAML: {e}") from None
+    data = load_yaml_file(path, "reviews", ReviewsError)  # duplicate atom ids, bad dates, bombs refused
     if data is None:
         return {}
     if not isinstance(data, dict):
