@@ -82,67 +82,130 @@ def _yaml(text: str, origin: str) -> Any:
     return load_yaml(text, origin, TraceError)
 
 
+def _got(value: Any) -> str:
+    """``value`` as the message's "got ..." part: what YAML made of it, and a short repr."""
+    kind = {bool: "a boolean", int: "an integer", float: "a number", str: "text", list: "a list",
+            dict: "a mapping", type(None): "nothing (null)"}.get(type(value), type(value).__name__)
+    if value is None:
+        return kind
+    shown = repr(value)
+    return f"{kind} {shown if len(shown) <= 60 else shown[:57] + '...'}"
+
+
+def _text(value: Any, at: str, what: str = "text") -> str:
+    """``value`` if it is non-empty text, else a TraceError naming ``at`` (file, entry, field)."""
+    if not isinstance(value, str) or not value.strip():
+        hint = " (quote it)" if isinstance(value, (bool, int, float)) else ""
+        raise TraceError(f"{at}: expected {what}{hint}, got {_got(value) if value != '' else 'empty text'}")
+    return value
+
+
+def _text_list(value: Any, at: str, what: str, one: str, optional: bool = False) -> list[str]:
+    """``value`` if it is a list of non-empty texts ``what`` (each ``one``; ``None`` -> [] when
+    ``optional``), else a TraceError naming ``at`` (and the index)."""
+    if value is None and optional:
+        return []
+    if not isinstance(value, list):
+        raise TraceError(f"{at}: expected a list of {what}, got {_got(value)}")
+    return [_text(v, f"{at}[{j}]", one) for j, v in enumerate(value)]
+
+
+#: catalogue fields shown on the dossier: text, a number or a date, if present (``source`` required)
+CATALOGUE_FIELDS = ("id", "title", "issue", "date", "source")
+OBJECTIVE_FIELDS = ("id", "family", "topic", "phase")  #: required text fields of an objective
+CLAIM_TEXT_FIELDS = ("id", "title", "statement")  #: required text fields of a claim
+
+
 def parse_catalogue(text: str, origin: str) -> tuple[dict, list[str], dict[str, Objective]]:
-    """Parse an objective catalogue; returns (catalogue info, phases, id -> Objective)."""
+    """Parse an objective catalogue; returns (catalogue info, phases, id -> Objective).
+
+    Every field's type is checked: a TraceError names the file, the objective (index
+    and id) and the field, and says what was expected.
+    """
     data = _yaml(text, origin)
     if not isinstance(data, dict) or not isinstance(data.get("objectives"), list):
-        raise TraceError(f"{origin}: expected a mapping with an 'objectives' list")
+        got = f", got {_got(data.get('objectives'))} for 'objectives'" if isinstance(data, dict) else ""
+        raise TraceError(f"{origin}: expected a mapping with an 'objectives' list{got}")
     info = data.get("catalogue") or {}
     if not isinstance(info, dict) or not info.get("source"):
         raise TraceError(f"{origin}: catalogue.source: expected the guidance document (and issue) followed")
-    phases = [str(p) for p in (data.get("phases") or [])]
+    for k in CATALOGUE_FIELDS:
+        v = info.get(k)
+        if k == "source":
+            _text(v, f"{origin}: catalogue.source", "the guidance document (and issue) followed, as text")
+        elif v is not None and (isinstance(v, (bool, list, dict)) or not str(v).strip()):
+            raise TraceError(f"{origin}: catalogue.{k}: expected text, got {_got(v)}")
+    phases = _text_list(data.get("phases"), f"{origin}: phases", "phase names", "a phase name (text)",
+                        optional=True)
     objectives: dict[str, Objective] = {}
     for i, o in enumerate(data["objectives"]):
         at = f"{origin}: objectives[{i}]"
         if not isinstance(o, dict):
-            raise TraceError(f"{at}: expected a mapping")
-        missing = [k for k in ("id", "family", "topic", "phase") if not o.get(k)]
+            raise TraceError(f"{at}: expected a mapping, got {_got(o)}")
+        missing = [k for k in OBJECTIVE_FIELDS if k not in o or o[k] is None or o[k] == ""]
         if missing:
             raise TraceError(f"{at}: missing field(s) {missing}")
+        oid = _text(o["id"], f"{at}.id", "an objective id (text)")
+        at = f"{at} ({oid})"
+        fields = {k: _text(o[k], f"{at}.{k}") for k in OBJECTIVE_FIELDS[1:]}
         if not isinstance(o.get("anticipated", False), bool):
-            raise TraceError(f"{at}.anticipated: expected true or false, got {o.get('anticipated')!r}")
-        oid = str(o["id"])
+            raise TraceError(f"{at}.anticipated: expected true or false, got {_got(o.get('anticipated'))}")
+        source = o.get("source")
+        if source is not None:
+            _text(source, f"{at}.source")
         if oid in objectives:
             raise TraceError(f"{at}: duplicate objective id {oid!r}")
-        if phases and o["phase"] not in phases:
-            raise TraceError(f"{at}.phase: {o['phase']!r} is not one of the catalogue's phases {phases}")
-        objectives[oid] = Objective(id=oid, family=str(o["family"]), topic=str(o["topic"]),
-                                    phase=str(o["phase"]), anticipated=bool(o.get("anticipated", False)),
-                                    source=str(o.get("source") or info["source"]))
+        if phases and fields["phase"] not in phases:
+            raise TraceError(f"{at}.phase: {fields['phase']!r} is not one of the catalogue's phases {phases}")
+        objectives[oid] = Objective(id=oid, family=fields["family"], topic=fields["topic"],
+                                    phase=fields["phase"], anticipated=bool(o.get("anticipated", False)),
+                                    source=str(source or info["source"]))
     return info, phases, objectives
 
 
 def parse_claims(text: str, origin: str, objectives: dict[str, Objective]) -> tuple[dict, dict[str, Claim]]:
-    """Parse a claims file, checking every objective reference against ``objectives``."""
+    """Parse a claims file, checking every objective reference against ``objectives``.
+
+    Every field's type is checked: a TraceError names the file, the claim (index and id)
+    and the field, and says what was expected.
+    """
     data = _yaml(text, origin)
     if not isinstance(data, dict) or not isinstance(data.get("claims"), list):
-        raise TraceError(f"{origin}: expected a mapping with 'goal' and a 'claims' list")
+        got = f", got {_got(data.get('claims'))} for 'claims'" if isinstance(data, dict) else ""
+        raise TraceError(f"{origin}: expected a mapping with 'goal' and a 'claims' list{got}")
     goal = data.get("goal")
     if not isinstance(goal, dict) or not goal.get("id") or not goal.get("statement"):
         raise TraceError(f"{origin}: goal: expected a mapping with 'id' and 'statement'")
+    goal_id = _text(goal["id"], f"{origin}: goal.id", "a goal id (text)")
+    goal_statement = _text(goal["statement"], f"{origin}: goal.statement")
     claims: dict[str, Claim] = {}
     for i, c in enumerate(data["claims"]):
         at = f"{origin}: claims[{i}]"
         if not isinstance(c, dict):
-            raise TraceError(f"{at}: expected a mapping")
+            raise TraceError(f"{at}: expected a mapping, got {_got(c)}")
         missing = [k for k in ("id", "title", "statement", "objectives", "evidence") if k not in c]
         if missing:
             raise TraceError(f"{at}: missing field(s) {missing}")
-        cid = str(c["id"])
+        cid = _text(c["id"], f"{at}.id", "a claim id (text)")
+        at = f"{at} ({cid})"
+        title, statement = (_text(c[k], f"{at}.{k}") for k in CLAIM_TEXT_FIELDS[1:])
         if cid in claims:
             raise TraceError(f"{at}: duplicate claim id {cid!r}")
-        for j, o in enumerate(c["objectives"] or []):
+        cited = _text_list(c["objectives"], f"{at}.objectives", "objective ids", "an objective id (text)",
+                           optional=True)
+        for j, o in enumerate(cited):
             if o not in objectives:
-                raise TraceError(f"{at} ({cid}).objectives[{j}]: unknown objective id {o!r} "
+                raise TraceError(f"{at}.objectives[{j}]: unknown objective id {o!r} "
                                  f"(not in the objective catalogue)")
-        evidence = tuple(str(e) for e in (c["evidence"] or []))
+        evidence = tuple(_text_list(c["evidence"], f"{at}.evidence", "evidence item ids",
+                                        "an evidence item id (text)", optional=True))
         try:
-            checks = parse_checks(c.get("checks") or [], f"{at} ({cid}).checks", claim=cid)
+            checks = parse_checks(c.get("checks"), f"{at}.checks", claim=cid)  # None: no checks
         except UserError as e:
             raise TraceError(str(e)) from None
-        claims[cid] = Claim(id=cid, title=str(c["title"]), statement=" ".join(str(c["statement"]).split()),
-                            objectives=tuple(c["objectives"] or []), evidence=evidence, checks=tuple(checks))
-    return {"id": str(goal["id"]), "statement": " ".join(str(goal["statement"]).split())}, claims
+        claims[cid] = Claim(id=cid, title=title, statement=" ".join(statement.split()),
+                            objectives=tuple(cited), evidence=evidence, checks=tuple(checks))
+    return {"id": goal_id, "statement": " ".join(goal_statement.split())}, claims
 
 
 def load_trace(catalogue_ref: str = "builtin:easa_ai_cp_issue02.yaml", claims_ref: str = "builtin:claims.yaml",
