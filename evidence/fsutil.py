@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -32,42 +33,138 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+#: errno -> what to do about it, for the errors a write meets on a healthy system (the
+#: environment, not a bug): the CLI exits 2 with the advice instead of a traceback
+WRITE_ERRNOS: dict[int, str] = {
+    errno.ENOSPC: "free space and run again",
+    errno.EDQUOT: "free space within your disk quota and run again",
+    errno.EFBIG: "the file exceeds a file-size limit (ulimit -f, or the file system's); raise it or write elsewhere",
+    errno.EROFS: "the file system is read-only; write elsewhere",
+    errno.EACCES: "check the permissions, or write elsewhere",
+    errno.EPERM: "check the permissions, or write elsewhere",
+    errno.ENAMETOOLONG: "use a shorter path",
+    errno.EMFILE: "too many open files; raise the limit (ulimit -n) and run again",
+}
+
+
+def os_error_reason(e: OSError) -> str:
+    """``e`` as ``"No space left on device (ENOSPC)"``: the reason, then the errno's name."""
+    name = errno.errorcode.get(e.errno) if isinstance(e.errno, int) else None
+    reason = e.strerror or (os.strerror(e.errno) if isinstance(e.errno, int) else str(e) or type(e).__name__)
+    return f"{reason} ({name})" if name else reason
+
+
+class WriteError(UserError):
+    """A file could not be written (full disk, size limit, read-only, permissions...).
+
+    ``path`` is the file asked for (never a temporary copy); nothing was left of the
+    attempt. Survives a pickle round trip (the PDF is written in a child process).
+    """
+
+    def __init__(self, path: str | Path, reason: str, err: int | None = None, action: str = "cannot write",
+                 written: str = "nothing was written") -> None:
+        self.path, self.reason, self.errno, self.action, self.written = Path(path), reason, err, action, written
+        advice = WRITE_ERRNOS.get(err) if err is not None else None
+        super().__init__(f"{path}: {action}: {reason}; {written}" + (f", {advice}" if advice else ""))
+
+    def __reduce__(self):
+        return (WriteError, (str(self.path), self.reason, self.errno, self.action, self.written))
+
+    @classmethod
+    def from_os_error(cls, path: str | Path, e: OSError, **kw) -> "WriteError":
+        """The WriteError of ``path`` for the OSError ``e`` met while writing it."""
+        return cls(path, os_error_reason(e), e.errno if isinstance(e.errno, int) else None, **kw)
+
+    def relocated(self, moves: dict[Path, Path]) -> "WriteError":
+        """The same error naming ``moves[path]`` (a scratch copy's final place), or itself."""
+        dest = moves.get(self.path)
+        return self if dest is None else WriteError(dest, self.reason, self.errno, self.action, self.written)
+
+
+def _is_write_failure(e: OSError, tmp: Path) -> bool:
+    """Whether ``e``, raised while ``tmp`` was written, is about writing it (not some other file)."""
+    if not isinstance(e.errno, int):
+        return False  # an OSError("message") of a library: not an I/O error we can explain
+    return e.filename is None or os.fspath(e.filename) == os.fspath(tmp)
+
+
+def _wrapped_write_failure(exc: BaseException, tmp: Path) -> OSError | None:
+    """The OSError of a full disk, a size limit... (:data:`WRITE_ERRNOS`) about ``tmp`` in
+    ``exc``'s cause / context chain, or None."""
+    seen: set[int] = set()
+    cur = exc.__cause__ or exc.__context__
+    while cur is not None and id(cur) not in seen:
+        seen.add(id(cur))
+        if isinstance(cur, OSError) and cur.errno in WRITE_ERRNOS and _is_write_failure(cur, tmp):
+            return cur
+        cur = cur.__cause__ or cur.__context__
+    return None
+
+
+def _unlink_quietly(path: Path) -> None:
+    try:
+        path.unlink()
+    except FileNotFoundError:
+        pass
+    except OSError:  # pragma: no cover - we created it in a folder we could write
+        pass
+
+
 @contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, sync: bool = True) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` only on success.
 
-    A crash or exception leaves any previous ``path`` untouched and no partial file.
+    A crash or exception leaves any previous ``path`` untouched and no partial file: the
+    temporary file is removed whatever happens. An ``OSError`` about the file while it
+    is written (by the caller), synced or renamed -- a full disk, a file-size limit, a
+    read-only file system -- becomes a :class:`WriteError` naming ``path``. ``sync``:
+    fsync the file before the rename (off only for files something fsynced later
+    publishes).
     """
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as e:  # a read-only, full or special file system: name the path asked for
-        raise UserError(f"{path}: cannot write here: {e.strerror or e}") from None
-    os.close(fd)
-    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp's 0600 would make results unreadable to others
+        raise WriteError.from_os_error(path, e, action="cannot write here") from None
     tmp_path = Path(tmp)
     try:
-        yield tmp_path
-        # writers (torch.save, np.save, WeasyPrint) close the file but do not sync it
-        fd = os.open(tmp_path, os.O_RDONLY)
         try:
-            os.fsync(fd)
-        finally:
             os.close(fd)
-        os.replace(tmp_path, path)
+            os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp's 0600 would make results unreadable to others
+            yield tmp_path
+            if sync:  # writers (torch.save, np.save, WeasyPrint) close the file but do not sync it
+                fd = os.open(tmp_path, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+            os.replace(tmp_path, path)
+        except OSError as e:
+            if not _is_write_failure(e, tmp_path) and not (e.filename is not None and
+                                                           os.fspath(e.filename) == os.fspath(path)):
+                raise
+            raise WriteError.from_os_error(path, e) from None
+        except Exception as e:
+            # a writer wrapping the failed write into its own error (torch.save: a RuntimeError
+            # whose context is the OSError): the same user-facing error
+            cause = _wrapped_write_failure(e, tmp_path)
+            if cause is None:
+                raise
+            raise WriteError.from_os_error(path, cause) from None
     finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+        if os.path.lexists(tmp_path):
+            _unlink_quietly(tmp_path)
 
 
-def write_bytes_atomic(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file + rename)."""
-    with atomic_path(path) as tmp:
+def write_bytes_atomic(path: str | Path, data: bytes, sync: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (temp file + rename); see :func:`atomic_path`."""
+    with atomic_path(path, sync=sync) as tmp:
         with open(tmp, "wb") as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+            if sync:
+                f.flush()
+                os.fsync(f.fileno())
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
@@ -153,21 +250,45 @@ def safe_join(root: str | Path, rel: str) -> Path:
 
 
 def make_temp_dir(parent: Path, prefix: str) -> Path:
-    """A fresh temporary directory under ``parent`` with normal (umask) permissions."""
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
-    os.chmod(tmp, 0o777 & ~_UMASK)
+    """A fresh temporary directory under ``parent`` with normal (umask) permissions.
+
+    An ``OSError`` (a full or read-only file system, permissions) becomes a
+    :class:`WriteError` naming ``parent``.
+    """
+    parent = Path(parent)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    except OSError as e:
+        raise WriteError.from_os_error(parent, e, action="cannot write here") from None
+    try:
+        os.chmod(tmp, 0o777 & ~_UMASK)
+    except OSError as e:  # pragma: no cover - we just created it
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise WriteError.from_os_error(parent, e, action="cannot write here") from None
     return tmp
 
 
 def replace_dir(src: Path, dst: Path) -> None:
-    """Move directory ``src`` onto ``dst`` (removing an old ``dst``) as atomically as POSIX allows."""
-    if dst.exists():
+    """Move directory ``src`` onto ``dst`` (removing an old ``dst``) as atomically as POSIX allows.
+
+    If the move fails, the old ``dst`` is put back and a :class:`WriteError` naming
+    ``dst`` is raised; ``src`` is left for the caller to remove.
+    """
+    src, dst = Path(src), Path(dst)
+    try:
+        if not dst.exists():
+            os.replace(src, dst)
+            return
         old = dst.with_name(f".{dst.name}.old")
         if old.exists():
             shutil.rmtree(old)
         os.replace(dst, old)
-        os.replace(src, dst)
-        shutil.rmtree(old)
-    else:
-        os.replace(src, dst)
+        try:
+            os.replace(src, dst)
+        except BaseException:
+            os.replace(old, dst)  # the previous version back in place
+            raise
+    except OSError as e:
+        raise WriteError.from_os_error(dst, e, written=f"{dst} is unchanged") from None
+    shutil.rmtree(old, ignore_errors=True)  # the new one is in place; a leftover goes next time

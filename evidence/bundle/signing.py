@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import BundleError, UserError
-from ..fsutil import load_json, sha256_bytes, write_json_atomic
+from ..fsutil import _UMASK, WriteError, load_json, sha256_bytes, write_json_atomic
 from .store import MANIFEST, add_to_manifest, check_bundle, manifest_lock, read_manifest
 
 SIGNATURE = "signature.json"
@@ -87,49 +87,79 @@ def inside_bundle(path: str | Path) -> Path | None:
 def generate_key(out: str | Path, force: bool = False) -> tuple[Path, Path]:
     """Write a new Ed25519 private key to ``out`` (mode 600) and its public key to ``out.pub``.
 
-    Refuses an ``out`` inside a bundle (keys never travel with the evidence) and
-    existing files unless ``force``. Returns ``(private, public)`` paths.
+    Refuses an ``out`` inside a bundle (keys never travel with the evidence), one that
+    is a directory or names none (``.``, ``/``, ``dir/``), and existing files unless
+    ``force``. Both files are written to temporary files first and renamed into place
+    together: a failed write (a full disk, a read-only folder) leaves no temporary
+    file, no half key pair and any previous pair as it was (:class:`~evidence.fsutil.WriteError`).
+    Returns ``(private, public)`` paths.
     """
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+    text = os.fspath(out)
     out = Path(out)
+    if not text or text.endswith(("/", os.sep)) or out.name in ("", ".", "..") or out.is_dir():
+        raise UserError(f"--out {text or repr(text)}: is a directory or names no file; "
+                        f"expected a file path for the key, for example {Path(text or '.') / 'signing.key'}")
     pub = out.with_name(out.name + ".pub")
     bundle = inside_bundle(out)
     if bundle is not None:
         raise UserError(f"--out {out}: inside the bundle {bundle}; keys must never enter a bundle")
     for p in (out, pub):
-        if p.exists() and not force:
-            raise UserError(f"{p}: exists; pass --force to replace the key pair")
         if p.is_dir():
             raise UserError(f"{p}: is a directory; expected a file path for the key")
+        if (p.exists() or p.is_symlink()) and not force:
+            raise UserError(f"{p}: exists; pass --force to replace the key pair")
     key = Ed25519PrivateKey.generate()
     priv_pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                  serialization.NoEncryption())
     pub_pem = key.public_key().public_bytes(serialization.Encoding.PEM,
                                             serialization.PublicFormat.SubjectPublicKeyInfo)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    _write_private(out, priv_pem)
-    tmp = pub.with_name(f".{pub.name}.tmp")
-    tmp.write_bytes(pub_pem)
-    os.replace(tmp, pub)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise WriteError.from_os_error(out, e, action="cannot write here") from None
+    tmps: list[Path] = []
+    try:
+        priv_tmp = _write_private(out, priv_pem, tmps)
+        pub_tmp = _write_private(pub, pub_pem, tmps, mode=0o666 & ~_UMASK)  # public: as any file
+        try:
+            os.replace(priv_tmp, out)
+        except OSError as e:
+            raise WriteError.from_os_error(out, e) from None
+        try:
+            os.replace(pub_tmp, pub)
+        except OSError as e:  # pragma: no cover - a rename beside one that just worked
+            out.unlink(missing_ok=True)  # no private key without its public key
+            raise WriteError.from_os_error(pub, e, written=f"no key pair was written ({out} removed)") from None
+    finally:
+        for t in tmps:
+            if os.path.lexists(t):
+                t.unlink()
     return out, pub
 
 
-def _write_private(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically, readable by the owner only from the first byte on."""
+def _write_private(path: Path, data: bytes, tmps: list[Path], mode: int = 0o600) -> Path:
+    """Write ``data`` to a new temporary file beside ``path``, readable by the owner only
+    from the first byte on (``mode``, 600 unless given); return it, added to ``tmps``
+    (the caller renames it onto ``path``, or removes it).
+
+    An ``OSError`` (a full disk, a size limit, a read-only folder) becomes a
+    :class:`~evidence.fsutil.WriteError` naming ``path``.
+    """
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        tmps.append(tmp)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o600)  # O_CREAT's mode is masked by the umask; 600 is never widened by it
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+        os.chmod(tmp, mode)  # O_CREAT's mode is masked by the umask; 600 is never widened by it
+    except OSError as e:
+        raise WriteError.from_os_error(path, e) from None
+    return tmp
 
 
 def load_private_key(path: str | Path):

@@ -59,10 +59,10 @@ def main(argv: list[str] | None = None) -> int:
         if _was_interrupted(e):
             print("interrupted; run the same command again to resume", file=sys.stderr)
             return 130
-        if e.filename is not None:
+        if e.filename is not None or _environment_error(e) is not None:
             # a path the user named cannot be read or written (permissions, read-only or full disk,
-            # a missing folder): the environment, not a bug
-            print(f"error: {e.filename}: {e.strerror or e}", file=sys.stderr)
+            # a missing folder), or a library's write failed for want of space: the environment, not a bug
+            print(f"error: {_os_error_text(e)}", file=sys.stderr)
             return 2
         return _bug()
     except Exception as e:  # a bug, not bad input: show it, but never exit 1 ("a check failed")
@@ -71,10 +71,46 @@ def main(argv: list[str] | None = None) -> int:
             # reports the dead worker instead of the interruption itself
             print("interrupted; run the same command again to resume", file=sys.stderr)
             return 130
+        cause = _environment_error(e)
+        if cause is not None:  # e.g. a library wrapping the full disk it met into its own error
+            print(f"error: {_os_error_text(cause)}", file=sys.stderr)
+            return 2
         return _bug()
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _environment_error(exc: BaseException) -> OSError | None:
+    """The OSError in ``exc``'s chain (itself first) whose errno is a write failure of the
+    environment (:data:`~evidence.fsutil.WRITE_ERRNOS`: full disk, quota, size limit,
+    read-only, permissions, name too long, too many open files), or None."""
+    from ..fsutil import WRITE_ERRNOS
+
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        seen.add(id(cur))
+        if isinstance(cur, OSError) and cur.errno in WRITE_ERRNOS:
+            return cur
+        cur = cur.__cause__ or cur.__context__
+    return None
+
+
+def _os_error_text(e: OSError) -> str:
+    """``PATH: reason (ERRNO); advice`` for an OSError (a phrase in place of the path when it names none)."""
+    import errno
+
+    from ..fsutil import WRITE_ERRNOS, os_error_reason
+
+    if e.filename is not None:
+        where = e.filename
+    elif e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS):
+        where = "a file could not be written"
+    else:
+        where = "a file operation failed"
+    advice = WRITE_ERRNOS.get(e.errno) if isinstance(e.errno, int) else None
+    return f"{where}: {os_error_reason(e)}" + (f"; {advice}" if advice else "")
 
 
 def _bug() -> int:

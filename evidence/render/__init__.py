@@ -24,7 +24,8 @@ import jinja2
 from ..bundle.signing import check_bundle_signature
 from ..bundle.store import MANIFEST, RENDER_TMP_PREFIX, manifest_lock, read_manifest, require_verified
 from ..errors import UserError
-from ..fsutil import atomic_path, make_temp_dir, sha256_file, write_json_atomic, write_text_atomic
+from ..fsutil import (WriteError, atomic_path, make_temp_dir, sha256_file, write_bytes_atomic, write_json_atomic,
+                      write_text_atomic)
 from .context import DEFAULT_MAX_ROWS, build_context, integrity_view
 from .fetcher import BundleFetcher
 from .job import Job, signals_held
@@ -121,10 +122,11 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
     integrity = integrity_view(bundle, problems)
     report = RenderReport(html=html_path, pdf=None, verified=not problems)
     scratch = make_temp_dir(root, RENDER_TMP_PREFIX)
-    # the owner, so that a second render (or verify) can tell a live render from a killed one
-    (scratch / OWNER_FILE).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
     job = None
     try:
+        # the owner, so that a second render (or verify) can tell a live render from a killed one
+        owner = {"pid": os.getpid(), "host": socket.gethostname()}
+        write_bytes_atomic(scratch / OWNER_FILE, json.dumps(owner).encode(), sync=False)
         new = {HTML_NAME: scratch / HTML_NAME}
         env = template_env()  # one for both passes: the templates are compiled once
         if pdf:  # the PDF first, in a child process (job.py): the HTML is written meanwhile
@@ -139,6 +141,8 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
             report.refused = job.result()
             report.pdf = pdf_path
         _commit(root, scratch, new, remove=[] if pdf else [PDF_NAME])
+    except WriteError as e:  # a full disk...: name the bundle's file, not its scratch copy
+        raise e.relocated({scratch / n: root / n for n in (HTML_NAME, PDF_NAME, MANIFEST)}) from None
     finally:
         if job is not None:
             job.cancel()

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 import shutil
 import time
 from pathlib import Path
@@ -32,7 +31,7 @@ import cv2
 import numpy as np
 
 from ...errors import UserError
-from ...fsutil import write_json_atomic, write_text_atomic
+from ...fsutil import WRITE_ERRNOS, WriteError, write_bytes_atomic, write_json_atomic, write_text_atomic
 from ..lard import DOMAINS, V2_COLUMNS
 from ..runways import load_airports
 from .plan import SPLITS, ItemSpec, _check_fractions, check_images_per_split, item_uuid, plan_dataset, render_item
@@ -106,9 +105,9 @@ def _encode_png(rgb: np.ndarray) -> bytes:
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(_encode_png(rgb))
-    os.replace(tmp, path)  # images need no fsync: the CSVs (written last, fsynced) publish them
+    # a temporary file renamed into place (removed if the write fails: a full disk, a size
+    # limit); images need no fsync: the CSVs (written last, fsynced) publish them
+    write_bytes_atomic(path, _encode_png(rgb), sync=False)
 
 
 def generate_dataset(out_dir: Path, images_per_domain: int, seed: int, size: tuple[int, int] = (512, 512),
@@ -134,7 +133,36 @@ def generate_dataset(out_dir: Path, images_per_domain: int, seed: int, size: tup
     override = check_images_per_split(images_per_split)  # before anything is removed
     _clear_previous_run(out_dir, force)
     specs, assign = plan_dataset(images_per_domain, seed, tuple(size), split_fractions, override)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    created = not out_dir.exists()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise WriteError.from_os_error(out_dir, e, action="cannot create the folder") from None
+    try:
+        return _generate(out_dir, specs, assign, seed, size, images_per_domain, split_fractions, override, progress)
+    except (WriteError, OSError) as e:
+        # a full disk, a size limit...: remove what this run wrote (the folder was empty, or
+        # cleared by force), so that no image without its CSV row is left and the same
+        # command runs again as it is
+        _clear_previous_run(out_dir, force=True)
+        if created:
+            try:
+                out_dir.rmdir()
+            except OSError:
+                pass
+        left = f"nothing is left of the dataset in {out_dir}"
+        if isinstance(e, WriteError):
+            raise WriteError(e.path, e.reason, e.errno, e.action, written=left) from None
+        if e.errno not in WRITE_ERRNOS:
+            raise
+        where = Path(e.filename) if e.filename is not None else out_dir
+        raise WriteError.from_os_error(where, e, written=left) from None
+
+
+def _generate(out_dir: Path, specs: list[ItemSpec], assign: dict, seed: int, size: tuple[int, int],
+              images_per_domain: int, split_fractions, override: dict | None,
+              progress: Callable[[str], None] | None) -> dict:
+    """The body of :func:`generate_dataset` once the plan is made and ``out_dir`` exists."""
     t0 = time.perf_counter()
     rows, counts = _write_images(out_dir, specs, progress)
     elapsed = time.perf_counter() - t0
