@@ -175,7 +175,8 @@ def test_missing_and_unreadable_images(tmp_path):
     assert msgs[0].startswith("metadata_s_train.csv, line 2, column 'image': image ")
     assert msgs[0].endswith("none.png' is missing")
     assert "line 3, column 'image'" in msgs[1] and "unreadable" in msgs[1]
-    assert len(msgs) == 2  # the truncated PNG has a valid header
+    # the truncated PNG has a valid header but no IEND chunk: caught without decoding too
+    assert len(msgs) == 3 and "line 4, column 'image'" in msgs[2] and "truncated" in msgs[2]
     msgs, _ = _problems(tmp_path, verify="decode")
     assert len(msgs) == 3 and "line 4, column 'image'" in msgs[2] and "unreadable" in msgs[2]
 

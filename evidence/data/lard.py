@@ -44,7 +44,6 @@ import csv
 import io
 import math
 import re
-import struct
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,8 @@ import numpy as np
 
 from ..errors import UserError
 from ..fsutil import safe_join
+from .imageio import ImageError, check_image_bytes, check_image_file, decode_image_bytes, read_image_bytes
+from .imageio import image_size_from_header  # noqa: F401  (re-exported: the loader's header reader)
 
 # ----------------------------------------------------------------------------- format constants
 
@@ -253,72 +254,28 @@ def reading_to_geometric(points: np.ndarray) -> np.ndarray:
     return np.stack([far[1], far[0], near[0], near[1]])
 
 
-def image_size_from_header(data: bytes) -> tuple[int, int] | None:
-    """``(width, height)`` read from a PNG or JPEG header, or None if not recognised.
-
-    ``data`` must hold the file's beginning (PNG: 24 bytes; JPEG: up to its SOF marker).
-    """
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
-        w, h = struct.unpack(">II", data[16:24])
-        return int(w), int(h)
-    if data[:2] == b"\xff\xd8":
-        i = 2
-        n = len(data)
-        while i + 4 <= n:
-            if data[i] != 0xFF:
-                return None
-            marker = data[i + 1]
-            if marker == 0xFF:  # fill byte
-                i += 1
-                continue
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                i += 2
-                continue
-            (seglen,) = struct.unpack(">H", data[i + 2:i + 4])
-            # SOF0..SOF15 except DHT (C4), JPG (C8), DAC (CC)
-            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                if i + 9 > n:
-                    return None
-                h, w = struct.unpack(">HH", data[i + 5:i + 9])
-                return int(w), int(h)
-            i += 2 + seglen
-    return None
-
-
 def decode_image(data: bytes) -> np.ndarray | None:
-    """Decode encoded image bytes into an RGB uint8 ``[H, W, 3]`` array (None if undecodable)."""
-    import cv2
+    """Decode encoded image bytes into an RGB uint8 ``[H, W, 3]`` array (None if refused or undecodable).
 
-    if not data:  # cv2.imdecode asserts on an empty buffer instead of returning None
-        return None
+    Bounded like every read here (:mod:`evidence.data.imageio`); :func:`read_image` says why.
+    """
     try:
-        arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
-    except cv2.error:  # some malformed headers (huge claimed sizes) raise rather than fail
+        return decode_image_bytes(data, "image")
+    except UserError:
         return None
-    if arr is None or arr.ndim != 3 or arr.shape[2] != 3:
-        return None
-    return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
 
 
 def read_image(sample: Sample) -> np.ndarray:
-    """The sample's pixels as RGB uint8 ``[H, W, 3]``; UserError naming the image if unreadable."""
-    if isinstance(sample.image, bytes):
-        data = sample.image
-    else:
-        try:
-            data = Path(sample.image).read_bytes()
-        except OSError as e:
-            raise UserError(f"{sample.image}: cannot read image ({sample.sample_id}): "
-                            f"{e.strerror or e}") from None
-    img = decode_image(data)
-    if img is None:
-        raise UserError(f"{sample.image_name}: image is not a readable PNG/JPEG ({sample.sample_id})")
-    return img
+    """The sample's pixels as RGB uint8 ``[H, W, 3]``; UserError naming the image if unreadable.
 
-
-def _read_head(path: Path, n: int = 1 << 16) -> bytes:
-    with open(path, "rb") as f:
-        return f.read(n)
+    The header is checked first (:mod:`evidence.data.imageio`: PNG / JPEG only, at most
+    ``MAX_IMAGE_PIXELS``, not truncated), so an oversized image is refused before decoding.
+    """
+    try:
+        data = sample.image if isinstance(sample.image, bytes) else read_image_bytes(sample.image)
+        return decode_image_bytes(data, sample.image_name)
+    except ImageError as e:
+        raise UserError(f"{e} ({sample.sample_id})") from None
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -379,8 +336,9 @@ def load_lard(path: str | Path, *, default_split: str = "all", verify: VerifyMod
     """Load a LARD v1 / LARDv2 dataset (a directory or one metadata CSV).
 
     ``verify``: how much of each image is checked - ``"none"`` (nothing),
-    ``"exists"`` (the file exists), ``"header"`` (PNG/JPEG header readable; gives
-    the size), ``"decode"`` (fully decoded; slow). ``type_map`` adds or overrides
+    ``"exists"`` (the file exists), ``"header"`` (PNG/JPEG header readable, at most
+    :data:`~evidence.data.imageio.MAX_IMAGE_PIXELS`, end marker present; gives the size),
+    ``"decode"`` (the same checks, then fully decoded; slow). ``type_map`` adds or overrides
     ``type -> domain`` entries. ``on_error="raise"`` raises
     :class:`LardFormatError` after reading everything if any problem was found;
     ``"collect"`` returns the valid samples with ``problems`` (the first
@@ -644,37 +602,29 @@ def _image_ref(cell: Any, base: Path, root: Path):
 
 
 def _verify_image(image: Path | bytes, verify: VerifyMode) -> tuple[str | None, tuple[int, int] | None]:
-    """(error message, (width, height)) for an image reference at the given verify level."""
+    """(error message, (width, height)) for an image reference at the given verify level.
+
+    ``"header"`` and ``"decode"`` check the header first (:mod:`evidence.data.imageio`: PNG /
+    JPEG, size, pixel cap, end marker); ``"decode"`` then decodes. Nothing is decoded for
+    an image whose header claims more than ``MAX_IMAGE_PIXELS``.
+    """
     if isinstance(image, bytes):
-        if verify == "decode":
-            img = decode_image(image)
-            return (None, (img.shape[1], img.shape[0])) if img is not None else \
-                ("image bytes are not a readable PNG/JPEG", None)
-        if verify == "header":
-            size = image_size_from_header(image[:1 << 16])
-            return (None, size) if size else ("image bytes have no PNG/JPEG header", None)
-        return None, None
-    if not image.is_file():
+        what = "image bytes"
+    elif not image.is_file():
         return f"image {str(image)!r} is missing", None
+    else:
+        what = f"image {str(image)!r}"
     if verify == "exists":
         return None, None
     try:
         if verify == "decode":
-            img = decode_image(image.read_bytes())
-            if img is None:
-                return f"image {str(image)!r} is unreadable (not a decodable PNG/JPEG)", None
+            data = image if isinstance(image, bytes) else read_image_bytes(image)
+            img = decode_image_bytes(data, what)
             return None, (img.shape[1], img.shape[0])
-        head = _read_head(image)
-    except OSError as e:
-        return f"image {str(image)!r} cannot be read: {e.strerror or e}", None
-    size = image_size_from_header(head)
-    if size is None:
-        # other formats: fall back to a full decode
-        img = decode_image(image.read_bytes())
-        if img is None:
-            return f"image {str(image)!r} is unreadable (not a PNG/JPEG)", None
-        size = (img.shape[1], img.shape[0])
-    return None, size
+        h = check_image_bytes(image, what) if isinstance(image, bytes) else check_image_file(image)
+    except ImageError as e:
+        return f"{what} is unreadable: {e.reason}", None
+    return None, (h.width, h.height)
 
 
 # ----------------------------------------------------------------------------- writing

@@ -52,6 +52,11 @@ def build_model(model_config: Mapping[str, Any], generator: torch.Generator | No
     return KeypointModel(backbone, int(model_config.get("n_keypoints", 4)), generator=generator)
 
 
+#: how to write a checkpoint :func:`load_trained` reads (in the refusal of a pickled one)
+_PLAIN_TRAINED = ("torch.save({'model': model.state_dict(), 'model_config': model_config, 'epoch': epoch}, path), "
+                  "with a model_config of numbers, strings, lists and dicts")
+
+
 def load_trained(path: str | Path, map_location: str | torch.device = "cpu"
                  ) -> tuple[KeypointModel, dict]:
     """Load a trained keypoint model checkpoint (``model.pt`` of the training stage).
@@ -62,7 +67,7 @@ def load_trained(path: str | Path, map_location: str | torch.device = "cpu"
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: trained model checkpoint not found")
-    ck = torch_load_weights(path, map_location)
+    ck = torch_load_weights(path, map_location, plain=_PLAIN_TRAINED)
     if not isinstance(ck, dict) or "model" not in ck or "model_config" not in ck:
         raise UserError(f"{path}: not a keypoint-model checkpoint: expected keys 'model' and "
                         f"'model_config', got {sorted(ck) if isinstance(ck, dict) else type(ck).__name__}")

@@ -340,31 +340,69 @@ def check_state_dict(module: nn.Module, state_dict: Mapping[str, Any], source: s
         raise UserError("\n  ".join(lines))
 
 
+#: Sentences of torch's load errors that advise loading anyway (``weights_only=False``, allow-listing
+#: globals): never passed on, since for a file of unknown origin that would run its code.
+_UNSAFE_ADVICE = re.compile(r"weights_only|trust(ed)? (the )?source|safe_globals|file an issue|"
+                            r"documentation of torch\.load|arbitrary code", re.IGNORECASE)
+_ADVICE_CUTS = (" This is an internal miniz error", " Please use `torch.serialization", " To load", ". Please ")
+#: How to write a checkpoint evidence reads: tensors and plain containers, no pickled objects.
+PLAIN_CHECKPOINT = "torch.save(model.state_dict(), path)"
+
+
+def _load_detail(text: str) -> str:
+    """The cause in a torch load error's text, without torch's advice."""
+    if "WeightsUnpickler error:" in text:
+        text = text.split("WeightsUnpickler error:", 1)[1]
+    for line in text.splitlines():
+        line = line.strip()
+        for cut in _ADVICE_CUTS:
+            line = line.split(cut, 1)[0]
+        line = line.strip().rstrip(". ")
+        if line and not line.startswith("Weights only load failed") and not _UNSAFE_ADVICE.search(line):
+            return line
+    return ""
+
+
+def pickled_objects(e: BaseException) -> list[str] | None:
+    """The Python globals (classes, functions) a ``weights_only=True`` load refused to unpickle.
+
+    ``None`` when ``e`` is no such refusal: a damaged, truncated or foreign file (torch's
+    weights-only reader then fails on an opcode, not on a named global).
+    """
+    names = re.findall(r"GLOBAL ([A-Za-z_][\w.]*)", str(e))
+    return list(dict.fromkeys(n.rstrip(".") for n in names)) or None
+
+
 def load_error_reason(e: BaseException) -> str:
     """The cause in a failed ``torch.load(weights_only=True)``, without torch's advice to unpickle freely.
 
-    Torch suggests ``weights_only=False``; for a file of unknown origin that would run its code.
+    Torch suggests ``weights_only=False`` (or allow-listing the globals); for a file of unknown
+    origin that would run its code. A refusal of pickled objects is said as such.
     """
     if isinstance(e, EOFError):
         return "the file is empty or truncated"
-    text = str(e)
-    if "WeightsUnpickler error:" in text:
-        text = text.split("WeightsUnpickler error:", 1)[1]
-        text = text.split("Check the documentation of torch.load", 1)[0]
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    reason = lines[0] if lines else type(e).__name__
-    for advice in (" This is an internal miniz error", " Please use `torch.serialization", " To load"):
-        reason = reason.split(advice, 1)[0]
-    return reason.rstrip(". ")
+    objects = pickled_objects(e)
+    if objects is not None:
+        return f"it holds pickled Python objects ({', '.join(objects)}), which evidence refuses to execute"
+    detail = _load_detail(str(e))
+    return detail if detail and not detail.isdigit() else f"{type(e).__name__} {detail}".strip()
 
 
-def torch_load_weights(path: str | Path, map_location: Any = "cpu") -> Any:
-    """``torch.load(path, weights_only=True)``; a damaged or unsafe file is a UserError naming it."""
+def torch_load_weights(path: str | Path, map_location: Any = "cpu", plain: str = PLAIN_CHECKPOINT) -> Any:
+    """``torch.load(path, weights_only=True)``; a damaged or unsafe file is a UserError naming it.
+
+    A file holding pickled Python objects (custom classes, functions, whole modules) is
+    refused without the advice to load it anyway; the message says how to write a plain
+    checkpoint instead (``plain``, default ``torch.save(model.state_dict(), path)``).
+    """
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # unpickling errors come in many types
-        raise UserError(f"{path}: not a readable weights-only torch checkpoint (damaged, truncated, or holding "
-                        f"objects other than tensors and plain data): {load_error_reason(e)}") from None
+        if pickled_objects(e) is not None:
+            raise UserError(f"{path}: {load_error_reason(e)} (checkpoints are read as tensors and plain data "
+                            f"only); write a plain state-dict checkpoint instead: {plain}") from None
+        raise UserError(f"{path}: not a readable torch checkpoint (damaged, truncated, or not written by "
+                        f"torch.save of tensors and plain data): {load_error_reason(e)}") from None
 
 
 def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:

@@ -74,31 +74,104 @@ def _parse_created(text) -> datetime:
     return when.astimezone(timezone.utc) if when.tzinfo else when
 
 
-def read_pdf_evidence(path: str | Path) -> tuple[dict[str, list[bytes | None]], dict[str, str]]:
+#: The most bytes the attachments of one PDF (and its XMP metadata) may decompress to, all together,
+#: when it is verified: 128 MiB. A dossier's evidence is JSON, SVG and YAML (the demo's attachments are
+#: 0.6 MB). pypdf applies the limit while decoding (``pypdf.apply_configuration``), so a deflate bomb
+#: (1 GiB of zeros is 1 MB compressed) is refused by name once it reaches it: decompressing up to the
+#: limit costs about twice the limit in memory and a second of CPU, not the bomb's size.
+MAX_ATTACHMENT_BYTES = 128 * 2**20
+
+#: What a hostile or broken PDF makes pypdf (or our walk of its objects) raise, besides pypdf's own
+#: errors: any of them means "not a readable PDF", exit 2.
+_PDF_ERRORS = (ValueError, LookupError, TypeError, AttributeError, ArithmeticError, AssertionError,
+               RecursionError, EOFError, NotImplementedError)
+
+
+def _pdf_limits(limit: int, pdf_size: int):
+    """``pypdf.apply_configuration`` with every decoder's output capped at ``limit`` bytes (a context).
+
+    The declared length of a raw stream may be up to the file's own size (it is in memory anyway).
+    pypdf before its ``Configuration`` API has only its fixed defaults; the size is then checked
+    after decoding.
+    """
+    import contextlib
+
+    import pypdf
+
+    apply = getattr(pypdf, "apply_configuration", None)
+    if apply is None:
+        return contextlib.nullcontext()
+    limit = max(1, int(limit))  # 0 would mean "no limit" to pypdf
+    fields = set(getattr(pypdf.Configuration, "__dataclass_fields__", {}))
+    want = {"zlib_maximum_output_length": limit, "lzw_maximum_output_length": limit,
+            "run_length_maximum_output_length": limit, "brotli_maximum_output_length": limit,
+            "ascii85_maximum_output_length": limit, "array_based_stream_maximum_output_length": limit,
+            "maximum_declared_stream_length": max(75_000_000, pdf_size),
+            "stream_decoding_work_maximum_length": max(300_000_000, pdf_size, limit)}
+    return apply(**{k: v for k, v in want.items() if k in fields})
+
+
+def read_pdf_evidence(path: str | Path, max_bytes: int | None = None
+                      ) -> tuple[dict[str, list[bytes | None]], dict[str, str]]:
     """``(attachments, pdfaid)`` of a PDF: name -> contents (one per embedded file of that
     name; None for a file specification without content), and the XMP ``pdfaid`` fields (``part``, ``conformance``; empty when absent).
 
-    A file that is not a readable PDF is a UserError naming it.
+    A file that is not a readable PDF is a UserError naming it; so is an attachment that
+    decompresses past ``max_bytes`` (all attachments and the XMP metadata together, see
+    :data:`MAX_ATTACHMENT_BYTES` when None), named, without decompressing it further.
     """
+    import struct
+    import zlib
+
     import pypdf
-    from pypdf.errors import PdfReadError
+    from pypdf.errors import LimitReachedError, PyPdfError
 
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: no such PDF file")
     try:
-        reader = pypdf.PdfReader(path)
-        attachments: dict[str, list[bytes | None]] = {}
-        names = reader.trailer["/Root"].get("/Names")
-        tree = names.get_object().get("/EmbeddedFiles") if names is not None else None
-        for name, spec in _name_tree(tree.get_object()) if tree is not None else ():
-            ef = spec.get("/EF")
-            content = ef.get_object()["/F"].get_object().get_data() if ef is not None else None
-            attachments.setdefault(name, []).append(content)
-        meta = reader.trailer["/Root"].get("/Metadata")
-        xmp = meta.get_object().get_data() if meta is not None else b""
-    except (PdfReadError, ValueError, KeyError, TypeError, AttributeError) as e:
-        raise UserError(f"{path}: not a readable PDF ({e})") from None
+        size = path.stat().st_size
+    except OSError as e:
+        raise UserError(f"{path}: cannot read the PDF: {e.strerror or e}") from None
+    max_bytes = MAX_ATTACHMENT_BYTES if max_bytes is None else int(max_bytes)
+    used = 0
+
+    def decoded(stream, what: str) -> bytes:
+        nonlocal used
+        left = max_bytes - used
+        try:
+            with _pdf_limits(left, size):
+                data = stream.get_data()
+        except LimitReachedError as e:
+            raise UserError(f"{path}: {what} refused: decoding it reached a limit ({e}); the attachments may "
+                            f"decompress to {max_bytes} bytes together (evidence.render.pdfa.MAX_ATTACHMENT_BYTES), "
+                            f"{used} were used before it") from None
+        if len(data) > left:
+            raise UserError(f"{path}: {what} is {len(data)} bytes, more than the {left} left of the {max_bytes} "
+                            f"bytes all attachments may take together (evidence.render.pdfa.MAX_ATTACHMENT_BYTES)")
+        used += len(data)
+        return data
+
+    name = None
+    try:
+        with _pdf_limits(max_bytes, size):
+            reader = pypdf.PdfReader(path)
+            attachments: dict[str, list[bytes | None]] = {}
+            names = reader.trailer["/Root"].get("/Names")
+            tree = names.get_object().get("/EmbeddedFiles") if names is not None else None
+            for name, spec in _name_tree(tree.get_object()) if tree is not None else ():
+                ef = spec.get("/EF")
+                content = decoded(ef.get_object()["/F"].get_object(), f"attachment {name!r}") \
+                    if ef is not None else None
+                attachments.setdefault(name, []).append(content)
+            name = None
+            meta = reader.trailer["/Root"].get("/Metadata")
+            xmp = decoded(meta.get_object(), "the XMP metadata") if meta is not None else b""
+    except OSError as e:
+        raise UserError(f"{path}: cannot read the PDF: {e.strerror or e}") from None
+    except (PyPdfError, zlib.error, struct.error, *_PDF_ERRORS) as e:
+        where = f" (at attachment {name!r})" if name is not None else ""
+        raise UserError(f"{path}: not a readable PDF{where} ({type(e).__name__}: {e})") from None
     return attachments, _pdfaid(xmp)
 
 
@@ -131,15 +204,18 @@ def _pdfaid(xmp: bytes) -> dict[str, str]:
     return out
 
 
-def verify_pdf(path: str | Path, public_key=None) -> tuple[list[str], SignatureCheck | None]:
+def verify_pdf(path: str | Path, public_key=None, max_bytes: int | None = None
+               ) -> tuple[list[str], SignatureCheck | None]:
     """Every problem of a dossier PDF's embedded evidence, and the signature check.
 
     Checks: the PDF declares PDF/A-3b; ``manifest.json`` is attached, valid, and every
     file it lists is attached exactly once with that sha256 (missing / changed); no
     other file is attached (extra); an attached ``signature.json`` is valid over the
     attached manifest, and with ``public_key`` one must be there and be that key's.
+    A file that is not a readable PDF, or whose attachments decompress past ``max_bytes``
+    together (default :data:`MAX_ATTACHMENT_BYTES`), is a UserError naming it (and the attachment).
     """
-    attachments, pdfaid = read_pdf_evidence(path)
+    attachments, pdfaid = read_pdf_evidence(path, max_bytes)
     problems = []
     if (pdfaid.get("part"), pdfaid.get("conformance", "").upper()) != ("3", "B"):
         problems.append(f"not PDF/A-3b: the XMP metadata says part {pdfaid.get('part', '(none)')}, "

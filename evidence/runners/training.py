@@ -164,6 +164,7 @@ def execute(model_cfg: ModelConfig, train_cfg: TrainingConfig, seed: int, datase
     import torch
 
     from ..model import build_model, describe_model, load_trained
+    from ..model.vit import torch_load_weights
     from ..training.evaluate import evaluate_splits
     from ..training.loop import MaterializedDataset, TrainSettings, fit, resolve_device
 
@@ -195,7 +196,7 @@ def execute(model_cfg: ModelConfig, train_cfg: TrainingConfig, seed: int, datase
             raise UserError(f"training.checkpoint: {src} takes {s_model} px crops with patch {p_model}, but the "
                             f"crops here are {model_cfg.img_size} px with patch {model_cfg.patch_size} "
                             f"(model.img_size / model.patch_size and the data stage's crop settings)")
-        ck = torch.load(src, map_location="cpu", weights_only=True)
+        ck = torch_load_weights(src)  # the epoch; load_trained has read it once already
         epoch = int(ck.get("epoch", 0))
         log(f"evaluating the supplied checkpoint {src} (epoch {epoch}); training skipped")
         source = str(src)
