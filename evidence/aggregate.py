@@ -25,7 +25,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .bundle.items import SCHEMA_VERSION, build_item, figure_files
-from .bundle.store import MANIFEST, Bundle, require_verified, write_bundle
+from .bundle.store import MANIFEST, Bundle, write_bundle
+from .bundle.trust import Trust, distinct_inputs, open_bundle
 from .errors import BundleError, UserError
 from .fsutil import load_json, make_temp_dir
 
@@ -103,14 +104,20 @@ def check_schema_version(root: Path) -> None:
                           f"(re-run the older one, or use the evidence release that wrote it)")
 
 
-def load_sources(paths: Sequence[str | Path], no_verify: bool = False, action: str = "aggregate") -> list[Source]:
-    """Resolve, version-check and verify every input (``require_verified``)."""
+def load_sources(paths: Sequence[str | Path], no_verify: bool = False, action: str = "aggregate",
+                 trust: Trust | None = None) -> list[Source]:
+    """Resolve, version-check and verify every input (:func:`~evidence.bundle.trust.open_bundle`).
+
+    Two inputs that are one bundle (the same id or the same items) are refused: a copy
+    of a run is not another seed.
+    """
     out = []
     for p in paths:
         root, run = resolve_bundle(p)
         check_schema_version(root)
-        bundle, problems = require_verified(root, no_verify, action=action)
-        out.append(Source(Path(p), bundle, run, problems))
+        checked = open_bundle(root, action=action, no_verify=no_verify, trust=trust)
+        out.append(Source(Path(p), checked.bundle, run, checked.problems))
+    distinct_inputs((str(s.path), s.bundle) for s in out)
     return out
 
 
@@ -150,10 +157,11 @@ def _check_same_experiment(sources: list[Source], allow_mismatch: bool) -> list[
 
 def aggregate_runs(paths: Sequence[str | Path], out: str | Path, allow_config_mismatch: bool = False,
                    force: bool = False, no_verify: bool = False, render: bool = True, pdf: bool = True,
-                   log: Callable[[str], None] | None = None) -> AggregateReport:
+                   log: Callable[[str], None] | None = None, trust: Trust | None = None) -> AggregateReport:
     """Write the aggregate bundle of the seeds at ``paths`` (run folders or bundles) to ``out``.
 
-    Refuses inputs that do not verify (unless ``no_verify``), a seed given twice, and
+    Refuses inputs that do not verify, signatures and ``trust`` anchors included (unless
+    ``no_verify``), two inputs that are one bundle, a seed given twice, and
     bundles of different configs or traces (unless ``allow_config_mismatch``). An
     existing bundle at ``out`` is replaced only with ``force``. Renders it unless not
     ``render``. Returns the bundle path, the seeds, and notes on what was left out.
@@ -180,10 +188,10 @@ def aggregate_runs(paths: Sequence[str | Path], out: str | Path, allow_config_mi
         from .pipeline import check_bundle_replaceable
 
         check_bundle_replaceable(out, force=False)  # files someone put into it are named and kept
-    sources = load_sources(paths, no_verify)
+    sources = load_sources(paths, no_verify, trust=trust)
     sources.sort(key=lambda s: s.seed if s.seed is not None else -1)
     notes = _check_same_experiment(sources, allow_config_mismatch)
-    notes += [f"{s.label}: aggregated UNVERIFIED ({len(s.problems)} file(s) differ from its manifest)"
+    notes += [f"{s.label}: aggregated UNVERIFIED ({len(s.problems)} problem(s) with its files or signature)"
               for s in sources if s.problems]
     seeds = [int(s.seed) for s in sources]  # type: ignore[arg-type]
     first = sources[0].bundle
@@ -220,7 +228,7 @@ def aggregate_runs(paths: Sequence[str | Path], out: str | Path, allow_config_mi
     if render:
         from .render import render_bundle
 
-        rep = render_bundle(out, pdf=pdf, force=True)
+        rep = render_bundle(out, pdf=pdf, force=True, trust=None)  # the aggregate is unsigned until signed
         log(f"dossier: {rep.html}" + (f" and {rep.pdf}" if rep.pdf else "") + f" (overall: {rep.overall})")
     return AggregateReport(out, seeds, stab is not None, notes)
 
@@ -428,6 +436,13 @@ def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, str | N
         return [], None, ("seeds.stability not computed: " + "; ".join(stale) + " (a stage re-run after its bundle "
                           "was assembled; run `evidence run` on that folder again so that bundle and stages agree)")
     dicts = [read_dictionary(s.run_dir / "stages" / "ksvd") for s in sources]
+    for i in range(len(dicts)):
+        for j in range(i):
+            if dicts[i].shape == dicts[j].shape and np.array_equal(dicts[i], dicts[j]):
+                # two trainings never give the same dictionary to the bit: one was copied
+                raise BundleError(f"{sources[j].run_dir}/stages/ksvd/dictionary.npy and {sources[i].run_dir}/stages/"
+                                  f"ksvd/dictionary.npy are identical; seed stability needs the dictionaries of "
+                                  f"separate trainings, not copies of one")
     if len({D.shape[0] for D in dicts}) > 1:
         return [], None, "seeds.stability not computed: the dictionaries have different feature dimensions"
     cls_dirs = [s.run_dir / "stages" / "content_style" for s in sources]

@@ -15,11 +15,14 @@ them first like render and gate.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
 from .aggregate import Source, load_sources
 from .analysis.seeds import spread
+from .bundle.trust import Trust
+from .escape import shown
 from .verdicts import claim_verdicts
 
 ABSENT = "absent"  #: verdict shown for a claim a bundle's claims file does not have
@@ -77,13 +80,16 @@ class Diff:
         return 1 if self.changed_verdicts else 0
 
 
-def diff_bundles(paths: Sequence[str], no_verify: bool = False) -> Diff:
-    """Read (verified unless ``no_verify``) and compare the bundles or run folders at ``paths``."""
+def diff_bundles(paths: Sequence[str], no_verify: bool = False, trust: Trust | None = None) -> Diff:
+    """Read (verified unless ``no_verify``, against ``trust``) and compare the bundles or run folders at ``paths``.
+
+    Two inputs that are one bundle (the same id, or the same items) are refused.
+    """
     if len(paths) < 2:
         from .errors import UserError
 
         raise UserError(f"diff needs at least two bundles, got {len(paths)}")
-    sources = load_sources(paths, no_verify, action="diff")
+    sources = load_sources(paths, no_verify, action="diff", trust=trust)
     return compare(sources)
 
 
@@ -104,17 +110,17 @@ def compare(sources: list[Source]) -> Diff:
         for name in names:
             entries = [b.items[iid]["metrics"].get(name) for b in bundles]
             values = [None if e is None or e.get("value") is None else float(e["value"]) for e in entries]
-            unit = next((e.get("unit", "") for e in entries if e), "")
+            unit = shown(next((e.get("unit", "") for e in entries if e), ""))  # bundle text, printed
             rows.append(MetricRow(iid, name, values, unit, changed=len(set(values)) > 1))
     per = []
     for b in bundles:
         verdicts, _ = claim_verdicts(b.trace, b.metrics)
         per.append({v.claim.id: v for v in verdicts})
     claim_ids = list(dict.fromkeys(c for p in per for c in p))
-    vrows = [VerdictRow(c, next(p[c].claim.title for p in per if c in p),
+    vrows = [VerdictRow(shown(c), shown(next(p[c].claim.title for p in per if c in p)),
                         [p[c].verdict if c in p else ABSENT for p in per]) for c in claim_ids]
     notes = _config_notes(sources)
-    notes += [f"{s.path}: UNVERIFIED ({len(s.problems)} file(s) differ from its manifest)"
+    notes += [f"{s.path}: UNVERIFIED ({len(s.problems)} problem(s) with its files or signature)"
               for s in sources if s.problems]
     return Diff(labels, [b.manifest["bundle_id"] for b in bundles], rows, missing, vrows, notes)
 
@@ -275,5 +281,17 @@ def to_json(diff: Diff, show_all: bool = False) -> dict:
     }
 
 
+def _finite(obj: Any) -> Any:
+    """``obj`` with every non-finite float (a change of 1e308 - -1e308) as null: JSON has no Infinity."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def format_json(diff: Diff, show_all: bool = False) -> str:
-    return json.dumps(to_json(diff, show_all), indent=2, sort_keys=True) + "\n"
+    """:func:`to_json` as strict JSON (a number beyond a float's range is null)."""
+    return json.dumps(_finite(to_json(diff, show_all)), indent=2, sort_keys=True, allow_nan=False) + "\n"

@@ -1,8 +1,9 @@
 """``evidence gate``: threshold checks on a bundle for CI, with a JUnit XML report.
 
 Exit codes: 0 every error-severity check passes (warnings do not fail), 1 any fails
-(a missing item / metric or a null value fails too), 2 the policy or bundle is
-unreadable.
+(a missing item / metric or a null value fails too) or the bundle was gated with
+``--no-verify`` and does not verify, 2 the policy or bundle is unreadable, or the bundle
+does not verify or lacks the signature asked for.
 """
 
 from __future__ import annotations
@@ -11,9 +12,11 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .bundle.store import add_to_manifest, require_verified
+from .bundle.store import add_to_manifest
+from .bundle.trust import SignatureStatus, Trust, open_bundle, trust_from_entries
+from .escape import for_xml
 from .fsutil import write_bytes_atomic
-from .policy import Check, CheckResult, evaluate, load_policy
+from .policy import CheckResult, Policy, evaluate, load_policy_file
 
 JUNIT_NAME = "junit.xml"
 
@@ -23,10 +26,12 @@ class GateOutcome:
     results: list[CheckResult]
     junit: Path | None
     unverified: list[str] = field(default_factory=list)  #: manifest mismatches passed with no_verify
+    signature: SignatureStatus = field(default_factory=lambda: SignatureStatus("unsigned"))
 
     @property
     def exit_code(self) -> int:
-        return 1 if any(r.blocking for r in self.results) else 0
+        # an unverified bundle never passes, whatever its numbers say
+        return 1 if self.unverified or any(r.blocking for r in self.results) else 0
 
     @property
     def counts(self) -> dict[str, int]:
@@ -37,59 +42,85 @@ class GateOutcome:
         }
 
 
-def junit_xml(results: list[CheckResult], suite: str = "evidence.gate", unverified: list[str] | None = None
-              ) -> bytes:
+def junit_xml(results: list[CheckResult], suite: str = "evidence.gate", unverified: list[str] | None = None,
+              signature: SignatureStatus | None = None) -> bytes:
     """JUnit XML with one ``<testcase>`` per check; failed error checks are ``<failure>``.
 
-    ``unverified``: the bundle's mismatches with its manifest that ``--no-verify`` went
-    past; the test suite's name, a ``bundle_verified`` property and a ``system-err`` say so.
+    ``unverified``: the bundle's problems (files, id, signature) that ``--no-verify``
+    went past; the test suite's name, a ``bundle_verified`` property and a
+    ``system-err`` say so, and a failing ``bundle.integrity`` test case is added.
+    ``signature``: who signed and whether against a trusted key (properties
+    ``signature``, ``signer``, ``signer_trusted``). Every text from the bundle or the
+    policy is escaped (:func:`evidence.escape.for_xml`): the report is well-formed
+    whatever a unit or a source holds.
     """
-    n_fail = sum(r.blocking for r in results)
-    root = ET.Element("testsuites", name=suite, tests=str(len(results)), failures=str(n_fail), errors="0")
+    x = for_xml
+    signature = signature or SignatureStatus("unsigned")
+    n_fail = sum(r.blocking for r in results) + (1 if unverified else 0)
+    n_tests = len(results) + (1 if unverified else 0)
+    root = ET.Element("testsuites", name=suite, tests=str(n_tests), failures=str(n_fail), errors="0")
     # the outer name stays as it is: the CLI recognises a previous gate's report by it
     ts = ET.SubElement(root, "testsuite", name=suite + (" (UNVERIFIED bundle)" if unverified else ""),
-                       tests=str(len(results)), failures=str(n_fail),
+                       tests=str(n_tests), failures=str(n_fail),
                        errors="0", skipped="0", time="0")
-    ET.SubElement(ET.SubElement(ts, "properties"), "property", name="bundle_verified",
-                  value="false" if unverified else "true")
+    props = ET.SubElement(ts, "properties")
+    trusted = ("true" if signature.trusted_by else "false") if signature.anchors_given else "not checked"
+    for k, v in (("bundle_verified", "false" if unverified else "true"), ("signature", signature.state),
+                 ("signer", signature.fingerprint or ""), ("signer_trusted", trusted),
+                 ("signature_text", signature.line())):
+        ET.SubElement(props, "property", name=k, value=x(v))
+    if unverified:
+        tc = ET.SubElement(ts, "testcase", classname="gate.bundle", name="bundle.integrity", time="0")
+        msg = f"the bundle does not verify ({len(unverified)} problem(s)); gated with --no-verify"
+        ET.SubElement(tc, "failure", message=msg, type="unverified").text = x("\n".join(unverified))
     for r in results:
         c = r.check
-        tc = ET.SubElement(ts, "testcase", classname=f"gate.{c.claim or 'policy'}", name=c.name, time="0")
+        tc = ET.SubElement(ts, "testcase", classname=x(f"gate.{c.claim or 'policy'}"), name=x(c.name), time="0")
         props = ET.SubElement(tc, "properties")
         for k, v in (("metric", c.metric), ("comparator", c.op), ("threshold", repr(c.threshold)),
                      ("value", "" if r.value is None else repr(r.value)), ("severity", c.severity),
                      ("status", r.status), ("source", c.source)):
-            ET.SubElement(props, "property", name=k, value=v)
+            ET.SubElement(props, "property", name=k, value=x(v))
         if r.blocking:
-            f = ET.SubElement(tc, "failure", message=r.message, type=r.status)
-            f.text = r.message
+            f = ET.SubElement(tc, "failure", message=x(r.message), type=r.status)
+            f.text = x(r.message)
         else:
             out = ET.SubElement(tc, "system-out")
-            out.text = (f"WARNING (does not fail the gate): {r.message}" if r.failed else r.message)
+            out.text = x(f"WARNING (does not fail the gate): {r.message}" if r.failed else r.message)
     if unverified:  # after the test cases, where the JUnit schema puts it
-        ET.SubElement(ts, "system-err").text = (
-            f"UNVERIFIED: gated with --no-verify; {len(unverified)} file(s) do not match the bundle's manifest:\n"
-            + "\n".join(unverified))
+        ET.SubElement(ts, "system-err").text = x(
+            f"UNVERIFIED: gated with --no-verify; {len(unverified)} problem(s) with the bundle's files or "
+            f"signature:\n" + "\n".join(unverified))
     ET.indent(root)
     return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
 
 
+def with_policy_trust(trust: Trust | None, policy: Policy | None) -> Trust:
+    """``trust`` (the command line's anchors) with the policy's ``require_signature`` and ``trusted_keys``."""
+    trust = trust or Trust()
+    if policy is None:
+        return trust
+    return trust.merged(trust_from_entries(policy.trusted_keys, policy.require_signature))
+
+
 def run_gate(bundle_dir: str | Path, policy: str | Path | None = None, junit: str | Path | None = None,
-             no_verify: bool = False) -> GateOutcome:
+             no_verify: bool = False, trust: Trust | None = None) -> GateOutcome:
     """Evaluate ``policy`` (default: the bundle's claims' checks) on a bundle; write JUnit XML.
 
     ``junit`` defaults to ``BUNDLE/junit.xml`` (then recorded in the manifest). The
-    bundle must verify first; ``no_verify`` gates one that does not and marks the JUnit
-    report unverified.
+    bundle must verify first, signature and trust anchors included (``trust``, merged
+    with the policy's ``require_signature`` / ``trusted_keys``); ``no_verify`` gates one
+    that does not, marks the JUnit report unverified and fails the gate.
     """
     bundle_dir = Path(bundle_dir)
-    checks: list[Check] = load_policy(policy) if policy else None  # type: ignore[assignment]
-    bundle, problems = require_verified(bundle_dir, no_verify, action="gate")
-    if checks is None:
-        checks = bundle.trace.default_checks()
+    pol = load_policy_file(policy) if policy else None
+    trust = with_policy_trust(trust, pol)
+    checked = open_bundle(bundle_dir, action="gate", no_verify=no_verify, trust=trust)
+    bundle, problems = checked.bundle, checked.problems
+    checks = pol.checks if pol else bundle.trace.default_checks()
     results = evaluate(checks, bundle.metrics)
     out = Path(junit) if junit else bundle_dir / JUNIT_NAME
-    write_bytes_atomic(out, junit_xml(results, unverified=problems))
+    write_bytes_atomic(out, junit_xml(results, unverified=problems, signature=checked.signature))
     if out.resolve().parent == bundle_dir.resolve():
         add_to_manifest(bundle_dir, [out.name])
-    return GateOutcome(results, out, problems)
+    return GateOutcome(results, out, problems, checked.signature)

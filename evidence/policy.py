@@ -136,8 +136,26 @@ def parse_checks(entries: Any, where: str, claim: str | None = None,
     return out
 
 
-def load_policy(path: str | Path) -> list[Check]:
-    """Read a gate policy YAML file (``checks:`` list); errors name the file and line."""
+@dataclass(frozen=True)
+class Policy:
+    """A gate policy file: its checks and what it asks of the bundle's signature."""
+
+    checks: list[Check]
+    require_signature: bool = False  #: an unsigned bundle fails the gate
+    #: public keys a signature must be by: paths of PEM files (resolved against the policy's
+    #: folder) or 64-hex fingerprints, each with its origin (``file: trusted_keys[i]``)
+    trusted_keys: tuple[tuple[str, str], ...] = ()
+
+
+_POLICY_KEYS = ("checks", "require_signature", "trusted_keys")
+
+
+def load_policy_file(path: str | Path) -> Policy:
+    """Read a gate policy YAML file; errors name the file, the key and the line.
+
+    Keys: ``checks`` (a non-empty list), ``require_signature`` (true / false) and
+    ``trusted_keys`` (a list of public-key files, relative to the policy, or fingerprints).
+    """
     path = Path(path)
     text = read_yaml_text(path, "policy", PolicyError)
     data = load_yaml(text, str(path), PolicyError)  # bounded: duplicate keys, depth and aliases refused
@@ -147,10 +165,28 @@ def load_policy(path: str | Path) -> list[Check]:
     if not data["checks"]:
         # an empty policy would pass every bundle: almost certainly a mistake
         raise PolicyError(f"{path}: checks: the list is empty; a policy needs at least one check")
-    extra = set(data) - {"checks"}
+    extra = set(data) - set(_POLICY_KEYS)
     if extra:
-        raise PolicyError(f"{path}: unknown top-level key(s) {sorted(map(str, extra))}; expected 'checks'")
-    return parse_checks(data["checks"], f"{path}: checks", lines=_entry_lines(root, "checks"))
+        raise PolicyError(f"{path}: unknown top-level key(s) {sorted(map(str, extra))}; expected "
+                          + ", ".join(map(repr, _POLICY_KEYS)))
+    require = data.get("require_signature", False)
+    if not isinstance(require, bool):
+        raise PolicyError(f"{path}: require_signature: expected true or false, got {require!r}")
+    keys = data.get("trusted_keys") or []
+    if not isinstance(keys, list) or not all(isinstance(k, str) and k.strip() for k in keys):
+        raise PolicyError(f"{path}: trusted_keys: expected a list of public-key file paths or fingerprints")
+    resolved = []
+    for i, k in enumerate(keys):
+        k = k.strip()
+        is_fp = len(k) == 64 and all(c in "0123456789abcdefABCDEF" for c in k)
+        resolved.append((k.lower() if is_fp else str((path.parent / k).expanduser()), f"{path}: trusted_keys[{i}]"))
+    return Policy(parse_checks(data["checks"], f"{path}: checks", lines=_entry_lines(root, "checks")),
+                  require, tuple(resolved))
+
+
+def load_policy(path: str | Path) -> list[Check]:
+    """The checks of the gate policy file ``path`` (see :func:`load_policy_file`)."""
+    return load_policy_file(path).checks
 
 
 def _entry_lines(root: Any, key: str) -> list[int]:

@@ -11,9 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .bundle.signing import check_bundle_signature
-from .bundle.store import require_verified
-from .policy import CheckResult, load_policy
+from .bundle.trust import SignatureStatus, Trust, open_bundle
+from .escape import shown
+from .gate import with_policy_trust
+from .policy import CheckResult, load_policy_file
 from .verdicts import ClaimVerdict, claim_verdicts, overall_verdict
 
 _ICON = {"pass": "PASS", "fail": "FAIL", "warning": "WARN", "not evidenced": "NOT EVIDENCED"}
@@ -32,26 +33,27 @@ class BundleSummary:
     verdicts: list[ClaimVerdict]
     failing: list[CheckResult]  #: failed error-severity checks (missing values included)
     warnings: list[CheckResult]  #: failed warning-severity checks
-    unverified: list[str]  #: manifest mismatches (only with no_verify)
-    signer: str | None  #: key fingerprint of a valid signature
-    signature_problems: list[str]  #: why signature.json does not match (empty: valid or unsigned)
+    unverified: list[str]  #: problems with files or signature (only with no_verify)
+    signature: SignatureStatus  #: who signed, and whether against a trusted key
     n_checks: int
 
 
-def summarise(root: str | Path, policy: str | Path | None = None, no_verify: bool = False) -> BundleSummary:
+def summarise(root: str | Path, policy: str | Path | None = None, no_verify: bool = False,
+              trust: Trust | None = None) -> BundleSummary:
     """Verdicts and failed checks of bundle ``root`` (checks: ``policy``, default the claims').
 
-    The bundle must verify (``no_verify`` summarises one that does not and says so).
+    The bundle must verify, signature and trust anchors included, as for ``gate``
+    (``no_verify`` summarises one that does not and says so).
     """
-    checks = load_policy(policy) if policy else None
-    bundle, problems = require_verified(root, no_verify, action="summarise")
-    verdicts, results = claim_verdicts(bundle.trace, bundle.metrics, checks)
-    sig = check_bundle_signature(root)
+    pol = load_policy_file(policy) if policy else None
+    checked = open_bundle(root, action="summarise", no_verify=no_verify, trust=with_policy_trust(trust, pol))
+    bundle, problems = checked.bundle, checked.problems
+    verdicts, results = claim_verdicts(bundle.trace, bundle.metrics, pol.checks if pol else None)
     return BundleSummary(
         title=str((bundle.manifest.get("project") or {}).get("title") or "Evidence bundle"),
         bundle_id=bundle.manifest["bundle_id"], overall=overall_verdict(verdicts), verdicts=verdicts,
         failing=[r for r in results if r.blocking], warnings=[r for r in results if r.failed and not r.blocking],
-        unverified=problems, signer=sig.fingerprint if sig.ok else None, signature_problems=sig.problems,
+        unverified=problems, signature=checked.signature,
         n_checks=len(results))
 
 
@@ -75,7 +77,7 @@ def to_markdown(s: BundleSummary, dossier: str = "dossier.html") -> str:
     lines = [f"## Evidence: {_ICON[s.overall]} ({s.overall})", "",
              f"**{_md(s.title)}**, bundle `{s.bundle_id}`; {_signed(s)}; [dossier]({dossier})", ""]
     if s.unverified:
-        lines += [f"> **UNVERIFIED**: {len(s.unverified)} file(s) do not match the bundle's manifest.", ""]
+        lines += [f"> **UNVERIFIED**: {len(s.unverified)} problem(s) with the bundle's files or signature.", ""]
     lines += ["| Claim | Title | Verdict | Checks passed |", "|---|---|---|---|"]
     for v in s.verdicts:
         passed = sum(not r.failed for r in v.results)
@@ -93,27 +95,26 @@ def to_markdown(s: BundleSummary, dossier: str = "dossier.html") -> str:
 
 def to_text(s: BundleSummary) -> str:
     """The summary as plain text for a terminal or a CI log."""
-    lines = [f"{s.title} ({s.bundle_id}): overall {s.overall.upper()}; {_signed(s, md=False)}"]
+    # a terminal shows this: nothing from the bundle may add a line or an escape sequence
+    lines = [f"{shown(s.title)} ({s.bundle_id}): overall {s.overall.upper()}; {_signed(s, md=False)}"]
     if s.unverified:
-        lines.append(f"UNVERIFIED: {len(s.unverified)} file(s) do not match the bundle's manifest")
+        lines.append(f"UNVERIFIED: {len(s.unverified)} problem(s) with the bundle's files or signature")
     width = max((len(v.claim.id) for v in s.verdicts), default=0)
     for v in s.verdicts:
-        lines.append(f"  {v.claim.id:<{width}}  {_ICON[v.verdict]:<13} {v.claim.title}")
+        lines.append(f"  {shown(v.claim.id):<{width}}  {_ICON[v.verdict]:<13} {shown(v.claim.title)}")
     for head, rows in (("failing checks", s.failing), ("warnings", s.warnings)):
         if rows:
             lines.append(f"{head}:")
-            lines += [f"  {r.check.metric} = {_value(r)}, required {_bound(r)}"
-                      f" ({', '.join(_claims_of(r, s.verdicts)) or 'policy'})" for r in rows]
+            lines += [f"  {shown(r.check.metric)} = {_value(r)}, required {_bound(r)}"
+                      f" ({shown(', '.join(_claims_of(r, s.verdicts)) or 'policy')})" for r in rows]
     lines.append(f"{s.n_checks - len(s.failing) - len(s.warnings)} of {s.n_checks} checks pass, "
                  f"{len(s.failing)} fail, {len(s.warnings)} warn")
     return "\n".join(lines) + "\n"
 
 
 def _signed(s: BundleSummary, md: bool = True) -> str:
-    q = "`" if md else ""
-    if s.signature_problems:
-        return "INVALID signature (" + "; ".join(s.signature_problems) + ")"
-    return f"signed by key {q}{s.signer}{q}" if s.signer else "unsigned"
+    text = s.signature.line()
+    return _md(text) if md else shown(text)
 
 
 def _md(text: str) -> str:

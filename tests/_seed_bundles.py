@@ -15,5 +15,7 @@ def seed_bundle(tmp_path, seed: int, metrics: dict[str, dict[str, float | None]]
                 config: str = SAME_CONFIG, tables: dict[str, list] | None = None):
     """A bundle of ``seed`` with items ``id -> {metric: value}`` (and optional tables per item)."""
     items = [make_item(iid, m, tables=(tables or {}).get(iid, ())) for iid, m in metrics.items()]
+    for it in items:  # each seed's own run: items differ by their provenance at least, as real runs do
+        it["provenance"] = {**it["provenance"], "seed": seed, "config_sha256": f"{seed:064x}"}
     return write_bundle(tmp_path / (name or f"seed-{seed}"), items, {it["id"]: tmp_path for it in items},
                         load_trace(), f"{seed:064x}", seed, extra={"config_sha256_without_seed": config})

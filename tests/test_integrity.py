@@ -7,7 +7,8 @@ import pytest
 
 from conftest import bundle_from, make_item
 from evidence import render as render_mod
-from evidence.bundle.store import add_to_manifest, require_verified, verify_bundle
+from evidence.bundle.store import add_to_manifest, verify_bundle
+from evidence.bundle.trust import open_bundle
 from evidence.cli import main
 from evidence.errors import BundleError
 from evidence.render import render_bundle
@@ -83,14 +84,14 @@ def test_render_no_verify_marks_the_cover(tmp_path, capsys):
     assert "UNVERIFIED" in cover and "changed: items/ksvd.fit.json" in cover
 
 
-def test_require_verified_returns_problems_only_with_no_verify(tmp_path):
+def test_open_bundle_returns_problems_only_with_no_verify(tmp_path):
     root = _bundle(tmp_path)
-    bundle, problems = require_verified(root)
-    assert problems == [] and set(bundle.items) == {"ksvd.fit", "reliance.split"}
+    checked = open_bundle(root)
+    assert checked.problems == [] and set(checked.bundle.items) == {"ksvd.fit", "reliance.split"}
     _raise_metric(root, 0.99)
     with pytest.raises(BundleError):
-        require_verified(root)
-    _, problems = require_verified(root, no_verify=True)
+        open_bundle(root)
+    problems = open_bundle(root, no_verify=True).problems
     assert len(problems) == 1 and problems[0].startswith("changed: items/ksvd.fit.json")
 
 
@@ -103,10 +104,11 @@ def test_pack_validates_what_verify_validates(tmp_path, capsys):
     path.write_text(json.dumps(item))
     add_to_manifest(root, ["items/ksvd.fit.json"])
     assert verify_bundle(root) == []  # the hashes alone do not see it
-    assert main(["verify", str(root)]) == 2
-    verify_err = capsys.readouterr().err
+    assert main(["verify", str(root)]) == 1
+    verify_out = capsys.readouterr().out
+    assert "figures[0].path" in verify_out
     assert main(["pack", str(root), "--out", str(tmp_path / "x.tar.gz")]) == 2
-    assert capsys.readouterr().err == verify_err
+    assert verify_out.splitlines()[0] in capsys.readouterr().err
     assert not (tmp_path / "x.tar.gz").exists()
     assert main(["gate", str(root)]) == 2 and main(["render", str(root)]) == 2
 

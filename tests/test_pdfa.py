@@ -76,7 +76,7 @@ def test_verify_pdf_ok_and_signature_checked_on_the_pdf_alone(signed_render, tmp
     assert "signed by key" in capsys.readouterr().out
     main(["keygen", "--out", str(tmp_path / "other")])
     assert main(["verify", str(alone), "--pubkey", str(tmp_path / "other.pub")]) == 1
-    assert "not by the given key" in capsys.readouterr().out
+    assert "not a trusted key" in capsys.readouterr().out
 
 
 def _pdf(tmp_path, attachments, variant="pdf/a-3b"):

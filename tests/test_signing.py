@@ -79,7 +79,7 @@ def test_signature_from_another_key_is_refused_naming_it(tmp_path, keys, capsys)
     main(["sign", str(root), "--key", str(keys["b"][0])])
     rc, out = _verify(root, keys["a"][1], capsys)
     assert rc == 1
-    assert fingerprint(load_public_key(keys["b"][1])) in out and "not by the given key" in out
+    assert fingerprint(load_public_key(keys["b"][1])) in out and "not a trusted key" in out
 
 
 def test_unsigned_bundle_fails_with_pubkey(tmp_path, keys, capsys):
@@ -178,9 +178,13 @@ def test_a_broken_signature_is_said_on_the_cover_and_in_the_summary(tmp_path, ke
     (root / SIGNATURE).write_text(json.dumps(forged))
     add_to_manifest(root, [SIGNATURE])
     assert main(["verify", str(root)]) == 1  # even without --pubkey
-    assert main(["render", str(root), "--no-pdf"]) == 0
+    capsys.readouterr()
+    for cmd in (["render", str(root), "--no-pdf"], ["summary", str(root)], ["gate", str(root)]):
+        assert main(cmd) == 2  # refused by every reader, not only by verify
+        assert "does not match the manifest" in capsys.readouterr().err
+    assert main(["render", str(root), "--no-pdf", "--no-verify"]) == 0
     html = (root / "dossier.html").read_text()
     assert "INVALID signature" in html[html.index('id="signature"'):][:300]
     capsys.readouterr()
-    main(["summary", str(root)])
+    main(["summary", str(root), "--no-verify"])
     assert "INVALID signature" in capsys.readouterr().out

@@ -1,7 +1,7 @@
-"""Evidence bundles: items, manifest, validation, verify, pack."""
+"""Evidence bundles: items, manifest, validation, verify, trust, pack."""
 
 from .items import build_item, figure_entry, load_schema, validate_item
-from .store import Bundle, add_to_manifest, pack_bundle, read_bundle, verify_bundle, write_bundle
+from .store import Bundle, add_to_manifest, read_bundle, verify_bundle, write_bundle
 
-__all__ = ["Bundle", "add_to_manifest", "build_item", "figure_entry", "load_schema", "pack_bundle",
+__all__ = ["Bundle", "add_to_manifest", "build_item", "figure_entry", "load_schema",
            "read_bundle", "validate_item", "verify_bundle", "write_bundle"]

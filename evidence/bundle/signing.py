@@ -26,13 +26,10 @@ from pathlib import Path
 
 from ..errors import BundleError, UserError
 from ..fsutil import _UMASK, WriteError, load_json, sha256_bytes, write_json_atomic
-from .store import MANIFEST, add_to_manifest, check_bundle, manifest_lock, read_manifest
+from .store import DERIVED_FILES, MANIFEST, SIGNATURE, add_to_manifest, check_bundle, manifest_lock, read_manifest
 
-SIGNATURE = "signature.json"
 ALGORITHM = "ed25519"
 SIGNATURE_FORMAT = "evidence-signature/1"
-#: files added after the evidence is assembled; neither the evidence manifest nor a signature covers them
-DERIVED_FILES = ("dossier.html", "dossier.pdf", "junit.xml", SIGNATURE)
 _SIG_FIELDS = ("format", "algorithm", "signed_file", "public_key", "fingerprint", "signature")
 
 
@@ -188,24 +185,30 @@ def load_private_key(path: str | Path):
 
 def load_public_key(path: str | Path):
     """The Ed25519 public key in PEM file ``path`` (as written by :func:`generate_key`)."""
+    path = Path(path)
+    return load_public_key_bytes(_read_key_file(path, "public"), str(path))
+
+
+def load_public_key_bytes(data: bytes, origin: str):
+    """The Ed25519 public key in PEM bytes ``data``; a UserError naming ``origin`` otherwise."""
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
-    path = Path(path)
-    data = _read_key_file(path, "public")
     try:
         key = serialization.load_pem_public_key(data)
     except (ValueError, TypeError) as e:
-        raise UserError(f"{path}: not a PEM public key ({e})") from None
+        raise UserError(f"{origin}: not a PEM public key ({e})") from None
     if not isinstance(key, Ed25519PublicKey):
-        raise UserError(f"{path}: expected an Ed25519 public key, got {type(key).__name__}")
+        raise UserError(f"{origin}: expected an Ed25519 public key, got {type(key).__name__}")
     return key
 
 
 def _read_key_file(path: Path, kind: str) -> bytes:
-    if not path.is_file():
+    from ..safeload import read_regular_bytes
+
+    if not path.exists():
         raise UserError(f"{path}: no such {kind} key file")
-    return path.read_bytes()
+    return read_regular_bytes(path, f"{kind} key", max_bytes=1 << 20)
 
 
 def sign_bundle(root: str | Path, key_path: str | Path, force: bool = False) -> tuple[str, list[str]]:
@@ -223,8 +226,14 @@ def sign_bundle(root: str | Path, key_path: str | Path, force: bool = False) -> 
     problems, _ = check_bundle(root)
     if problems:
         raise BundleError(f"{root}: bundle does not verify, refusing to sign it:\n  " + "\n  ".join(problems))
-    if (root / SIGNATURE).exists() and not force:
-        raise UserError(f"{root / SIGNATURE}: the bundle is already signed; pass --force to replace the signature")
+    if (root / SIGNATURE).exists():
+        if not force:
+            raise UserError(f"{root / SIGNATURE}: the bundle is already signed; pass --force to replace the signature")
+        old = check_bundle_signature(root)
+        if not old.ok:
+            # replacing it vouches for the evidence as it is now: say what the old one said
+            warnings.append(f"replacing a signature that does not match this bundle (key {old.fingerprint}): "
+                            + "; ".join(old.problems))
     with manifest_lock(root):  # no render or gate changes the manifest between reading and recording
         return _sign_locked(root, key), warnings
 
@@ -240,6 +249,9 @@ def _sign_locked(root: Path, key) -> str:
         "signed_scope": "manifest.json without the entries of " + ", ".join(DERIVED_FILES),
         "bundle_id": manifest["bundle_id"],
         "evidence_manifest_sha256": sha256_bytes(data),
+        # what was signed, so that a later check can name the files changed since (it is
+        # believed only where the signature verifies over exactly these bytes)
+        "signed_manifest": evidence_manifest(manifest),
         "public_key": base64.b64encode(_raw_public(key.public_key())).decode("ascii"),
         "fingerprint": fp,
         "signature": base64.b64encode(key.sign(data)).decode("ascii"),

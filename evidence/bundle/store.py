@@ -16,17 +16,17 @@ and diff on another machine use exactly the argument it was produced against.
 
 from __future__ import annotations
 
-import gzip
-import io
+import os
 import re
 import shutil
-import tarfile
+import stat
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable, Mapping
 
 from ..errors import BundleError, UserError
+from ..escape import shown
 from ..fsutil import load_json, make_temp_dir, replace_dir, safe_join, sha256_bytes, sha256_file, write_json_atomic, write_text_atomic
 from ..trace import Trace, trace_from_texts
 from .items import SCHEMA_VERSION, figure_files, schema_errors, validate_item
@@ -37,6 +37,10 @@ TRACE_CATALOGUE = "trace/catalogue.yaml"
 TRACE_CLAIMS = "trace/claims.yaml"
 #: scratch folder of ``evidence render`` inside the bundle (removed when the render ends)
 RENDER_TMP_PREFIX = ".render-"
+SIGNATURE = "signature.json"
+#: files added after the evidence is assembled; neither the bundle id, the evidence
+#: manifest nor a signature covers them
+DERIVED_FILES = ("dossier.html", "dossier.pdf", "junit.xml", SIGNATURE)
 
 
 @dataclass
@@ -107,7 +111,7 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
         files = _hash_tree(tmp)
         manifest = {
             "schema_version": SCHEMA_VERSION,
-            "bundle_id": "ev-" + sha256_bytes("".join(f"{k}={v}\n" for k, v in sorted(files.items())).encode())[:16],
+            "bundle_id": compute_bundle_id(files),
             "created": now_iso(),
             "config_sha256": config_sha256,
             "seed": seed,
@@ -123,13 +127,53 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
     return dest
 
 
+def compute_bundle_id(files: Mapping[str, str]) -> str:
+    """The bundle id of evidence files ``files`` (relative path -> sha256): ``ev-`` + 16 hex digits.
+
+    The id is the content's address: it is recomputed from the manifest on every read
+    (:func:`verify_bundle`), so two bundles with one id hold the same evidence. The
+    derived files (:data:`DERIVED_FILES`) are left out: rendering, gating and signing
+    keep the id.
+    """
+    evidence = sorted((k, v) for k, v in files.items() if k not in DERIVED_FILES)
+    return "ev-" + sha256_bytes("".join(f"{k}={v}\n" for k, v in evidence).encode())[:16]
+
+
+def _walk(root: Path) -> tuple[list[str], list[str]]:
+    """(regular files, other entries) under ``root``, relative POSIX paths, sorted; nothing followed.
+
+    "Other" are symlinks (to files or folders, dangling or not), FIFOs, sockets and
+    devices, each with its kind: a bundle holds regular files only, and reading a FIFO
+    would block. The manifest is left out of the files.
+    """
+    files, others = [], []
+    stack = [(root, "")]
+    while stack:
+        folder, prefix = stack.pop()
+        try:
+            entries = list(os.scandir(folder))
+        except OSError as e:
+            others.append(f"{prefix or '.'} (cannot be listed: {e.strerror or e})")
+            continue
+        for e in entries:
+            rel = prefix + e.name
+            mode = e.stat(follow_symlinks=False).st_mode
+            if stat.S_ISDIR(mode):
+                stack.append((Path(e.path), rel + "/"))
+            elif stat.S_ISREG(mode):
+                if rel != MANIFEST:
+                    files.append(rel)
+            else:
+                kind = ("a symbolic link" if stat.S_ISLNK(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                        else "a socket" if stat.S_ISSOCK(mode) else "a device or special file")
+                others.append(f"{rel} ({kind})")
+    return sorted(files), sorted(others)
+
+
 def _hash_tree(root: Path, hashed: bool = True) -> dict[str, str]:
-    """Relative path -> sha256 of every file under ``root`` but the manifest (``""`` unless ``hashed``)."""
-    out = {}
-    for p in sorted(root.rglob("*")):
-        if p.is_file() and p.relative_to(root).as_posix() != MANIFEST:
-            out[p.relative_to(root).as_posix()] = sha256_file(p) if hashed else ""
-    return out
+    """Relative path -> sha256 of every regular file under ``root`` but the manifest (``""`` unless ``hashed``)."""
+    files, _ = _walk(root)
+    return {rel: sha256_file(root / rel) if hashed else "" for rel in files}
 
 
 def read_manifest(root: Path) -> dict:
@@ -144,11 +188,8 @@ def read_manifest(root: Path) -> dict:
     problems = schema_errors(data, "manifest")
     if problems:
         raise BundleError(f"{path}: invalid manifest:\n  " + "\n  ".join(problems))
-    for rel in data["files"]:
-        try:
-            safe_join(root, rel)
-        except UserError as e:
-            raise BundleError(f"{path}: files: {e}") from None
+    # the schema's pattern for file names admits no absolute path and no '.' or '..' part;
+    # a symlink that leads out is a problem of verify_bundle (it is not a regular file)
     return data
 
 
@@ -174,13 +215,22 @@ def read_bundle(root: str | Path) -> Bundle:
         if path.stem != item["id"]:
             raise BundleError(f"{rel}: id: file name says {path.stem!r} but the item id is {item['id']!r}")
         for j, fig in enumerate(item["figures"]):
-            for field, (frel, _digest) in zip(("path", "print.path"), figure_files(fig)):
+            for field, (frel, digest) in zip(("path", "print.path"), figure_files(fig)):
                 try:
                     fpath = safe_join(root, frel)
                 except UserError as e:
                     raise BundleError(f"{rel}: figures[{j}].{field}: {e}") from None
                 if not fpath.is_file():
                     raise BundleError(f"{rel}: figures[{j}].{field}: {frel} is missing from the bundle")
+                if manifest["files"].get(frel) != digest:
+                    # the manifest could have been re-hashed after figures were swapped
+                    raise BundleError(f"{rel}: figures[{j}].{field.replace('path', 'sha256')}: the item records "
+                                      f"{digest[:12]}... for {frel}, the manifest "
+                                      f"{str(manifest['files'].get(frel, 'nothing'))[:12]}...: the item does not "
+                                      f"hold the figure it was written with")
+                bad = figure_content_problem(fpath)
+                if bad:
+                    raise BundleError(f"{rel}: figures[{j}].{field}: {frel} {bad}")
             mismatch = print_copy_mismatch(root, fig)
             if mismatch:
                 raise BundleError(f"{rel}: figures[{j}].print: {mismatch}")
@@ -188,7 +238,42 @@ def read_bundle(root: str | Path) -> Bundle:
     return Bundle(root=root, manifest=manifest, items=items, trace=trace)
 
 
-_SVG_SIZE = re.compile(rb'<svg\b[^>]*?\swidth="([0-9.]+)(pt|px)?"[^>]*?\sheight="([0-9.]+)(pt|px)?"')
+_SVG_SIZE = re.compile(rb'<svg\b[^>]*?\swidth="([^"]*)"[^>]*?\sheight="([^"]*)"')
+_SVG_LENGTH = re.compile(rb"^\s*([0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\s*(pt|px)?\s*$")
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: largest figure accepted, in pixels (a 200 dpi copy of an A4 page is ~4 Mpx)
+MAX_FIGURE_PIXELS = 64_000_000
+
+
+def figure_content_problem(path: Path) -> str | None:
+    """Why the figure file at ``path`` cannot be shown (empty, not a PNG / SVG, absurd size), or None.
+
+    Only the first bytes are read: a PNG must carry its signature and an IHDR of at
+    most :data:`MAX_FIGURE_PIXELS` non-zero pixels; an SVG must hold an ``<svg`` element
+    near its start. Without this a zero-byte figure renders as a blank box, silently.
+    """
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    if not head:
+        return "is empty (zero bytes); expected the figure's image"
+    if path.suffix == ".png":
+        if not head.startswith(_PNG_MAGIC) or head[12:16] != b"IHDR" or len(head) < 24:
+            return "is not a PNG image (no PNG signature and header)"
+        w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        if not w or not h or w * h > MAX_FIGURE_PIXELS:
+            return f"is a PNG of {w} x {h} px; expected 1 to {MAX_FIGURE_PIXELS / 1e6:g} million pixels"
+        return None
+    if b"<svg" not in head:
+        return "is not an SVG image (no <svg element in its first 4 kB)"
+    return None
+
+
+def _svg_length_pt(raw: bytes) -> float | None:
+    """An SVG width / height attribute in pt (``12``, ``12.5px``, ``9pt``), or None when it is not one."""
+    m = _SVG_LENGTH.match(raw)
+    if m is None:
+        return None
+    return float(raw.strip().rstrip(b"ptx")) * (1.0 if m.group(2) == b"pt" else 0.75)
 
 
 def print_copy_mismatch(root: Path, fig: Mapping) -> str | None:
@@ -208,8 +293,10 @@ def print_copy_mismatch(root: Path, fig: Mapping) -> str | None:
     m = _SVG_SIZE.search(head)
     if m is None or png[12:16] != b"IHDR":
         return None if m is None else f"{printed['path']} is not a PNG file"
-    to_pt = {b"pt": 1.0, b"px": 0.75, None: 0.75}
-    want = [float(m.group(1)) * to_pt[m.group(2)], float(m.group(3)) * to_pt[m.group(4)]]
+    want = [_svg_length_pt(m.group(1)), _svg_length_pt(m.group(2))]
+    if None in want or not all(0 < w < 1e6 for w in want):
+        return (f"{fig['path']} gives its size as width={m.group(1).decode('utf-8', 'replace')[:20]!r} "
+                f"height={m.group(2).decode('utf-8', 'replace')[:20]!r}; expected lengths such as 120, 90.5pt or 64px")
     got_px = [int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")]
     dpi = float(printed["dpi"])
     for axis, pt, px in zip(("wide", "high"), want, got_px):
@@ -234,25 +321,36 @@ def read_bundle_trace(root: Path) -> Trace:
 
 
 def verify_bundle(root: str | Path) -> list[str]:
-    """Every problem of the bundle's files against its manifest: missing, extra, changed.
+    """Every problem of the bundle's files against its manifest; empty when the bundle is intact.
 
-    Returns an empty list when the bundle is intact.
+    Missing, extra and changed files; anything that is not a regular file (a symlink,
+    a FIFO, a device; listed or not); and a ``bundle_id`` that is not the one its
+    evidence files give (:func:`compute_bundle_id`). Untrusted names are escaped
+    (:func:`evidence.escape.shown`), so a file name cannot forge a line of the report.
     """
     root = Path(root)
     manifest = read_manifest(root)
     listed: dict[str, str] = manifest["files"]
-    present = _hash_tree(root)
-    problems = []
+    files, others = _walk(root)
+    present = {rel: sha256_file(root / rel) for rel in files}
+    odd = {o.rsplit(" (", 1)[0] for o in others}
+    problems = [f"not a regular file: {shown(o)}; a bundle holds regular files only" for o in others]
     for rel in sorted(set(listed) | set(present)):
         if rel not in present:
-            problems.append(f"missing: {rel}")
+            if rel not in odd:
+                problems.append(f"missing: {shown(rel)}")
         elif rel not in listed:
             left = (" (a render's scratch folder: a render of this bundle is in progress - run this again when "
                     "it has finished - or was killed, and the next render cleans it up)") \
                 if rel.startswith(RENDER_TMP_PREFIX) else ""
-            problems.append(f"extra: {rel} (not in the manifest){left}")
+            problems.append(f"extra: {shown(rel)} (not in the manifest){left}")
         elif present[rel] != listed[rel]:
-            problems.append(f"changed: {rel} (sha256 {present[rel][:12]}..., manifest says {listed[rel][:12]}...)")
+            problems.append(f"changed: {shown(rel)} (sha256 {present[rel][:12]}..., manifest says {listed[rel][:12]}...)")
+    expected = compute_bundle_id(listed)
+    if manifest["bundle_id"] != expected:
+        problems.append(f"bundle_id: the manifest says {manifest['bundle_id']}, but its evidence files give "
+                        f"{expected}; the id is the address of the content, so the manifest was edited "
+                        f"after assembly")
     return problems
 
 
@@ -285,31 +383,12 @@ def check_bundle(root: str | Path) -> tuple[list[str], Bundle | None]:
     return [], read_bundle(root)
 
 
-def require_verified(root: str | Path, no_verify: bool = False, action: str = "use"
-                     ) -> tuple[Bundle, list[str]]:
-    """The bundle at ``root``, refused (``BundleError`` naming the files) unless it verifies.
-
-    With ``no_verify`` a bundle whose files differ from its manifest is still read
-    (schema and references are always checked: nothing can be shown without them) and
-    the problems are returned, so the caller can record in its output that it worked on
-    an unverified bundle. Returns ``(bundle, problems)``; no problems means verified.
-    ``action`` names what the caller does, for the message (``render``, ``gate``...).
-    """
-    problems, bundle = check_bundle(root)
-    if not problems:
-        assert bundle is not None
-        return bundle, []
-    if not no_verify:
-        raise BundleError(f"{root}: bundle does not verify, refusing to {action} it "
-                          f"(pass --no-verify to {action} it anyway; the output then says 'unverified'):\n  "
-                          + "\n  ".join(problems))
-    return read_bundle(root), problems
-
-
 def add_to_manifest(root: Path, rel_paths: Iterable[str]) -> None:
     """Record (or re-record) the sha256 of files written into the bundle after assembly.
 
-    Under :func:`manifest_lock`, so that concurrent updates of one bundle all land.
+    Under :func:`manifest_lock`, so that concurrent updates of one bundle all land. The
+    bundle id is recomputed: it changes only when an evidence file (not one of
+    :data:`DERIVED_FILES`) is added or changed.
     """
     root = Path(root)
     with manifest_lock(root):
@@ -317,43 +396,6 @@ def add_to_manifest(root: Path, rel_paths: Iterable[str]) -> None:
         for rel in rel_paths:
             manifest["files"][rel] = sha256_file(safe_join(root, rel))
         manifest["files"] = dict(sorted(manifest["files"].items()))
+        # the id is the content's address: an evidence file added changes it (a derived one does not)
+        manifest["bundle_id"] = compute_bundle_id(manifest["files"])
         write_json_atomic(root / MANIFEST, manifest)
-
-
-def pack_bundle(root: str | Path, out: str | Path, force: bool = False) -> Path:
-    """Write a deterministic ``.tar.gz`` of the bundle (same bundle, same bytes).
-
-    Only the manifest and the files it lists are packed, under a top folder named by
-    the bundle id; timestamps, owners and permissions are normalised. The bundle must
-    pass every check of ``evidence verify`` first (:func:`check_bundle`: hashes, schema,
-    figure references), so a pack never carries a tampered or invalid file.
-    """
-    root, out = Path(root), Path(out)
-    problems, _ = check_bundle(root)
-    if problems:
-        raise BundleError(f"{root}: bundle does not verify, refusing to pack:\n  " + "\n  ".join(problems))
-    if out.exists() and not force:
-        raise UserError(f"{out}: exists; pass --force to overwrite")
-    manifest = read_manifest(root)
-    top = manifest["bundle_id"]
-    buf = io.BytesIO()
-    with gzip.GzipFile(filename="", mode="wb", fileobj=buf, mtime=0, compresslevel=9) as gz:
-        with tarfile.open(fileobj=gz, mode="w", format=tarfile.PAX_FORMAT) as tar:
-            names = [MANIFEST, *sorted(manifest["files"])]
-            dirs = sorted({str(Path(n).parent) for n in names if "/" in n} |
-                          {str(p) for n in names for p in Path(n).parents if str(p) != "."})
-            for d in [""] + dirs:
-                ti = tarfile.TarInfo(f"{top}/{d}".rstrip("/"))
-                ti.type, ti.mode, ti.mtime = tarfile.DIRTYPE, 0o755, 0
-                tar.addfile(ti)
-            for name in names:
-                data = (root / name).read_bytes()
-                ti = tarfile.TarInfo(f"{top}/{name}")
-                ti.size, ti.mode, ti.mtime = len(data), 0o644, 0
-                ti.uid = ti.gid = 0
-                ti.uname = ti.gname = ""
-                tar.addfile(ti, io.BytesIO(data))
-    from ..fsutil import write_bytes_atomic
-
-    write_bytes_atomic(out, buf.getvalue())
-    return out

@@ -14,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import UserError
-from .common import check_output_path
+from .common import add_trust_args, check_output_path, refuse_inside_bundle, trust_of
 
 DEFAULT_OUT = "argument.gsn.yaml"
 
@@ -32,24 +32,28 @@ def add_commands(sub) -> None:
     s.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     s.add_argument("--no-verify", action="store_true",
                    help="export from a bundle whose files do not match its manifest (the file says UNVERIFIED)")
+    add_trust_args(s)
     s.set_defaults(func=_cmd_argument)
 
 
 def _cmd_argument(a) -> int:
-    from ..bundle.store import require_verified
+    from ..bundle.trust import open_bundle
     from ..fsutil import write_text_atomic
     from ..render.context import assess
     from ..render.gsn import gsn2x_yaml
 
     check_output_path(a.out, "--out", want_dir=False)
+    refuse_inside_bundle(a.out, a.bundle)
     if a.out.exists() and not a.force:
         raise UserError(f"{a.out}: exists; pass --force to overwrite")
-    bundle, problems = require_verified(a.bundle, a.no_verify, action="export the argument of")
+    checked = open_bundle(a.bundle, action="export the argument of", no_verify=a.no_verify, trust=trust_of(a))
+    bundle, problems = checked.bundle, checked.problems
     _, _, defeaters, arg = assess(bundle)
     header = [f"GSN argument of evidence bundle {bundle.manifest['bundle_id']} (written by evidence argument;",
               "gsn2x format: element id -> text, supportedBy, inContextOf, challenges, undeveloped)"]
     if problems:
-        header.append(f"UNVERIFIED: the bundle's files do not match its manifest ({len(problems)} problem(s))")
+        header.append(f"UNVERIFIED: the bundle's files or signature do not check out ({len(problems)} problem(s))")
+    header.append(f"signature: {checked.signature.line()}")
     write_text_atomic(a.out, gsn2x_yaml(arg, header, a.dossier_url))
     n_undeveloped = sum(e.undeveloped for e in arg.elements.values())
     print(a.out)

@@ -21,3 +21,25 @@ def check_output_path(path: str | Path, flag: str, want_dir: bool) -> None:
             if not parent.is_dir():
                 raise UserError(f"{flag} {path}: {parent} is not a directory")
             break
+
+
+def add_trust_args(parser) -> None:
+    """Add ``--pubkey PUB`` (repeatable): the bundle must be signed by one of these keys."""
+    parser.add_argument("--pubkey", action="append", default=[], metavar="PUB",
+                        help="require a valid signature by this public key (from evidence keygen; repeatable; "
+                             "EVIDENCE_TRUSTED_KEYS names a file of trusted keys too)")
+
+
+def trust_of(args, require_signature: bool = False):
+    """The :class:`~evidence.bundle.trust.Trust` of parsed ``args`` (``--pubkey``) and the environment."""
+    from ..bundle.trust import trust_from
+
+    return trust_from(getattr(args, "pubkey", None) or (), require_signature=require_signature)
+
+
+def refuse_inside_bundle(out: str | Path, bundle: str | Path, flag: str = "--out") -> None:
+    """Refuse an output path inside ``bundle``: an extra file there would make the bundle fail verify."""
+    p, f = Path(out).absolute().resolve(), Path(bundle).absolute().resolve()
+    if p == f or f in p.parents:
+        raise UserError(f"{flag} {out}: inside the bundle {bundle} (an extra file there would make the bundle "
+                        f"fail verify and break its signature's scope); write it outside the bundle")

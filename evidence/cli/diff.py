@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..errors import UserError
+from .common import add_trust_args, trust_of
 
 
 def add_commands(sub) -> None:
@@ -17,6 +18,7 @@ def add_commands(sub) -> None:
     s.add_argument("--precision", type=int, default=4, metavar="N", help="significant digits (default 4)")
     s.add_argument("--no-verify", action="store_true",
                    help="compare bundles whose files do not match their manifest anyway (the output says so)")
+    add_trust_args(s)
     s.set_defaults(func=_cmd_diff)
 
 
@@ -25,7 +27,7 @@ def _cmd_diff(a) -> int:
 
     if not 1 <= a.precision <= 17:
         raise UserError(f"--precision {a.precision}: expected 1 to 17 significant digits")
-    d = diff_bundles(a.bundles, no_verify=a.no_verify)
+    d = diff_bundles(a.bundles, no_verify=a.no_verify, trust=trust_of(a))
     if a.json:
         print(format_json(d, a.all), end="")
     elif a.md:

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserError
+from .common import add_trust_args
 
 FORMAT = "evidence-ooms-monitor"
 FORMAT_VERSION = 1
@@ -54,6 +55,7 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
     e.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     e.add_argument("--no-verify", action="store_true",
                    help="export from a bundle whose files do not match its manifest (the file records it)")
+    add_trust_args(e)
     e.set_defaults(func=cmd_export)
 
     s = sub.add_parser("score", help="p_IMS of images, and the atoms that failed to fire",
@@ -139,21 +141,25 @@ def _coder(item: dict, where: str) -> str:
 
 
 def cmd_export(a) -> int:
-    from ..bundle.store import require_verified
-    from .common import check_output_path
+    from ..bundle.trust import open_bundle
     from ..fsutil import write_text_atomic
     from ..runners.ooms import MONITOR_ITEM
+    from .common import check_output_path, refuse_inside_bundle, trust_of
 
     check_output_path(a.out, "--out", want_dir=False)
+    refuse_inside_bundle(a.out, a.bundle)
     if a.out.exists() and not a.force:
         raise UserError(f"--out {a.out}: exists; pass --force to overwrite it")
-    bundle, problems = require_verified(a.bundle, a.no_verify, action="export a monitor from")
+    checked = open_bundle(a.bundle, action="export a monitor from", no_verify=a.no_verify, trust=trust_of(a))
+    bundle, problems = checked.bundle, checked.problems
     item = bundle.items.get(MONITOR_ITEM)
     if item is None:
         raise UserError(f"{a.bundle}: has no {MONITOR_ITEM} item; run the 'ooms' stage (run.stages) to make one")
     doc = monitor_from_item(item, a.retention, f"{a.bundle}/items/{MONITOR_ITEM}.json")
     doc["source"] = {"bundle_id": bundle.manifest.get("bundle_id"), "item": MONITOR_ITEM,
-                     "config_sha256": item["provenance"].get("config_sha256"), "verified": not problems}
+                     "config_sha256": item["provenance"].get("config_sha256"), "verified": not problems,
+                     "signature": checked.signature.state, "signer": checked.signature.fingerprint,
+                     "signer_trusted": checked.signature.trusted_by is not None}
     write_text_atomic(a.out, json.dumps(doc, indent=2, sort_keys=True) + "\n")
     print(f"{a.out}: {len(doc['atoms'])} atom(s), b = {doc['b']:.6g}, threshold p_IMS < {doc['threshold']:.6g} "
           f"flags out of scope (keeps {doc['retention']:.0%} of in-scope evaluation samples)")

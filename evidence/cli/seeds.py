@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from .common import check_output_path
+from .common import add_trust_args, check_output_path, trust_of
 
 
 def add_commands(sub) -> None:
@@ -20,6 +20,7 @@ def add_commands(sub) -> None:
     s.add_argument("--no-pdf", action="store_true", help="render HTML only")
     s.add_argument("--no-verify", action="store_true",
                    help="aggregate bundles whose files do not match their manifest anyway (recorded)")
+    add_trust_args(s)
     s.set_defaults(func=_cmd_aggregate)
 
 
@@ -28,7 +29,7 @@ def _cmd_aggregate(a) -> int:
 
     check_output_path(a.out, "--out", want_dir=True)
     rep = aggregate_runs(a.runs, a.out, allow_config_mismatch=a.allow_config_mismatch, force=a.force,
-                         no_verify=a.no_verify, render=not a.no_render, pdf=not a.no_pdf,
+                         no_verify=a.no_verify, render=not a.no_render, pdf=not a.no_pdf, trust=trust_of(a),
                          log=lambda m: print(m, file=sys.stderr, flush=True))
     print(f"{rep.bundle}  (seeds {', '.join(map(str, rep.seeds))}; seeds.stability "
           f"{'included' if rep.stability else 'not computed'})")

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import jinja2
 
-from ..bundle.signing import check_bundle_signature
-from ..bundle.store import MANIFEST, RENDER_TMP_PREFIX, manifest_lock, read_manifest, require_verified
+from ..bundle.store import MANIFEST, RENDER_TMP_PREFIX, manifest_lock, read_manifest
+from ..bundle.trust import SignatureStatus, Trust, open_bundle, signature_status
 from ..errors import UserError
 from ..fsutil import (WriteError, atomic_path, make_temp_dir, sha256_file, write_bytes_atomic, write_json_atomic,
                       write_text_atomic)
@@ -41,6 +41,7 @@ class RenderReport:
     refused: list[tuple[str, str]] = field(default_factory=list)  #: (url, reason)
     overall: str = ""
     verified: bool = True  #: False: rendered with no_verify from a bundle that does not verify
+    signature: str = ""  #: what the cover says of the signature (SignatureStatus.line)
 
 
 def template_env() -> jinja2.Environment:
@@ -58,15 +59,19 @@ def template_env() -> jinja2.Environment:
 
 
 def render_html(bundle, embed: bool, media: str, ctx: dict | None = None,
-                env: jinja2.Environment | None = None) -> str:
+                env: jinja2.Environment | None = None, signature: SignatureStatus | None = None) -> str:
     """The dossier as an HTML string (``media`` is ``screen`` or ``print``).
 
     ``ctx`` is a :func:`build_context` result for the same ``embed``; built if absent.
     ``env`` is a :func:`template_env` to reuse (its compiled templates with it).
+    ``signature`` is what the bundle's checks found (checked here, with no trusted
+    key, when absent).
     """
     env = template_env() if env is None else env
     ctx = build_context(bundle, embed=embed) if ctx is None else ctx
-    ctx = {"signature": signature_view(bundle), **ctx}
+    if signature is None:
+        signature = signature_status(bundle.root, bundle.manifest)
+    ctx = {"signature": signature_view(signature), **ctx}
     css = env.get_template("dossier.css").render(media=media)
     if media == "print":
         css = inline_css_variables(css)
@@ -95,11 +100,13 @@ def inline_css_variables(css: str) -> str:
 
 
 def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_verify: bool = False,
-                  max_rows: int = DEFAULT_MAX_ROWS) -> RenderReport:
+                  max_rows: int = DEFAULT_MAX_ROWS, trust: Trust | None = None) -> RenderReport:
     """Write ``dossier.html`` (and ``dossier.pdf``) into bundle ``root``; update its manifest.
 
-    The bundle must verify first (:func:`require_verified`); with ``no_verify`` one that
-    does not is rendered anyway and the cover says so. An existing dossier is replaced
+    The bundle must verify first, its signature and the ``trust`` anchors included
+    (:func:`evidence.bundle.trust.open_bundle`); with ``no_verify`` one that does not is
+    rendered anyway and the cover says so. The cover says who signed and whether that
+    key was checked against a trusted one. An existing dossier is replaced
     only with ``force``; without ``pdf`` an old ``dossier.pdf`` is removed (it would no
     longer match the HTML). Tables longer than ``max_rows`` rows show their first
     ``max_rows`` rows and point at the item file. Resources the PDF refers to outside the
@@ -114,13 +121,14 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
     if max_rows < 1:
         raise UserError(f"--max-rows: expected a positive number of rows, got {max_rows}")
     _remove_stale_scratch(root)
-    bundle, problems = require_verified(root, no_verify, action="render")
+    checked = open_bundle(root, action="render", no_verify=no_verify, trust=trust)
+    bundle, problems = checked.bundle, checked.problems
     html_path, pdf_path = root / HTML_NAME, root / PDF_NAME
     existing = [p for p in (html_path, pdf_path) if p.exists()]
     if existing and not force:
         raise UserError(f"{existing[0]}: exists; pass --force to render again")
     integrity = integrity_view(bundle, problems)
-    report = RenderReport(html=html_path, pdf=None, verified=not problems)
+    report = RenderReport(html=html_path, pdf=None, verified=not problems, signature=checked.signature.line())
     scratch = make_temp_dir(root, RENDER_TMP_PREFIX)
     job = None
     try:
@@ -132,11 +140,13 @@ def render_bundle(root: str | Path, pdf: bool = True, force: bool = False, no_ve
         if pdf:  # the PDF first, in a child process (job.py): the HTML is written meanwhile
             print_ctx = build_context(bundle, embed=False, max_rows=max_rows, integrity=integrity, pdf=True)
             new[PDF_NAME] = scratch / PDF_NAME
-            job = Job(_pdf_job, render_html(bundle, embed=False, media="print", ctx=print_ctx, env=env), root,
+            job = Job(_pdf_job, render_html(bundle, embed=False, media="print", ctx=print_ctx, env=env,
+                                             signature=checked.signature), root,
                       new[PDF_NAME], bundle.manifest)
         html_ctx = build_context(bundle, embed=True, max_rows=max_rows, integrity=integrity)
         report.overall = html_ctx["overall"]
-        write_text_atomic(new[HTML_NAME], render_html(bundle, embed=True, media="screen", ctx=html_ctx, env=env))
+        write_text_atomic(new[HTML_NAME], render_html(bundle, embed=True, media="screen", ctx=html_ctx, env=env,
+                                                      signature=checked.signature))
         if job is not None:
             report.refused = job.result()
             report.pdf = pdf_path
@@ -169,7 +179,7 @@ def _remove_stale_scratch(root: Path) -> None:
     try:
         listed = read_manifest(root)["files"]
     except UserError:
-        return  # not a bundle: require_verified says so
+        return  # not a bundle: open_bundle says so
     for stale in root.glob(RENDER_TMP_PREFIX + "*"):
         if not stale.is_dir() or any(rel.startswith(stale.name + "/") for rel in listed):
             continue
@@ -240,21 +250,25 @@ def _gc_paused():
             gc.enable()
 
 
-def signature_view(bundle) -> dict:
-    """The cover's signature line: ``{"text", "fingerprint"}`` from the bundle's signature.json.
+def signature_view(status: SignatureStatus) -> dict:
+    """The cover's signature line: ``{"text", "fingerprint"}`` from what the checks found.
 
-    The signature is checked against the key it names (whether that key is trusted is
-    for ``evidence verify --pubkey``); an invalid one is said, not hidden.
+    An invalid signature, or one by a key that is not trusted (only with --no-verify),
+    is said, not hidden; so is a valid one whose key nobody checked against a trusted key.
     """
-    try:
-        sig = check_bundle_signature(bundle.root)
-    except UserError as e:
-        return {"text": f"INVALID signature file ({e})", "fingerprint": None}
-    if sig.fingerprint is None and not sig.problems:
-        return {"text": "unsigned", "fingerprint": None}
-    if sig.problems:
-        return {"text": "INVALID signature: " + "; ".join(sig.problems), "fingerprint": None}
-    return {"text": "Ed25519, key fingerprint (sha256)", "fingerprint": sig.fingerprint}
+    if status.state == "unsigned":
+        return {"text": "unsigned" + (" (REFUSED: a signature was required)" if status.problems else ""),
+                "fingerprint": None}
+    if status.state == "invalid":
+        return {"text": "INVALID signature: " + "; ".join(status.problems), "fingerprint": None}
+    if status.trusted_by is not None:
+        text = f"Ed25519, checked against a trusted key ({status.trusted_by.source}); key fingerprint (sha256)"
+    elif status.anchors_given:
+        text = "Ed25519, intact, but NOT by any of the trusted keys; key fingerprint (sha256)"
+    else:
+        text = ("Ed25519, intact; the key was not checked against a trusted key (render with --pubkey or "
+                "EVIDENCE_TRUSTED_KEYS to check it); key fingerprint (sha256)")
+    return {"text": text, "fingerprint": status.fingerprint}
 
 
 def _commit(root: Path, scratch: Path, new: dict[str, Path], remove: list[str]) -> None:

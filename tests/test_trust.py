@@ -1,0 +1,280 @@
+"""Trust end to end: signatures enforced by every reader, content-addressed ids, escaped output.
+
+The attacker here edits the evidence of a signed bundle and re-hashes its manifest (and
+recomputes its id), which only a signature can catch; every command that reads a
+bundle must then refuse it, not only ``verify``.
+"""
+
+import json
+import os
+import shutil
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from conftest import bundle_from, make_item, svg_figure
+from evidence.bundle.signing import fingerprint, load_public_key
+from evidence.bundle.store import MANIFEST, compute_bundle_id, read_manifest, verify_bundle
+from evidence.bundle.trust import TRUSTED_KEYS_ENV
+from evidence.cli import main
+from evidence.fsutil import sha256_file
+
+
+def _bundle(tmp_path, name="bundle", ve=0.95, unit="", figures=True):
+    stage = tmp_path / f"stage-{name}"
+    figs = [svg_figure(stage, "a.svg", "first"), svg_figure(stage, "b.svg", "second")] if figures else []
+    items = [make_item("ksvd.fit", {"variance_explained": ve}, claims=["CLM-DICT"], objectives=["EXP-03"],
+                       figures=figs),
+             make_item("reliance.split", {"content_share": 0.8}, claims=["CLM-REL"], objectives=["HF-01"])]
+    if unit:
+        items[0]["metrics"]["variance_explained"]["unit"] = unit
+    return bundle_from(tmp_path, items, stage, name=name)
+
+
+@pytest.fixture
+def keys(tmp_path):
+    out = {}
+    for k in ("a", "b"):
+        assert main(["keygen", "--out", str(tmp_path / "keys" / k)]) == 0
+        out[k] = (tmp_path / "keys" / k, tmp_path / "keys" / f"{k}.pub")
+    return out
+
+
+def forge(root, rels):
+    """What an attacker does after editing files: re-hash them and recompute the bundle id."""
+    m = read_manifest(root)
+    for rel in rels:
+        m["files"][rel] = sha256_file(root / rel)
+    m["bundle_id"] = compute_bundle_id(m["files"])
+    (root / MANIFEST).write_text(json.dumps(m, indent=2, sort_keys=True))
+
+
+def _edit_metric(root, value):
+    p = root / "items" / "ksvd.fit.json"
+    item = json.loads(p.read_text())
+    item["metrics"]["variance_explained"]["value"] = value
+    p.write_text(json.dumps(item))
+
+
+def _run(capsys, *argv):
+    capsys.readouterr()
+    rc = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_a_signed_bundle_changed_and_rehashed_is_refused_by_every_reader(tmp_path, keys, capsys):
+    root = _bundle(tmp_path, ve=0.5)
+    other = _bundle(tmp_path, name="other", ve=0.96)
+    assert main(["sign", str(root), "--key", str(keys["a"][0])]) == 0
+    _edit_metric(root, 0.99)  # the failing dictionary check would now pass
+    forge(root, ["items/ksvd.fit.json"])
+    assert verify_bundle(root) == []  # hashes and id agree: only the signature knows
+    signer = fingerprint(load_public_key(keys["a"][1]))
+    commands = {
+        "gate": ["gate", root],
+        "render": ["render", root, "--no-pdf"],
+        "summary": ["summary", root],
+        "pack": ["pack", root, "--out", tmp_path / "x.tar.gz"],
+        "diff": ["diff", root, other],
+        "argument": ["argument", root, "--out", tmp_path / "arg.gsn.yaml"],
+        "monitor export": ["monitor", "export", root, "--out", tmp_path / "m.json"],
+        "aggregate": ["aggregate", root, other, "--out", tmp_path / "agg", "--no-render"],
+    }
+    for name, argv in commands.items():
+        rc, out, err = _run(capsys, *argv)
+        assert rc == 2, (name, rc, out, err)
+        assert "does not match the manifest" in err and signer in err, (name, err)
+        # the signature records what it signed, so the changed file is named
+        assert "evidence changed since signing: items/ksvd.fit.json" in err, (name, err)
+    assert not (tmp_path / "x.tar.gz").exists() and not (tmp_path / "agg").exists()
+    rc, out, _ = _run(capsys, "verify", root)
+    assert rc == 1 and "evidence changed since signing: items/ksvd.fit.json" in out
+    # --no-verify shows the checks but never lets the gate pass
+    rc, out, err = _run(capsys, "gate", root, "--no-verify")
+    assert rc == 1 and "UNVERIFIED" in err
+    report = ET.parse(root / "junit.xml").getroot()
+    props = {p.get("name"): p.get("value") for p in report.iter("property")}
+    assert props["bundle_verified"] == "false" and props["signature"] == "invalid"
+    assert any(tc.get("name") == "bundle.integrity" and tc.find("failure") is not None for tc in report.iter("testcase"))
+
+
+def test_trusted_keys_from_pubkey_env_and_policy(tmp_path, keys, capsys, monkeypatch):
+    root = _bundle(tmp_path)
+    a_pub, b_pub = keys["a"][1], keys["b"][1]
+    ok = tmp_path / "ok.yaml"
+    ok.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.9\n')
+    # unsigned: fine without anchors, refused once a key is required
+    assert _run(capsys, "gate", root, "--policy", ok)[0] == 0
+    rc, _, err = _run(capsys, "gate", root, "--policy", ok, "--pubkey", a_pub)
+    assert rc == 2 and "unsigned" in err and "required" in err
+    main(["sign", str(root), "--key", str(keys["b"][0])])
+    rc, _, err = _run(capsys, "render", root, "--no-pdf", "--pubkey", a_pub)
+    assert rc == 2 and "not a trusted key" in err and fingerprint(load_public_key(b_pub)) in err
+    rc, out, _ = _run(capsys, "gate", root, "--policy", ok, "--pubkey", a_pub, "--pubkey", b_pub)
+    assert rc == 0 and "checked against a trusted key (--pubkey" in out
+    props = {p.get("name"): p.get("value") for p in ET.parse(root / "junit.xml").getroot().iter("property")}
+    assert props["signer"] == fingerprint(load_public_key(b_pub)) and props["signer_trusted"] == "true"
+    # without anchors the report says the key was not checked
+    _run(capsys, "gate", root, "--policy", ok)
+    props = {p.get("name"): p.get("value") for p in ET.parse(root / "junit.xml").getroot().iter("property")}
+    assert props["signature"] == "valid" and props["signer_trusted"] == "not checked"
+    # a file of trusted keys: one PEM block and a fingerprint line
+    trusted = tmp_path / "trusted.keys"
+    trusted.write_text("# CI keys\n" + a_pub.read_text() + fingerprint(load_public_key(b_pub)) + "\n")
+    monkeypatch.setenv(TRUSTED_KEYS_ENV, str(trusted))
+    assert _run(capsys, "summary", root)[0] == 0
+    trusted.write_text(a_pub.read_text())
+    rc, _, err = _run(capsys, "pack", root, "--out", tmp_path / "p.tar.gz")
+    assert rc == 2 and TRUSTED_KEYS_ENV in err
+    monkeypatch.delenv(TRUSTED_KEYS_ENV)
+    # a policy can ask for a signature, and for a given key (path relative to the policy)
+    shutil.copy(a_pub, tmp_path / "a.pub")
+    pol = tmp_path / "policy.yaml"
+    pol.write_text("require_signature: true\ntrusted_keys: [a.pub]\nchecks:\n"
+                   "  - metric: ksvd.fit.variance_explained\n    \">=\": 0.9\n")
+    rc, _, err = _run(capsys, "gate", root, "--policy", pol)
+    assert rc == 2 and "trusted_keys[0]" in err
+    pol.write_text("require_signature: yes please\nchecks: [{metric: ksvd.fit.variance_explained, '>=': 0.9}]\n")
+    rc, _, err = _run(capsys, "gate", root, "--policy", pol)
+    assert rc == 2 and "require_signature: expected true or false" in err
+
+
+def test_cover_says_who_signed_and_whether_the_key_was_trusted(tmp_path, keys, capsys):
+    root = _bundle(tmp_path)
+    main(["sign", str(root), "--key", str(keys["a"][0])])
+    assert _run(capsys, "render", root, "--no-pdf", "--pubkey", keys["a"][1])[0] == 0
+    cover = (root / "dossier.html").read_text()
+    line = cover[cover.index('id="signature"'):][:600]
+    assert "checked against a trusted key" in line and fingerprint(load_public_key(keys["a"][1])) in line
+    assert _run(capsys, "render", root, "--no-pdf", "--force")[0] == 0
+    line = (root / "dossier.html").read_text()
+    assert "was not checked against a trusted key" in line[line.index('id="signature"'):][:600]
+
+
+def test_bundle_id_is_recomputed_on_every_read(tmp_path, capsys):
+    root = _bundle(tmp_path)
+    m = read_manifest(root)
+    m["bundle_id"] = "ev-" + "0" * 16
+    (root / MANIFEST).write_text(json.dumps(m))
+    rc, out, _ = _run(capsys, "verify", root)
+    assert rc == 1 and "bundle_id: the manifest says ev-0000000000000000" in out
+    assert _run(capsys, "gate", root)[0] == 2
+
+
+def test_swapped_figures_with_a_rehashed_manifest_are_caught(tmp_path, capsys):
+    root = _bundle(tmp_path)
+    a, b = root / "figures" / "a.svg", root / "figures" / "b.svg"
+    da, db = a.read_bytes(), b.read_bytes()
+    a.write_bytes(db)
+    b.write_bytes(da)
+    forge(root, ["figures/a.svg", "figures/b.svg"])
+    assert verify_bundle(root) == []
+    rc, out, _ = _run(capsys, "verify", root)
+    assert rc == 1 and "does not hold the figure it was written with" in out
+    assert _run(capsys, "render", root, "--no-pdf", "--no-verify")[0] == 2  # nothing can be shown from it
+
+
+def test_copies_of_one_run_are_not_two_seeds(tmp_path, capsys):
+    from _seed_bundles import seed_bundle
+
+    a = seed_bundle(tmp_path, 0, {"ksvd.fit": {"variance_explained": 0.95}})
+    copy = tmp_path / "seed-1"
+    shutil.copytree(a, copy)
+    m = read_manifest(copy)
+    m["seed"] = 1  # not in the id: the id stays that of seed 0's evidence
+    (copy / MANIFEST).write_text(json.dumps(m))
+    rc, _, err = _run(capsys, "aggregate", a, copy, "--out", tmp_path / "agg", "--no-render")
+    assert rc == 2 and "are the same bundle" in err
+    rc, _, err = _run(capsys, "diff", a, copy)
+    assert rc == 2 and "are the same bundle" in err
+    # the same items under another id (e.g. a bundle assembled again with other trace files)
+    b = seed_bundle(tmp_path, 1, {"ksvd.fit": {"variance_explained": 0.95}}, name="b")
+    items_b = sorted((b / "items").iterdir())
+    for p in items_b:
+        shutil.copy(a / "items" / p.name, p)
+    (b / "trace" / "claims.yaml").write_text((b / "trace" / "claims.yaml").read_text() + "\n# edited\n")
+    forge(b, [f"items/{p.name}" for p in items_b] + ["trace/claims.yaml"])
+    rc, _, err = _run(capsys, "diff", a, b)
+    assert rc == 2 and "identical evidence items" in err
+
+
+def test_junit_is_well_formed_whatever_units_and_sources_hold(tmp_path, capsys):
+    root = _bundle(tmp_path, unit="px\x1b[31m\x00\x07")
+    pol = tmp_path / "policy.yaml"
+    pol.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.9\n    source: "paper \\x01 \\u0008"\n')
+    assert _run(capsys, "gate", root, "--policy", pol)[0] == 0
+    tree = ET.parse(root / "junit.xml")  # raises on a character XML forbids
+    text = (root / "junit.xml").read_text()
+    assert "\\x1b" in text and "\\x01" in text and "\x1b" not in text
+
+
+def test_diff_json_has_no_infinity(tmp_path, capsys):
+    from _seed_bundles import seed_bundle
+
+    a = seed_bundle(tmp_path, 0, {"ksvd.fit": {"variance_explained": -1e308}})
+    b = seed_bundle(tmp_path, 1, {"ksvd.fit": {"variance_explained": 1e308}})
+    rc, out, _ = _run(capsys, "diff", a, b, "--json")
+    assert rc == 1 and "Infinity" not in out  # 1: the dictionary claim changes verdict
+    row = json.loads(out)["metrics"][0]
+    assert row["change"] is None and row["values"] == [-1e308, 1e308]
+
+
+def test_verify_escapes_names_and_refuses_links_fifos_and_special_files(tmp_path, capsys):
+    root = _bundle(tmp_path)
+    (root / "items" / "spoof\nbundle: OK \x1b[2J").write_text("x")
+    rc, out, _ = _run(capsys, "verify", root)
+    assert rc == 1 and "spoof\\x0abundle: OK \\x1b[2J" in out and "\x1b" not in out
+    assert not any(line.startswith("bundle: OK") for line in out.splitlines())
+    (root / "items" / "spoof\nbundle: OK \x1b[2J").unlink()
+    os.symlink("/etc", root / "figures" / "etc")  # an unlisted symlinked folder
+    os.symlink(root / "nowhere", root / "dangling")
+    os.mkfifo(root / "pipe")
+    rc, out, _ = _run(capsys, "verify", root)
+    assert rc == 1
+    assert "not a regular file: figures/etc (a symbolic link)" in out
+    assert "not a regular file: dangling (a symbolic link)" in out
+    assert "not a regular file: pipe (a FIFO)" in out
+    for p in ("figures/etc", "dangling", "pipe"):
+        (root / p).unlink()
+    # a listed file replaced by a link to a file with the same bytes is refused too
+    target = tmp_path / "outside.json"
+    shutil.copy(root / "items" / "ksvd.fit.json", target)
+    (root / "items" / "ksvd.fit.json").unlink()
+    os.symlink(target, root / "items" / "ksvd.fit.json")
+    rc, out, _ = _run(capsys, "verify", root)
+    assert rc == 1 and "not a regular file: items/ksvd.fit.json (a symbolic link)" in out
+
+
+def test_outputs_inside_the_bundle_are_refused(tmp_path, capsys):
+    root = _bundle(tmp_path)
+    for argv in (["argument", root, "--out", root / "argument.gsn.yaml"],
+                 ["monitor", "export", root, "--out", root / "figures" / "m.json"]):
+        rc, _, err = _run(capsys, *argv)
+        assert rc == 2 and "inside the bundle" in err
+    assert verify_bundle(root) == []
+
+
+def test_figures_that_cannot_be_shown_are_refused_by_name(tmp_path, capsys):
+    stage = tmp_path / "stage"
+    (stage / "figures").mkdir(parents=True)
+    from evidence.bundle.items import figure_entry
+
+    (stage / "figures" / "empty.png").write_bytes(b"")
+    item = make_item("ksvd.fit", {"variance_explained": 0.95}, claims=["CLM-DICT"], objectives=["EXP-03"],
+                     figures=[figure_entry(stage, "figures/empty.png", "nothing")])
+    root = bundle_from(tmp_path, [item], stage)
+    rc, out, _ = _run(capsys, "verify", root)
+    assert rc == 1 and "figures/empty.png is empty (zero bytes)" in out
+    assert _run(capsys, "render", root, "--no-pdf")[0] == 2
+    # an SVG whose size does not parse, with a print copy: a clear error, not a crash
+    svg = stage / "figures" / "odd.svg"
+    svg.write_text('<svg xmlns="http://www.w3.org/2000/svg" width="1.2.3pt" height="10pt"></svg>')
+    png = stage / "figures" / "odd.print.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + (13).to_bytes(4, "big") + b"IHDR" + (10).to_bytes(4, "big") * 2
+                    + b"\x08\x02\x00\x00\x00" + b"\x00" * 4)
+    item = make_item("ksvd.fit", {"variance_explained": 0.95}, claims=["CLM-DICT"], objectives=["EXP-03"],
+                     figures=[figure_entry(stage, "figures/odd.svg", "odd", "figures/odd.print.png", 200)])
+    root = bundle_from(tmp_path, [item], stage, name="odd")
+    rc, out, _ = _run(capsys, "verify", root)
+    assert rc == 1 and "width='1.2.3pt'" in out
