@@ -69,7 +69,7 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
                    help="the dictionary (dictionary.npy of the ksvd stage; default: the run folder's, next to "
                         "CKPT's stage folder)")
     s.add_argument("--cue", choices=("L", "R", "C"), help="paint this cue block before scoring")
-    s.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    s.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (default cpu)")
     s.add_argument("--batch-size", type=int, default=32, metavar="N", help="images per forward pass")
     s.add_argument("--json", action="store_true", help="print one JSON document instead of text lines")
     s.set_defaults(func=cmd_score)
@@ -240,18 +240,13 @@ def _check_hash(path: Path, want: str, what: str, flag: str, monitor: Path) -> N
 
 
 def _load_image(path: Path, size: int, cue: str | None, patch: int) -> np.ndarray:
+    """An image file as a model input: header checked before decoding (:mod:`evidence.data.imageio`)."""
     import cv2
 
     from ..data.crops import paint_cue
-    from ..data.lard import decode_image
+    from ..data.imageio import read_image_file
 
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise UserError(f"{path}: cannot read image: {e.strerror or e}") from None
-    img = decode_image(data)
-    if img is None:
-        raise UserError(f"{path}: not a readable PNG / JPEG image")
+    img = read_image_file(path)
     if img.shape[:2] != (size, size):
         img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
     if cue:
@@ -288,9 +283,14 @@ def score_images(doc: dict, model, D: np.ndarray, crops: list[np.ndarray], devic
 def cmd_score(a) -> int:
     from ..artifacts.dictionary import FILENAME as DICT_FILE
     from ..artifacts.dictionary import read_dictionary
+    from ..data.imageio import check_image_file
+    from ..devices import resolve_device
     from ..model import load_trained
 
+    device = resolve_device(a.device, "--device")  # before the checkpoint, so CUDA is not blamed on it
     doc = load_monitor(a.monitor)
+    for p in a.images:  # every image's header (format, size, pixel cap) before the checkpoint is read
+        check_image_file(p)
     _check_hash(a.checkpoint, doc["model_checkpoint_sha256"], "model checkpoint", "--checkpoint", a.monitor)
     dictionary = a.dictionary
     if dictionary is None:
@@ -302,8 +302,8 @@ def cmd_score(a) -> int:
     _check_hash(dictionary, doc["dictionary_sha256"], "dictionary", "--dictionary", a.monitor)
     if a.batch_size < 1:
         raise UserError(f"--batch-size: expected an integer >= 1, got {a.batch_size}")
-    model, mc = load_trained(a.checkpoint, map_location=a.device)
-    model.to(a.device)
+    model, mc = load_trained(a.checkpoint, map_location=device)
+    model.to(device)
     D = read_dictionary(dictionary)
     if D.shape[1] != doc["n_atoms"]:
         raise UserError(f"{dictionary}: {D.shape[1]} atoms, the monitor {a.monitor} expects {doc['n_atoms']}")
@@ -312,7 +312,7 @@ def cmd_score(a) -> int:
     if size < 1 or patch < 1:
         raise UserError(f"{a.checkpoint}: model_config.backbone lacks img_size / patch_size")
     crops = [_load_image(p, size, a.cue, patch) for p in a.images]
-    records = score_images(doc, model, D, crops, a.device, a.batch_size)
+    records = score_images(doc, model, D, crops, device, a.batch_size)
     if a.json:
         json.dump({"monitor": str(a.monitor), "threshold": doc["threshold"], "retention": doc["retention"],
                    "n_selected": len(doc["atoms"]),
