@@ -64,9 +64,13 @@ def read_trace_file(ref: str, base: Path | None = None) -> tuple[str, str]:
     """(text, origin) of a trace file named ``builtin:NAME`` or by path (relative to ``base``)."""
     if ref.startswith(BUILTIN_PREFIX):
         name = ref[len(BUILTIN_PREFIX):]
+        shipped = sorted(p.name for p in resources.files("evidence.requirements_trace").iterdir()
+                         if p.name.endswith(".yaml"))
+        # a plain name of a shipped file: "builtin:../x" must not reach other package files
+        if name not in shipped:
+            raise TraceError(f"{ref}: no such built-in trace file (built in: "
+                             + ", ".join(BUILTIN_PREFIX + n for n in shipped) + ")")
         res = resources.files("evidence.requirements_trace").joinpath(name)
-        if not res.is_file():
-            raise TraceError(f"{ref}: no such built-in trace file")
         return res.read_text("utf-8"), ref
     p = Path(ref).expanduser()
     if not p.is_absolute() and base is not None:

@@ -278,3 +278,15 @@ def test_figures_that_cannot_be_shown_are_refused_by_name(tmp_path, capsys):
     root = bundle_from(tmp_path, [item], stage, name="odd")
     rc, out, _ = _run(capsys, "verify", root)
     assert rc == 1 and "width='1.2.3pt'" in out
+
+
+def test_builtin_trace_names_cannot_leave_the_shipped_files():
+    from evidence.errors import TraceError
+    from evidence.trace import read_trace_file
+
+    text, origin = read_trace_file("builtin:claims.yaml")
+    assert "claims" in text and origin == "builtin:claims.yaml"
+    for ref in ("builtin:../templates/dossier.html", "builtin:../bundle/schema/item.schema.json",
+                "builtin:/etc/passwd", "builtin:__init__.py"):
+        with pytest.raises(TraceError, match="no such built-in trace file"):
+            read_trace_file(ref)
