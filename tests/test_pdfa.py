@@ -115,6 +115,12 @@ def test_verify_pdf_a_forged_manifest_breaks_the_signature(signed_render, tmp_pa
 
     manifest["files"]["items/ksvd.fit.json"] = hashlib.sha256(att["items/ksvd.fit.json"]).hexdigest()
     att["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True).encode() + b"\n"
+    problems, _ = verify_pdf(_pdf(tmp_path, att), None)
+    assert any(p.startswith("bundle_id: the attached manifest says") for p in problems)  # the id is not updated
+    from evidence.bundle.store import compute_bundle_id
+
+    manifest["bundle_id"] = compute_bundle_id(manifest["files"])
+    att["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True).encode() + b"\n"
     path = _pdf(tmp_path, att)
     problems, sig = verify_pdf(path, None)
     assert problems and all(p.startswith("signature:") for p in problems)  # every hash matches, the signature not

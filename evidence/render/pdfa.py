@@ -24,8 +24,9 @@ from pathlib import Path
 
 from ..bundle.items import schema_errors
 from ..bundle.signing import SIGNATURE, SignatureCheck, check_signature, evidence_manifest, evidence_manifest_bytes
-from ..bundle.store import MANIFEST
+from ..bundle.store import MANIFEST, compute_bundle_id
 from ..errors import UserError
+from ..escape import shown
 from ..fsutil import sha256_bytes
 
 PDF_VARIANT = "pdf/a-3b"
@@ -222,9 +223,9 @@ def verify_pdf(path: str | Path, public_key=None, max_bytes: int | None = None
                         f"conformance {pdfaid.get('conformance', '(none)')}")
     for name, contents in sorted(attachments.items()):
         if len(contents) > 1:
-            problems.append(f"duplicate: {name} is attached {len(contents)} times")
+            problems.append(f"duplicate: {shown(name)} is attached {len(contents)} times")
         if contents[0] is None:
-            problems.append(f"empty: {name} is named but its content is not embedded")
+            problems.append(f"empty: {shown(name)} is named but its content is not embedded")
             attachments[name] = [b""]
     if MANIFEST not in attachments:
         problems.append(f"missing: {MANIFEST} (the PDF carries no evidence manifest)")
@@ -240,13 +241,16 @@ def verify_pdf(path: str | Path, public_key=None, max_bytes: int | None = None
         problems += [f"{MANIFEST} (attached): {e}" for e in errors]
         return problems, None
     listed: dict[str, str] = manifest["files"]
+    if compute_bundle_id(listed) != manifest["bundle_id"]:
+        problems.append(f"bundle_id: the attached manifest says {manifest['bundle_id']}, but its files give "
+                        f"{compute_bundle_id(listed)} (the id is the address of the evidence)")
     for rel in sorted(set(listed) | set(attachments) - {MANIFEST, SIGNATURE}):
         if rel not in attachments:
-            problems.append(f"missing: {rel} (listed in the attached manifest, not attached)")
+            problems.append(f"missing: {shown(rel)} (listed in the attached manifest, not attached)")
         elif rel not in listed:
-            problems.append(f"extra: {rel} (attached, not in the attached manifest)")
+            problems.append(f"extra: {shown(rel)} (attached, not in the attached manifest)")
         elif sha256_bytes(attachments[rel][0]) != listed[rel]:
-            problems.append(f"changed: {rel} (sha256 {sha256_bytes(attachments[rel][0])[:12]}..., "
+            problems.append(f"changed: {shown(rel)} (sha256 {sha256_bytes(attachments[rel][0])[:12]}..., "
                             f"manifest says {listed[rel][:12]}...)")
     sig = None
     if SIGNATURE in attachments:
