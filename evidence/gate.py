@@ -12,7 +12,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .bundle.store import add_to_manifest
+from .bundle.store import write_recorded
 from .bundle.trust import SignatureStatus, Trust, open_bundle, trust_from_entries
 from .escape import for_xml
 from .fsutil import write_bytes_atomic
@@ -120,7 +120,9 @@ def run_gate(bundle_dir: str | Path, policy: str | Path | None = None, junit: st
     checks = pol.checks if pol else bundle.trace.default_checks()
     results = evaluate(checks, bundle.metrics)
     out = Path(junit) if junit else bundle_dir / JUNIT_NAME
-    write_bytes_atomic(out, junit_xml(results, unverified=problems, signature=checked.signature))
+    report = junit_xml(results, unverified=problems, signature=checked.signature)
     if out.resolve().parent == bundle_dir.resolve():
-        add_to_manifest(bundle_dir, [out.name])
+        write_recorded(bundle_dir, out.name, report)  # the report and its manifest entry land together
+    else:
+        write_bytes_atomic(out, report)
     return GateOutcome(results, out, problems, checked.signature)

@@ -158,12 +158,19 @@ def test_run_seeds_shares_the_data_stage_and_resumes(tmp_path, monkeypatch, one_
     assert [r.skipped for r in again] == [True, True] and calls == [0]
     # a stage re-run after its bundle was assembled: its dictionary is not the bundle's evidence
     staged = s1 / "stages" / "ksvd" / "items" / "ksvd.fit.json"
-    item = json.loads(staged.read_text())
+    original = staged.read_text()
+    item = json.loads(original)
     item["provenance"]["started"] = "2099-01-01T00:00:00+00:00"
     staged.write_text(json.dumps(item))
     rep = aggregate_runs([s0, s1], tmp_path / "stale", render=False, log=lambda m: None)
     assert not rep.stability
     assert any("not the item ksvd.fit of" in n and "seed-1" in n for n in rep.notes)
+    # one seed's dictionary copied over the other's: not two trainings, refused naming both
+    staged.write_text(original)
+    dictionary = s1 / "stages" / "ksvd" / "dictionary.npy"
+    dictionary.write_bytes((s0 / "stages" / "ksvd" / "dictionary.npy").read_bytes())
+    with pytest.raises(BundleError, match=r"(?s)seed-0/stages/ksvd/dictionary.npy and .*seed-1.* are identical"):
+        aggregate_runs([s0, s1], tmp_path / "copied", render=False, log=lambda m: None)
 
 
 def test_run_seed_overrides_run_seed(tmp_path):

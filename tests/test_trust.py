@@ -290,3 +290,25 @@ def test_builtin_trace_names_cannot_leave_the_shipped_files():
                 "builtin:/etc/passwd", "builtin:__init__.py"):
         with pytest.raises(TraceError, match="no such built-in trace file"):
             read_trace_file(ref)
+
+
+def test_a_failed_manifest_update_leaves_no_unrecorded_report_or_signature(tmp_path, keys, capsys, monkeypatch):
+    import errno
+
+    from evidence.bundle import store
+
+    root = _bundle(tmp_path)
+    ok = tmp_path / "ok.yaml"
+    ok.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.9\n')
+    assert _run(capsys, "gate", root, "--policy", ok)[0] == 0
+    before = (root / "junit.xml").read_bytes()
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(store, "add_to_manifest", full)
+    ok.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.5\n    source: other\n')
+    assert _run(capsys, "gate", root, "--policy", ok)[0] == 2
+    assert (root / "junit.xml").read_bytes() == before and verify_bundle(root) == []
+    assert _run(capsys, "sign", root, "--key", keys["a"][0])[0] == 2
+    assert not (root / "signature.json").exists() and verify_bundle(root) == []

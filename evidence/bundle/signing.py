@@ -25,8 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import BundleError, UserError
-from ..fsutil import _UMASK, WriteError, load_json, sha256_bytes, write_json_atomic
-from .store import DERIVED_FILES, MANIFEST, SIGNATURE, add_to_manifest, check_bundle, manifest_lock, read_manifest
+from ..fsutil import _UMASK, WriteError, dumps_json, load_json, sha256_bytes
+from .store import (DERIVED_FILES, MANIFEST, SIGNATURE, check_bundle, manifest_lock, read_manifest,
+                    write_recorded)
 
 ALGORITHM = "ed25519"
 SIGNATURE_FORMAT = "evidence-signature/1"
@@ -242,7 +243,7 @@ def _sign_locked(root: Path, key) -> str:
     manifest = read_manifest(root)
     data = evidence_manifest_bytes(manifest)
     fp = fingerprint(key.public_key())
-    write_json_atomic(root / SIGNATURE, {
+    record = {
         "format": SIGNATURE_FORMAT,
         "algorithm": ALGORITHM,
         "signed_file": MANIFEST,
@@ -255,8 +256,8 @@ def _sign_locked(root: Path, key) -> str:
         "public_key": base64.b64encode(_raw_public(key.public_key())).decode("ascii"),
         "fingerprint": fp,
         "signature": base64.b64encode(key.sign(data)).decode("ascii"),
-    })
-    add_to_manifest(root, [SIGNATURE])
+    }
+    write_recorded(root, SIGNATURE, dumps_json(record).encode("utf-8"))  # never a signature the manifest misses
     return fp
 
 

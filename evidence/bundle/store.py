@@ -399,3 +399,27 @@ def add_to_manifest(root: Path, rel_paths: Iterable[str]) -> None:
         # the id is the content's address: an evidence file added changes it (a derived one does not)
         manifest["bundle_id"] = compute_bundle_id(manifest["files"])
         write_json_atomic(root / MANIFEST, manifest)
+
+
+def write_recorded(root: str | Path, rel: str, data: bytes) -> None:
+    """Write bundle file ``rel`` and record it in the manifest as one step.
+
+    Under :func:`manifest_lock`. If recording fails (a full disk when the manifest is
+    rewritten), the previous ``rel`` is put back (or the new one removed), so the bundle
+    verifies afterwards as it did before, never with a file its manifest does not match.
+    """
+    from ..fsutil import write_bytes_atomic
+
+    root = Path(root)
+    target = safe_join(root, rel)
+    with manifest_lock(root):
+        previous = target.read_bytes() if target.is_file() else None
+        write_bytes_atomic(target, data)
+        try:
+            add_to_manifest(root, [rel])
+        except BaseException:
+            if previous is None:
+                target.unlink(missing_ok=True)
+            else:
+                write_bytes_atomic(target, previous)
+            raise
