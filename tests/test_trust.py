@@ -312,3 +312,19 @@ def test_a_failed_manifest_update_leaves_no_unrecorded_report_or_signature(tmp_p
     assert (root / "junit.xml").read_bytes() == before and verify_bundle(root) == []
     assert _run(capsys, "sign", root, "--key", keys["a"][0])[0] == 2
     assert not (root / "signature.json").exists() and verify_bundle(root) == []
+
+
+def test_a_forged_npy_header_is_refused_before_loading(tmp_path):
+    import numpy as np
+
+    from evidence.artifacts.dictionary import read_dictionary, write_dictionary
+    from evidence.errors import ArtifactError
+
+    D = np.eye(4, dtype=np.float32)
+    write_dictionary(tmp_path, D, np.arange(2))
+    assert np.array_equal(read_dictionary(tmp_path), D)
+    path = tmp_path / "dictionary.npy"
+    raw = path.read_bytes()
+    path.write_bytes(raw.replace(b"(4, 4)", b"(400000, 400000)"))  # 640 GB claimed, 64 bytes held
+    with pytest.raises(ArtifactError, match=r"header says shape \[400000, 400000\]"):
+        read_dictionary(tmp_path)

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import ArtifactError
 from ..fsutil import atomic_path
-from .npzio import check_array
+from .npzio import check_array, check_npy_file
 
 FILENAME = "dictionary.npy"
 HOLDOUT = "holdout_images.npy"
@@ -56,6 +56,7 @@ def read_holdout_images(stage_dir: str | Path) -> np.ndarray:
 def _load_npy(path: Path, what: str) -> np.ndarray:
     if not path.is_file():
         raise ArtifactError(f"{path}: {what} not found (did the ksvd stage run?)")
+    check_npy_file(path, what)  # its header against its size, before anything is allocated
     try:
         return np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError) as e:

@@ -164,3 +164,24 @@ def check_index(path: Path, name: str, a: np.ndarray, n: int, of: str) -> None:
     if a.size and (int(a.min()) < 0 or int(a.max()) >= n):
         raise ArtifactError(f"{path}: {name}: expected indices in [0, {n}) into {of!r}, got range "
                             f"[{int(a.min())}, {int(a.max())}]")
+
+
+def check_npy_file(path: Path, what: str) -> None:
+    """Check a plain ``.npy`` file's header against its size before it is loaded (as for an ``.npz`` member).
+
+    ArtifactError naming the file when the header is unreadable, the dtype holds objects,
+    or the shape's bytes are not what the file holds (a forged header would otherwise
+    allocate whatever it claims).
+    """
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as fp:
+            shape, dtype, header = _npy_header(fp)
+    except (OSError, ValueError, EOFError) as e:
+        raise ArtifactError(f"{path}: {what}: not a readable .npy file: {e}") from None
+    if dtype.hasobject:
+        raise ArtifactError(f"{path}: {what}: dtype {dtype} holds Python objects (refused)")
+    nbytes = dtype.itemsize * math.prod(shape)
+    if header + nbytes != size:
+        raise ArtifactError(f"{path}: {what}: its .npy header says shape {list(shape)} of {dtype} ({nbytes} bytes), "
+                            f"but the file holds {size - header} bytes of data")
