@@ -34,6 +34,7 @@ from .config import Config, sha256_of_data
 from .devices import resolve_device
 from .errors import UserError
 from .fsutil import load_json, replace_dir, sha256_file, write_json_atomic
+from .codehash import code_digest
 from .provenance import code_version, software_versions
 from .runlock import LOCK_FILE, run_lock
 from .runners.base import Runner, StageContext, registry
@@ -110,8 +111,10 @@ def stage_key(runner: Runner, config: Config, device: str, upstream_keys: dict[s
               inputs: dict[str, str]) -> str:
     """The cache key of one stage (hex sha256); without the seed for a ``seed_independent`` runner."""
     return sha256_of_data({
-        # the code version too: results of other code are never reused silently
-        "runner": runner.name, "version": runner.version, "code": code_version(),
+        # the code the stage runs (its module and what it imports from evidence), not the
+        # repository's commit: a docs commit or another runner's change re-runs nothing here
+        "runner": runner.name, "version": runner.version,
+        "code": code_digest(type(runner).__module__) or code_version(),
         "seed": None if seed_independent(runner) else config.run.seed, "device": device,
         "sections": {s: config.section_sha256(s) for s in runner.config_sections(config)},
         "upstream": upstream_keys, "inputs": inputs,
