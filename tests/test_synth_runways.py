@@ -20,8 +20,9 @@ from evidence.data.runways import (
 )
 from evidence.errors import UserError
 
-SHARED_DB = Path(__file__).resolve().parents[2] / "shared" / "data" / "lard_runways_database.json"
-needs_db = pytest.mark.skipif(not SHARED_DB.exists(), reason="shared LARD runway database not present")
+#: the LARD runway database (MIT licence, tests/data/LICENSE-LARD.txt) the shipped table derives from,
+#: kept with the tests so that its reproduction is checked on every clone
+SHARED_DB = Path(__file__).resolve().parent / "data" / "lard_runways_database.json"
 
 
 def test_geodetic_to_ecef_known_points_and_round_trip():
@@ -37,7 +38,6 @@ def test_geodetic_to_ecef_known_points_and_round_trip():
     np.testing.assert_allclose(back[:, 2], llh[:, 2], atol=1e-4)
 
 
-@needs_db
 def test_database_ecef_is_spherical_so_the_geodetic_coordinates_are_used():
     """The database's ECEF ``position`` is on a sphere (R = 6371010 m + altitude), not WGS84:
     the table keeps the geodetic coordinates, which is what LARD's own labelling uses."""
@@ -52,7 +52,6 @@ def test_database_ecef_is_spherical_so_the_geodetic_coordinates_are_used():
                 assert np.linalg.norm(p - sph) < 0.01
 
 
-@needs_db
 def test_shipped_table_is_reproducible_from_the_database():
     shipped = load_table()
     assert derive_table(json.loads(SHARED_DB.read_text())) == shipped

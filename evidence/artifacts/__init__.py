@@ -14,6 +14,6 @@ module                 file (in the stage directory)   written by stage
 ``codes``              ``codes.npz``, ``atom_stats.npz`` ``codes``
 =====================  ==============================  ==========================
 
-The trained model (``model.pt`` of the ``training`` stage) is owned by
-:mod:`evidence.model` (``save_trained`` / ``load_trained``).
+The trained model (``model.pt`` of the ``training`` stage) is written by
+:mod:`evidence.training.loop` and read with :func:`evidence.model.load_trained`.
 """

@@ -45,14 +45,6 @@ def read_dictionary(where: str | Path) -> np.ndarray:
     return np.ascontiguousarray(D, dtype=np.float32)
 
 
-def read_holdout_images(stage_dir: str | Path) -> np.ndarray:
-    """Pool image ids held out of the K-SVD fit (int64 [m])."""
-    path = Path(stage_dir) / HOLDOUT
-    a = _load_npy(path, "the held-out image list")
-    check_array(path, "holdout_images", a, "iu", (None,))
-    return a.astype(np.int64)
-
-
 def _load_npy(path: Path, what: str) -> np.ndarray:
     if not path.is_file():
         raise ArtifactError(f"{path}: {what} not found (did the ksvd stage run?)")

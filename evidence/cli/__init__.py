@@ -19,8 +19,6 @@ from ..errors import UserError
 COMMAND_MODULES = ("evidence.cli.run", "evidence.cli.bundle", "evidence.cli.data", "evidence.cli.training",
                    "evidence.cli.monitor", "evidence.cli.signing", "evidence.cli.summary",
                    "evidence.cli.seeds", "evidence.cli.diff", "evidence.cli.argument")
-#: optional extra command modules (skipped when not installed)
-PLUGIN_COMMANDS: tuple[str, ...] = ()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,14 +28,6 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in COMMAND_MODULES:
         importlib.import_module(mod).add_commands(sub)
-    for mod in PLUGIN_COMMANDS:
-        try:
-            m = importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name != mod:  # a real import error inside the module: surface it
-                raise
-            continue
-        m.add_commands(sub)
     return p
 
 

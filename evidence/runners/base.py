@@ -226,14 +226,6 @@ def _save_rgb_png(fig: Any, dest: Path, dpi: float) -> None:
     Image.alpha_composite(Image.new("RGBA", rgba.size, "white"), rgba).convert("RGB").save(dest, format="PNG")
 
 
-def finite_or_none(x: Any) -> float | None:
-    """``float(x)``, or None when ``x`` is None, NaN or infinite (JSON has no NaN)."""
-    if x is None:
-        return None
-    v = float(x)
-    return v if math.isfinite(v) else None
-
-
 def json_safe(obj: Any) -> Any:
     """``obj`` with numpy scalars / arrays made plain and every NaN / inf replaced by None."""
     if isinstance(obj, dict):

@@ -1,5 +1,5 @@
-"""Regressions found in review: nothing the user made is lost or silently replaced, and
-the dossier states no hash of itself."""
+"""Nothing the user made is lost or silently replaced by a rerun, a stage subset, an aggregate or a
+second render; outputs stay out of the bundle; the dossier states no hash of itself."""
 
 from __future__ import annotations
 
