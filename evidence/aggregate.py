@@ -25,7 +25,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .bundle.items import SCHEMA_VERSION, build_item, figure_files
-from .bundle.store import MANIFEST, Bundle, write_bundle
+from .bundle.store import MANIFEST, Bundle, check_bundle_replaceable, write_bundle
 from .bundle.trust import Trust, distinct_inputs, open_bundle
 from .errors import BundleError, UserError
 from .fsutil import load_json, make_temp_dir
@@ -185,8 +185,6 @@ def aggregate_runs(paths: Sequence[str | Path], out: str | Path, allow_config_mi
         if not (out / "manifest.json").is_file():
             raise UserError(f"{out}: is not an evidence bundle (no manifest.json); --force replaces an earlier "
                             f"aggregate bundle only, never another folder")
-        from .pipeline import check_bundle_replaceable
-
         check_bundle_replaceable(out, force=False)  # files someone put into it are named and kept
     sources = load_sources(paths, no_verify, trust=trust)
     sources.sort(key=lambda s: s.seed if s.seed is not None else -1)

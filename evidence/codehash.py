@@ -39,12 +39,34 @@ def _source(module: str) -> Path | None:
     return None
 
 
+def _runtime_nodes(tree: ast.AST):
+    """Every node of ``tree`` but those under ``if TYPE_CHECKING:`` (imports for type hints only)."""
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        yield node
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            todo.extend(node.orelse)
+            continue
+        todo.extend(ast.iter_child_nodes(node))
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or \
+        (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
 @lru_cache(maxsize=None)
 def _imported(module: str, path: Path) -> frozenset[str]:
-    """Modules of ``evidence`` that the source at ``path`` names in any import statement."""
+    """Modules of ``evidence`` that the source at ``path`` imports when it runs.
+
+    Every import statement counts, at the top or inside a function; those under ``if
+    TYPE_CHECKING:`` do not. ``from .pkg import mod`` imports the module ``pkg.mod`` (and
+    ``pkg`` itself only when a name imported is not a module of it).
+    """
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):
+    for node in _runtime_nodes(ast.parse(path.read_bytes(), filename=str(path))):
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names if a.name.split(".")[0] == ROOT_PACKAGE)
         elif isinstance(node, ast.ImportFrom):
@@ -56,10 +78,23 @@ def _imported(module: str, path: Path) -> frozenset[str]:
                 target = node.module or ""
             if target.split(".")[0] != ROOT_PACKAGE:
                 continue
-            found.add(target)
-            # ``from .pkg import mod`` imports a module, not only a name
-            found.update(f"{target}.{a.name}" for a in node.names if _source(f"{target}.{a.name}"))
+            submodules = {f"{target}.{a.name}" for a in node.names if _source(f"{target}.{a.name}")}
+            found.update(submodules)
+            if len(submodules) < len(node.names):
+                found.add(target)
     return frozenset(found)
+
+
+def import_graph() -> dict[str, frozenset[str]]:
+    """Every module of the package -> the package's modules it imports when it runs (:func:`_imported`)."""
+    graph = {}
+    for path in sorted(_PACKAGE_DIR.rglob("*.py")):
+        parts = [ROOT_PACKAGE, *path.relative_to(_PACKAGE_DIR).with_suffix("").parts]
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        name = ".".join(parts)
+        graph[name] = frozenset(m for m in _imported(name, path) if m != name)
+    return graph
 
 
 @lru_cache(maxsize=None)

@@ -29,7 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .bundle.store import foreign_files, now_iso, write_bundle
+from .bundle.store import check_bundle_replaceable, now_iso, write_bundle
 from .config import Config, sha256_of_data
 from .devices import resolve_device
 from .errors import UserError
@@ -295,20 +295,6 @@ def _bundle_is_current(dest: Path, config: Config, trace: Trace, stage_names: li
         return False
     return (not problems and same_trace and manifest.get("config_sha256") == config.sha256()
             and manifest.get("stages") == stage_names)
-
-
-def check_bundle_replaceable(dest: Path, force: bool) -> None:
-    """Refuse to replace bundle folder ``dest`` holding files its manifest does not list, unless ``force``.
-
-    A previous run's own files (items, figures, the dossier and junit.xml it recorded)
-    are replaced freely; anything else was put there by someone and is named.
-    """
-    foreign = foreign_files(dest) if dest.is_dir() else []
-    if foreign and not force:
-        shown = ", ".join(foreign[:10]) + (f" and {len(foreign) - 10} more" if len(foreign) > 10 else "")
-        raise UserError(f"{dest}: holds {len(foreign)} file(s) the bundle does not list: {shown}; "
-                        f"move them out of the bundle folder (it is replaced by every run) or pass --force "
-                        f"to replace it anyway")
 
 
 def stage_timings(out: Path, statuses: list[StageStatus]) -> list[dict]:

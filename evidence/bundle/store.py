@@ -369,6 +369,21 @@ def foreign_files(root: str | Path) -> list[str]:
             if rel not in listed and rel != MANIFEST and not rel.startswith(RENDER_TMP_PREFIX)]
 
 
+def check_bundle_replaceable(dest: Path, force: bool) -> None:
+    """Refuse to replace bundle folder ``dest`` holding files its manifest does not list, unless ``force``.
+
+    A previous run's own files (items, figures, the dossier and junit.xml it recorded)
+    are replaced freely; anything else was put there by someone and is named.
+    """
+    foreign = foreign_files(dest) if dest.is_dir() else []
+    if foreign and not force:
+        names = ", ".join(shown(f) for f in foreign[:10]) + (f" and {len(foreign) - 10} more" if len(foreign) > 10
+                                                            else "")
+        raise UserError(f"{dest}: holds {len(foreign)} file(s) the bundle does not list: {names}; "
+                        f"move them out of the bundle folder (it is replaced by every run) or pass --force "
+                        f"to replace it anyway")
+
+
 def check_bundle(root: str | Path) -> tuple[list[str], Bundle | None]:
     """Everything ``evidence verify`` checks, in one place (verify, pack, gate, render use it).
 
