@@ -13,7 +13,7 @@ from . import __version__
 
 #: distributions whose versions are recorded (import name differs for some)
 TRACKED = ("torch", "numpy", "scipy", "opencv-python-headless", "jinja2", "matplotlib", "weasyprint",
-           "pyyaml", "jsonschema", "numba", "llvmlite")
+           "pydyf", "pillow", "pypdf", "pyyaml", "jsonschema", "numba", "llvmlite", "cryptography")
 
 
 @lru_cache(maxsize=1)
