@@ -15,7 +15,6 @@ from PIL import Image
 
 from evidence.bundle.items import figure_entry, validate_item
 from evidence.errors import BundleError
-from evidence.render.fastpdf import png_idat
 from evidence.runners.base import PRINT_DPI, SVG_RASTER_DPI, print_rendition_path, pyplot, write_figure
 
 
@@ -64,8 +63,6 @@ def test_svg_figure_gets_an_opaque_print_copy_of_its_size(tmp_path):
     im = Image.open(rendition)
     assert im.mode == "RGB"
     assert abs(im.width - width_pt * PRINT_DPI / 72) <= 2  # the SVG's size on paper at PRINT_DPI
-    # an 8-bit RGB PNG without transparency: the PDF takes its data as it is
-    assert png_idat(rendition.read_bytes()) is not None
     # the same drawing: dark ink where the SVG's axes are, a white background
     px = np.asarray(im)
     assert px[0, 0].tolist() == [255, 255, 255] and (px.min(axis=2) < 60).mean() > 0.005

@@ -155,44 +155,13 @@ def test_a_failed_fork_runs_the_job_in_process(monkeypatch):
     assert Job(os.getpid).result() == os.getpid()
 
 
-def _parent_of_a_sleeping_job(w):
-    import time
-
-    job = Job(time.sleep, 60)
-    os.write(w, str(job._pid).encode())
-    time.sleep(60)
-
-
-@pytest.mark.skipif(not FORK, reason="forks on Linux only")
-def test_the_child_dies_with_a_parent_killed_outright():
-    import multiprocessing
-    import time
-
-    r, w = os.pipe()
-    parent = multiprocessing.get_context("fork").Process(target=_parent_of_a_sleeping_job, args=(w,))
-    parent.start()
-    child = int(os.read(r, 32))
-    os.kill(parent.pid, signal.SIGKILL)
-    parent.join(10)
-    for _ in range(100):  # PR_SET_PDEATHSIG: the kernel kills the orphan at once
-        try:
-            with open(f"/proc/{child}/stat") as f:
-                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
-                    break  # dead, waiting for whichever init to reap it
-        except FileNotFoundError:
-            break
-        time.sleep(0.05)
-    else:
-        os.kill(child, signal.SIGKILL)
-        pytest.fail("the PDF child outlived its killed parent")
-
-
 @pytest.mark.skipif(not FORK, reason="forks on Linux only")
 def test_cancel_kills_a_running_child():
     import time
 
     job = Job(time.sleep, 60)
-    pid = job._pid
+    pid = job.pid
+    assert pid is not None and pid != os.getpid()
     job.cancel()
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)  # reaped: gone

@@ -222,9 +222,7 @@ def write_pdf(html: str, root: Path, dest: Path, fetcher: BundleFetcher, bundle_
     """
     import weasyprint
 
-    from .fastpdf import fast_paths
-
-    with _gc_paused(), fast_paths():
+    with _gc_paused():
         doc = weasyprint.HTML(string=html, base_url=str(root.resolve()) + "/", url_fetcher=fetcher)
         with atomic_path(dest) as tmp:
             doc.write_pdf(tmp, pdf_identifier=bundle_id.encode(), custom_metadata=True, pdf_variant=PDF_VARIANT,

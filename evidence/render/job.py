@@ -1,20 +1,20 @@
-"""Run one call in a forked child process while the caller goes on (the PDF beside the HTML).
+"""Run one call in a child process while the caller goes on (the PDF beside the HTML).
 
 Laying the PDF out is single threaded and takes most of a render; on Linux the render
-forks it off, writes the HTML in the meantime on the other core, and collects the
-result. The child inherits everything already imported and loaded (no second start-up),
-and it leaves with ``os._exit``: the few hundred MB of layout objects are never walked
-by the garbage collector, which in-process costs about half a second per dossier
-(benchmarks/render.py). Elsewhere (macOS, Windows, where forking a process that may
-hold threads is unsafe or impossible), or when the fork itself fails, the call simply
-runs in-process when waited on.
+starts it in a child forked by :mod:`multiprocessing` (the "fork" context: the child
+inherits everything already imported, no second start-up), writes the HTML meanwhile on
+the other core and collects the result through a pipe. The child ends with
+``os._exit`` (multiprocessing's way for a forked child), so the few hundred MB of
+layout objects are never walked by the garbage collector, which in-process costs about
+half a second per dossier. Elsewhere (macOS, Windows), with ``EVIDENCE_RENDER_INPROCESS``
+set, or when no child can be started, the call simply runs in-process when waited on.
 """
 
 from __future__ import annotations
 
 import gc
+import multiprocessing
 import os
-import pickle
 import signal
 import sys
 import traceback
@@ -24,7 +24,7 @@ from typing import Any, Callable, Iterator
 from ..errors import UserError
 
 #: forking is used on Linux only; set EVIDENCE_RENDER_INPROCESS=1 to run in-process anyway
-FORK = sys.platform.startswith("linux") and hasattr(os, "fork")
+FORK = sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
 _SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
@@ -61,29 +61,22 @@ def signals_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-def _die_with_parent(parent: int) -> None:
-    """Ask Linux to SIGKILL this process when its parent dies (a parent killed outright)."""
+def _child(conn, fn: Callable[..., Any], args: tuple) -> None:
+    """The child's body: ``fn(*args)``, its value or its error (with the traceback) sent back."""
+    gc.disable()  # nothing is collected before the process ends and frees it all at once
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # no prctl: the parent's cancel() still kills us
-        pass
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
-
-
-def _error_payload(e: BaseException) -> bytes:
-    """``e`` and its traceback pickled for the parent; one that does not survive the round trip goes as its text."""
-    tb = traceback.format_exc()
+        message = (True, fn(*args), "")
+    except BaseException as e:  # noqa: BLE001 - every error goes back to the parent
+        message = (False, e, traceback.format_exc())
     try:
-        payload = pickle.dumps((False, e, tb))
-        pickle.loads(payload)
-        return payload
-    except Exception:  # noqa: BLE001 - e.g. an exception whose __init__ wants other arguments
-        kind = UserError if isinstance(e, UserError) else RuntimeError
-        return pickle.dumps((False, kind(str(e) if kind is UserError else f"{type(e).__name__}: {e}"), tb))
+        conn.send(message)
+    except Exception:  # noqa: BLE001 - an error or value that does not pickle: send its text
+        ok, value, tb = message
+        kind = UserError if isinstance(value, UserError) else RuntimeError
+        conn.send((False, kind(str(value) if kind is UserError else f"{type(value).__name__}: {value}"), tb))
+    finally:
+        conn.close()
 
 
 class Job:
@@ -91,83 +84,56 @@ class Job:
 
     The error raised in the child (a :class:`~evidence.errors.UserError`, a
     ``KeyboardInterrupt``...) is raised again in the caller, with the child's traceback
-    as its cause. A job not waited on is killed by :meth:`cancel` (call it in a
-    ``finally``), so that an interrupted render leaves no process behind; a child whose
-    parent is killed outright is killed with it.
+    as its cause. A job not waited on is ended by :meth:`cancel` (call it in a
+    ``finally``), so that an interrupted render leaves no process behind.
     """
 
     def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
         self._fn, self._args = fn, args
-        self._pid: int | None = None
-        self._fd: int | None = None
-        if not in_process():
-            try:
-                self._start()
-            except BaseException:  # an interrupt delivered as the fork's bookkeeping ends
-                self.cancel()
-                raise
-
-    def _start(self) -> None:
+        self._proc = None
+        self._conn = None
+        if in_process():
+            return
+        ctx = multiprocessing.get_context("fork")
         for stream in (sys.stdout, sys.stderr):  # or the child would print the parent's buffer again
             try:
                 stream.flush()
             except (OSError, ValueError):
                 pass
-        parent = os.getpid()
-        with signals_held():  # no interrupt between the fork and the bookkeeping of its pid
-            r, w = os.pipe()
-            try:
-                pid = os.fork()
-            except OSError:  # no memory or processes left for a fork: run in-process instead
-                os.close(r)
-                os.close(w)
-                return
-            if pid == 0:
-                self._child(r, w, parent)  # never returns
-            os.close(w)
-            self._pid, self._fd = pid, r
-
-    def _child(self, r: int, w: int, parent: int) -> None:
-        code = 0
+        receive, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_child, args=(send, fn, args), daemon=True, name="evidence-pdf")
         try:
-            os.close(r)
-            _die_with_parent(parent)
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-            gc.disable()  # nothing is collected before os._exit frees it all at once
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
-            try:
-                payload = pickle.dumps((True, self._fn(*self._args), ""))
-            except BaseException as e:  # noqa: BLE001 - every error goes back to the parent
-                payload = _error_payload(e)
-            with os.fdopen(w, "wb") as f:
-                f.write(payload)
-        except BaseException:  # noqa: BLE001
-            code = 1
-        finally:
-            for stream in (sys.stdout, sys.stderr):
-                try:
-                    stream.flush()
-                except BaseException:  # noqa: BLE001
-                    pass
-            os._exit(code)
+            with signals_held():  # no interrupt between the fork and knowing the child
+                proc.start()
+        except OSError:  # no memory or processes left for a fork: run in-process instead
+            receive.close()
+            send.close()
+            return
+        send.close()
+        self._proc, self._conn = proc, receive
+
+    @property
+    def pid(self) -> int | None:
+        """The child's process id (None: the call runs in-process)."""
+        return self._proc.pid if self._proc is not None else None
 
     def result(self) -> Any:
         """The call's return value (waiting for the child); its exception is raised here."""
-        if self._pid is None:
+        if self._proc is None:
             return self._fn(*self._args)
-        with os.fdopen(self._fd, "rb") as f:
-            self._fd = None
-            data = f.read()
-        with signals_held():  # the pid is reaped and forgotten together
-            _, status = os.waitpid(self._pid, 0)
-            self._pid = None
-        if not data:
-            if os.WIFSIGNALED(status):
-                raise ChildDied(f"the PDF layout process was killed by signal {os.WTERMSIG(status)}"
+        try:
+            ok, value, tb = self._conn.recv()
+        except EOFError:  # the child ended without sending anything
+            self._proc.join()
+            code = self._proc.exitcode
+            self._close()
+            if code is not None and code < 0:
+                raise ChildDied(f"the PDF layout process was killed by signal {-code}"
                                 + (" (most likely out of memory; render with --no-pdf, or with more memory)"
-                                   if os.WTERMSIG(status) == signal.SIGKILL else ""))
-            raise ChildDied(f"the PDF layout process ended without a result (exit status {os.WEXITSTATUS(status)})")
-        ok, value, tb = pickle.loads(data)  # our own child's bytes, through a pipe only it and we hold
+                                   if -code == signal.SIGKILL else "")) from None
+            raise ChildDied(f"the PDF layout process ended without a result (exit status {code})") from None
+        self._proc.join()
+        self._close()
         if ok:
             return value
         if tb:
@@ -175,15 +141,16 @@ class Job:
         raise value
 
     def cancel(self) -> None:
-        """Kill the child if it still runs (no-op after :meth:`result`)."""
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
-        if self._pid is not None:
-            with signals_held():
-                try:
-                    os.kill(self._pid, signal.SIGKILL)
-                    os.waitpid(self._pid, 0)
-                except (ProcessLookupError, ChildProcessError):
-                    pass
-                self._pid = None
+        """End the child if it still runs (no-op after :meth:`result`)."""
+        if self._proc is not None:
+            if self._proc.is_alive():
+                self._proc.kill()
+            self._proc.join()
+            self._close()
+
+    def _close(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+        if self._proc is not None:
+            self._proc.close()
+        self._proc = self._conn = None

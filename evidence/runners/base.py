@@ -14,7 +14,12 @@ runner reads upstream artifacts through their owner module's reader (package
 :mod:`evidence.artifacts`), calls pure numerics, writes its own artifacts under
 ``ctx.out_dir`` (``ctx.save_json``, ``ctx.save_npz``) and emits evidence items with
 ``ctx.emit(...)`` and figures with ``ctx.save_figure(...)``. Which claims an item
-supports is said in ``claims.yaml`` alone, never by the runner.
+supports is said in ``claims.yaml`` alone, never by the runner, and so is whether a
+number meets a claim: a summary states the measurement (value, interval, sample size)
+and the method states the config that ran, never a claim's threshold; the dossier puts
+the verdict sentence of every check on the item's metrics beside the summary
+(:mod:`evidence.verdicts`). A runner's config holds no threshold of a claim (a key that
+once did is listed in the section's ``REMOVED_KEYS``, see :func:`threshold_key_removed`).
 
 A stage re-runs only when its cache key changes: the runner name and ``version``, its
 config sections, the seed, the keys of the stages it ``requires`` and the sha256 of the
@@ -186,7 +191,7 @@ def write_figure(fig: Any, path: Path, salt: str) -> Path | None:
     dots per inch at :func:`print_rendition_path`, whose path is returned (None for a
     PNG figure). Why: the PDF renderer draws an SVG element by element and lays its text
     out a letter at a time (a dozen plots cost 0.75 s of the demo PDF), while an opaque
-    8-bit PNG goes into the PDF as it is (render/fastpdf.py). The HTML keeps the SVG.
+    8-bit PNG. The HTML keeps the SVG.
     """
     import matplotlib
 
@@ -240,6 +245,18 @@ def json_safe(obj: Any) -> Any:
 
 
 # ----------------------------------------------------------------------------- item helpers
+
+
+def threshold_key_removed(metric_address: str) -> str:
+    """The message for a config key that once set a claim's threshold in a runner's section.
+
+    A section lists such keys in ``REMOVED_KEYS`` (see :mod:`evidence.config`): runners state
+    measurements; the thresholds they are judged against, and the verdict sentences, come
+    from the claims file or the gate policy alone (:mod:`evidence.verdicts`).
+    """
+    return (f"thresholds live in claims.yaml, as a claim's check on {metric_address} (a config points at its "
+            f"own claims file with trace.claims), or in a gate policy (evidence gate --policy); the runner "
+            f"states the measurement and the dossier words the verdict from there. Remove the key")
 
 
 def metric(value: Any, unit: str = "", higher_is_better: bool | None = None,
