@@ -191,7 +191,7 @@ def write_figure(fig: Any, path: Path, salt: str) -> Path | None:
     dots per inch at :func:`print_rendition_path`, whose path is returned (None for a
     PNG figure). Why: the PDF renderer draws an SVG element by element and lays its text
     out a letter at a time (a dozen plots cost 0.75 s of the demo PDF), while an opaque
-    8-bit PNG. The HTML keeps the SVG.
+    8-bit PNG is drawn as one image. The HTML keeps the SVG.
     """
     import matplotlib
 
