@@ -29,6 +29,7 @@ from .bundle.store import MANIFEST, Bundle, check_bundle_replaceable, write_bund
 from .bundle.trust import Trust, distinct_inputs, open_bundle
 from .errors import BundleError, UserError
 from .fsutil import load_json, make_temp_dir
+from .runners.ooms import FRONTIER_ITEM, SWEEP_ATOMS, SWEEP_AUROC, SWEEP_LAMBDA, SWEEP_TABLE
 
 #: runner name of the items the aggregate step computes itself
 RUNNER = "seeds"
@@ -47,7 +48,6 @@ AGGREGATE_EMITS: dict[str, tuple[str, ...]] = {
 HEADLINE = (("training.accuracy", "median_ratio_to_baseline"), ("ksvd.fit", "variance_explained"),
             ("reliance.split", "content_share"), ("ooms.frontier", "auroc_at_lambda_ref"))
 AGGREGATES = ("mean", "std", "min", "max")
-_SWEEP_TABLE = "Lambda sweep"
 
 
 @dataclass
@@ -279,7 +279,7 @@ def _aggregate_item(iid: str, sources: list[Source], staging: Path, prov: dict, 
     tables += [dict(t, title=f"{t['title']} (seed {seed0})") for t in base["tables"]]
     figures = [_copy_figure(sources[[s.seed for s in sources].index(seed0)].bundle.root, staging, f,
                             f"Seed {seed0}: {f['caption']}") for f in base["figures"]]
-    if iid == "ooms.frontier":
+    if iid == FRONTIER_ITEM:
         fig = _frontier_overlay(per, staging, notes)
         if fig is not None:
             figures.insert(0, fig)
@@ -312,12 +312,12 @@ def _sweep(item: dict | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | Non
     """(lambda, atoms selected, AUROC) of an ooms.frontier item's lambda-sweep table."""
     if item is None:
         return None
-    t = next((t for t in item["tables"] if t["title"] == _SWEEP_TABLE), None)
+    t = next((t for t in item["tables"] if t["title"] == SWEEP_TABLE), None)
     if t is None:
         return None
     cols = t["columns"]
     try:
-        ci = [cols.index(c) for c in ("lambda (summed BCE)", "atoms selected", "AUROC")]
+        ci = [cols.index(c) for c in (SWEEP_LAMBDA, SWEEP_ATOMS, SWEEP_AUROC)]
     except ValueError:
         return None
     arr = np.array([[np.nan if r[i] is None else float(r[i]) for i in ci] for r in t["rows"]], dtype=float)

@@ -11,7 +11,9 @@ metadata:
 * ``help``: one line shown in error messages and docs.
 
 Every error names the key path, e.g. ``ooms.lambdas[2]: expected a positive
-number, got -3``; a misspelt key gets a did-you-mean.
+number, got -3``; a misspelt key gets a did-you-mean. A section may list keys it no
+longer has in a class attribute ``REMOVED_KEYS`` (key -> where that setting lives now):
+a config still setting one gets that message instead of "unknown key".
 """
 
 from __future__ import annotations
@@ -243,8 +245,11 @@ def _build_dataclass(cls: type, data: Any, path: str):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     errors: list[str] = []
     kwargs: dict[str, Any] = {}
+    removed = getattr(cls, "REMOVED_KEYS", None) or {}
     for key in data:
-        if key not in fields:
+        if key in removed:  # a key a section once had: say why it went and where that setting lives now
+            errors.append(f"{path}.{key}: no longer a setting; {removed[key]}")
+        elif key not in fields:
             errors.append(f"{path}.{key}: unknown key{_did_you_mean(str(key), fields)}")
     for name, f in fields.items():
         if name not in data:

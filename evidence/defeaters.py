@@ -13,8 +13,11 @@ Rules (one function each, ``RULES`` in order):
   lower bound on a share, to the room left below 1: :func:`relative_margin`).
   Thresholds of exactly 0 are skipped: a count that must be zero has no relative margin.
 * ``fragile split`` (major): evidence computed on the content/style split
-  (``SPLIT_ITEMS``) supports the claim in this bundle and the split's ``stable_fraction`` is below
-  ``MIN_STABLE_FRACTION`` (0.8) or a check on ``content_style.split`` fails.
+  (``SPLIT_ITEMS``) supports the claim in this bundle and a check on ``content_style.split``
+  is not met: one of the checks in force (the claims' or the gate policy's) or, when those
+  have none on the split, a check the claims file declares on it (CLM-CS's
+  ``stable_fraction`` check in the built-in ``claims.yaml``). The threshold is the claims
+  file's or the policy's; this module states none of its own.
 * ``interval crosses threshold`` (major): a passing check on metric ``X`` whose item
   also carries ``X_ci_low`` and ``X_ci_high`` (the bootstrap interval, see
   docs/bundle-format.md, Metric names), or the older spelling ``X_low`` /
@@ -30,7 +33,9 @@ Rules (one function each, ``RULES`` in order):
   else ``min`` / ``max``) does not.
 
 Only passing checks are examined by the margin, interval and seed rules: a failing
-check already fails its claim. Pure logic: no file I/O.
+check already fails its claim. Every comparison with a threshold goes through
+:func:`evidence.policy.passes` and every statement of a check's verdict through
+:func:`evidence.verdicts.check_sentence`. Pure logic: no file I/O.
 """
 
 from __future__ import annotations
@@ -39,14 +44,13 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
-from .policy import COMPARATORS, CheckResult
+from .policy import Check, CheckResult, evaluate, passes
 from .trace import Claim, Trace
+from .verdicts import check_sentence, claims_of_check
 
 MAJOR, MINOR = "major", "minor"
 #: a passing value this close to its threshold (fraction of |threshold|) is a thin margin
 MARGIN_FRACTION = 0.10
-#: below this share of atoms keeping their class under resampling, the content/style split is fragile
-MIN_STABLE_FRACTION = 0.80
 #: the split item and the items computed on its classes
 SPLIT_ITEM = "content_style.split"
 SPLIT_ITEMS = (SPLIT_ITEM, "reliance.split", "ablation.reliance")
@@ -81,6 +85,9 @@ class ClaimFacts:
     results: list[CheckResult]  #: the checks attributed to the claim
     present: list[str]  #: its cited items found in the bundle
     all_results: list[CheckResult]  #: every check of the bundle (a rule may read another claim's)
+    #: the checks the claims file declares (a rule may fall back on them where the policy in force has none)
+    trace_checks: tuple[Check, ...] = ()
+    trace: Trace | None = None  #: for the claims a check speaks for, in sentences
 
 
 def _num(x: Any) -> float | None:
@@ -152,22 +159,25 @@ def thin_margin(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
     return out
 
 
+def split_checks(facts: ClaimFacts, metrics) -> list[CheckResult]:
+    """The results of the checks on the content/style split: those in force, else the claims file's."""
+    here = [r for r in facts.all_results if r.check.item_id == SPLIT_ITEM]
+    if here:
+        return here
+    return evaluate([c for c in facts.trace_checks if c.item_id == SPLIT_ITEM], metrics)
+
+
 def fragile_split(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
     if not any(i in SPLIT_ITEMS for i in facts.present) or SPLIT_ITEM not in metrics:
         return []
     out = []
-    entry = _metric(metrics, SPLIT_ITEM, "stable_fraction")
-    sf = _num(entry.get("value")) if entry else None
-    if sf is not None and sf < MIN_STABLE_FRACTION:
+    for r in split_checks(facts, metrics):
+        if r.status != "fail":  # not evaluated: the split's own claim already says so
+            continue
+        claims = claims_of_check(facts.trace, r.check) if facts.trace is not None else ()
         out.append(Defeater(facts.claim.id, "fragile split",
-                            f"only {sf:.0%} of the atoms keep their content/style class under resampling "
-                            f"({SPLIT_ITEM}.stable_fraction, minimum {MIN_STABLE_FRACTION:.0%})",
-                            MAJOR, f"{SPLIT_ITEM}.stable_fraction"))
-    # a failed split check counts wherever it was declared (it may belong to another claim)
-    for r in (r for r in facts.all_results if r.check.item_id == SPLIT_ITEM and r.failed):
-        if r.check.metric_name == "stable_fraction" and out:
-            continue  # already said
-        out.append(Defeater(facts.claim.id, "fragile split", f"the content/style split's check fails: {r.message}",
+                            f"the content/style split's check is not met, so the classes this claim's "
+                            f"evidence is computed on are not stable: {check_sentence(r, claims)}",
                             MAJOR, r.check.metric))
     return out
 
@@ -183,8 +193,7 @@ def interval_crosses(facts: ClaimFacts, metrics, item_objectives) -> list[Defeat
             hi = _num(hi_e.get("value")) if hi_e else None
             if lo is None or hi is None:
                 continue
-            cmp = COMPARATORS[c.op]
-            if cmp(lo, c.threshold) != cmp(hi, c.threshold):
+            if passes(c.op, lo, c.threshold) != passes(c.op, hi, c.threshold):
                 out.append(Defeater(facts.claim.id, "interval crosses threshold",
                                     f"the interval [{fmt(lo)}, {fmt(hi)}] of {c.metric} reaches across "
                                     f"the threshold {c.op} {fmt(c.threshold)}", MAJOR, c.metric))
@@ -241,17 +250,16 @@ def seed_fails(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
         agg = entry.get("aggregate")
         if not isinstance(agg, dict) or getattr(c, "aggregate", None) == "std":
             continue  # a bound on the spread across seeds is not a bound any one seed can miss
-        cmp = COMPARATORS[c.op]
         mean = _num(agg.get("mean"))
-        if mean is None or not cmp(mean, c.threshold):
+        if mean is None or not passes(c.op, mean, c.threshold):
             continue
         values = [v for v in (_num(x) for x in agg.get("values") or []) if v is not None]
         if values:
-            bad = [v for v in values if not cmp(v, c.threshold)]
+            bad = [v for v in values if not passes(c.op, v, c.threshold)]
             detail = f"{len(bad)} of {len(values)} seeds fail ({', '.join(fmt(v) for v in bad)})"
         else:  # no per-seed values: the extremes tell whether one seed fails
             ends = ((k, _num(agg.get(k))) for k in ("min", "max"))
-            bad = [(k, v) for k, v in ends if v is not None and not cmp(v, c.threshold)]
+            bad = [(k, v) for k, v in ends if v is not None and not passes(c.op, v, c.threshold)]
             detail = "the seeds' " + " and ".join(f"{k} is {fmt(v)}" for k, v in bad)
         if bad:
             out.append(Defeater(facts.claim.id, "seed fails",
@@ -281,9 +289,10 @@ def compute_defeaters(trace: Trace, metrics: Mapping[str, Mapping[str, Any]],
     :func:`evidence.verdicts.claim_verdicts`.
     """
     out: list[Defeater] = []
+    declared = tuple(trace.default_checks())
     for claim in trace.claims.values():
         facts = ClaimFacts(claim, claim_results(claim, results), [i for i in claim.evidence if i in metrics],
-                          results)
+                           results, declared, trace)
         found = [d for rule in RULES for d in rule(facts, metrics, item_objectives)]
         out += sorted(found, key=lambda d: d.severity != MAJOR)  # stable: rule order within a severity
     return out

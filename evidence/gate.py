@@ -16,7 +16,8 @@ from .bundle.store import write_recorded
 from .bundle.trust import SignatureStatus, Trust, open_bundle, trust_from_entries
 from .escape import for_xml
 from .fsutil import write_bytes_atomic
-from .policy import CheckResult, Policy, evaluate, load_policy_file
+from .policy import CheckResult, Policy, load_policy_file
+from .verdicts import CheckVerdict, check_sentence, check_verdicts
 
 JUNIT_NAME = "junit.xml"
 
@@ -27,6 +28,12 @@ class GateOutcome:
     junit: Path | None
     unverified: list[str] = field(default_factory=list)  #: manifest mismatches passed with no_verify
     signature: SignatureStatus = field(default_factory=lambda: SignatureStatus("unsigned"))
+    #: ``results`` with the claims each speaks for and its sentence (evidence.verdicts), same order
+    verdicts: list[CheckVerdict] = field(default_factory=list)
+
+    def sentence(self, r: CheckResult) -> str:
+        """The verdict sentence of result ``r`` (the same the dossier and ``summary`` print)."""
+        return next((v.sentence for v in self.verdicts if v.result is r), check_sentence(r))
 
     @property
     def exit_code(self) -> int:
@@ -43,8 +50,13 @@ class GateOutcome:
 
 
 def junit_xml(results: list[CheckResult], suite: str = "evidence.gate", unverified: list[str] | None = None,
-              signature: SignatureStatus | None = None) -> bytes:
+              signature: SignatureStatus | None = None, verdicts: list[CheckVerdict] | None = None) -> bytes:
     """JUnit XML with one ``<testcase>`` per check; failed error checks are ``<failure>``.
+
+    ``verdicts``: the same results explained (:func:`evidence.verdicts.explain`): each
+    test case's message is its verdict sentence, as the dossier and ``summary`` print it,
+    and a ``claims`` property names the claims it speaks for (without: the check's own
+    claim, else the gate policy).
 
     ``unverified``: the bundle's problems (files, id, signature) that ``--no-verify``
     went past; the test suite's name, a ``bundle_verified`` property and a
@@ -73,20 +85,24 @@ def junit_xml(results: list[CheckResult], suite: str = "evidence.gate", unverifi
         tc = ET.SubElement(ts, "testcase", classname="gate.bundle", name="bundle.integrity", time="0")
         msg = f"the bundle does not verify ({len(unverified)} problem(s)); gated with --no-verify"
         ET.SubElement(tc, "failure", message=msg, type="unverified").text = x("\n".join(unverified))
+    explained = {id(v.result): v for v in verdicts or []}
     for r in results:
         c = r.check
+        v = explained.get(id(r)) or CheckVerdict(r, (c.claim,) if c.claim else ())
+        message = v.sentence
         tc = ET.SubElement(ts, "testcase", classname=x(f"gate.{c.claim or 'policy'}"), name=x(c.name), time="0")
         props = ET.SubElement(tc, "properties")
-        for k, v in (("metric", c.metric), ("comparator", c.op), ("threshold", repr(c.threshold)),
-                     ("value", "" if r.value is None else repr(r.value)), ("severity", c.severity),
-                     ("status", r.status), ("source", c.source)):
-            ET.SubElement(props, "property", name=k, value=x(v))
+        for k, val in (("metric", c.metric), ("comparator", c.op), ("threshold", repr(c.threshold)),
+                       ("value", "" if r.value is None else repr(r.value)), ("severity", c.severity),
+                       ("status", r.status), ("verdict", v.verdict), ("claims", ", ".join(v.claims)),
+                       ("source", c.source)):
+            ET.SubElement(props, "property", name=k, value=x(val))
         if r.blocking:
-            f = ET.SubElement(tc, "failure", message=x(r.message), type=r.status)
-            f.text = x(r.message)
+            f = ET.SubElement(tc, "failure", message=x(message), type=r.status)
+            f.text = x(message)
         else:
             out = ET.SubElement(tc, "system-out")
-            out.text = x(f"WARNING (does not fail the gate): {r.message}" if r.failed else r.message)
+            out.text = x(message)
     if unverified:  # after the test cases, where the JUnit schema puts it
         ET.SubElement(ts, "system-err").text = x(
             f"UNVERIFIED: gated with --no-verify; {len(unverified)} problem(s) with the bundle's files or "
@@ -117,12 +133,12 @@ def run_gate(bundle_dir: str | Path, policy: str | Path | None = None, junit: st
     trust = with_policy_trust(trust, pol)
     checked = open_bundle(bundle_dir, action="gate", no_verify=no_verify, trust=trust)
     bundle, problems = checked.bundle, checked.problems
-    checks = pol.checks if pol else bundle.trace.default_checks()
-    results = evaluate(checks, bundle.metrics)
+    explained = check_verdicts(bundle.trace, bundle.metrics, pol.checks if pol else None)
+    results = [v.result for v in explained]
     out = Path(junit) if junit else bundle_dir / JUNIT_NAME
-    report = junit_xml(results, unverified=problems, signature=checked.signature)
+    report = junit_xml(results, unverified=problems, signature=checked.signature, verdicts=explained)
     if out.resolve().parent == bundle_dir.resolve():
         write_recorded(bundle_dir, out.name, report)  # the report and its manifest entry land together
     else:
         write_bytes_atomic(out, report)
-    return GateOutcome(results, out, problems, checked.signature)
+    return GateOutcome(results, out, problems, checked.signature, explained)

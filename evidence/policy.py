@@ -78,7 +78,10 @@ class CheckResult:
     check: Check
     value: float | None
     status: str
-    message: str
+    message: str  #: the check alone: value, bound and status (claims and sentences: evidence.verdicts)
+    unit: str = ""  #: the metric entry's unit
+    detail: str = ""  #: how the value was taken on an aggregate bundle ("(mean over 3 seeds)"), else empty
+    reason: str = ""  #: why a missing check could not be evaluated
 
     @property
     def failed(self) -> bool:
@@ -208,27 +211,37 @@ def evaluate(checks: Iterable[Check], metrics: Mapping[str, Mapping[str, Any]]) 
         item = metrics.get(c.item_id)
         thr = _fmt(c.threshold)
         if item is None:
-            results.append(CheckResult(c, None, "missing",
-                                       f"{c.metric}: evidence item {c.item_id!r} is not in the bundle "
-                                       f"(threshold {c.op} {thr})"))
+            why = f"evidence item {c.item_id!r} is not in the bundle"
+            results.append(CheckResult(c, None, "missing", f"{c.metric}: {why} (threshold {c.op} {thr})",
+                                       reason=why))
             continue
         entry = item.get(c.metric_name)
         if entry is None:
-            results.append(CheckResult(c, None, "missing",
-                                       f"{c.metric}: item {c.item_id!r} has no metric {c.metric_name!r} "
-                                       f"(threshold {c.op} {thr})"))
+            why = f"item {c.item_id!r} has no metric {c.metric_name!r}"
+            results.append(CheckResult(c, None, "missing", f"{c.metric}: {why} (threshold {c.op} {thr})",
+                                       reason=why))
             continue
         value, what, why_null = _checked_value(c, entry)
-        if value is None:
-            results.append(CheckResult(c, None, "missing",
-                                       f"{c.metric}{what}: {why_null}; threshold {c.op} {thr}"))
-            continue
-        ok = COMPARATORS[c.op](value, c.threshold)
         unit = entry.get("unit") or ""
-        unit = f" {unit}" if unit else ""
-        msg = f"{c.metric}{what} = {_fmt(value)}{unit}, required {c.op} {thr}{unit}: {'pass' if ok else 'FAIL'}"
-        results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg))
+        if value is None:
+            results.append(CheckResult(c, None, "missing", f"{c.metric}{what}: {why_null}; threshold {c.op} {thr}",
+                                       unit=unit, detail=what, reason=why_null))
+            continue
+        ok = passes(c.op, value, c.threshold)
+        u = f" {unit}" if unit else ""
+        msg = f"{c.metric}{what} = {_fmt(value)}{u}, required {c.op} {thr}{u}: {'pass' if ok else 'FAIL'}"
+        results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg, unit=unit, detail=what))
     return results
+
+
+def passes(op: str, value: float, threshold: float) -> bool:
+    """Whether ``value`` satisfies ``op threshold`` (one of COMPARATORS); NaN never does.
+
+    The one comparison every verdict goes through: the gate, the dossier, the defeaters.
+    """
+    if isinstance(value, float) and math.isnan(value):
+        return False
+    return bool(COMPARATORS[op](value, threshold))
 
 
 def _checked_value(c: Check, entry: Mapping[str, Any]) -> tuple[Any, str, str]:

@@ -1,7 +1,8 @@
 """A short summary of a bundle for pull requests and CI logs (``evidence summary``).
 
-Per claim its verdict; every failing and warning check with the measured value and
-the threshold; links into the dossier's sections (``dossier.html#claim-...``, the
+Per claim its verdict; every failing and warning check with the measured value, the
+threshold, the claims it speaks for and its verdict sentence (:mod:`evidence.verdicts`, the
+sentence the dossier and ``gate`` print); links into the dossier's sections (``dossier.html#claim-...``, the
 anchors the dossier template gives each claim). Markdown for a pull-request comment
 or a CI job summary, or plain text for a terminal.
 """
@@ -15,7 +16,7 @@ from .bundle.trust import SignatureStatus, Trust, open_bundle
 from .escape import shown
 from .gate import with_policy_trust
 from .policy import CheckResult, load_policy_file
-from .verdicts import ClaimVerdict, claim_verdicts, overall_verdict
+from .verdicts import CheckVerdict, ClaimVerdict, claim_verdicts, overall_verdict
 
 _ICON = {"pass": "PASS", "fail": "FAIL", "warning": "WARN", "not evidenced": "NOT EVIDENCED"}
 
@@ -31,8 +32,8 @@ class BundleSummary:
     bundle_id: str
     overall: str
     verdicts: list[ClaimVerdict]
-    failing: list[CheckResult]  #: failed error-severity checks (missing values included)
-    warnings: list[CheckResult]  #: failed warning-severity checks
+    failing: list[CheckVerdict]  #: failed error-severity checks (missing values included)
+    warnings: list[CheckVerdict]  #: failed warning-severity checks
     unverified: list[str]  #: problems with files or signature (only with no_verify)
     signature: SignatureStatus  #: who signed, and whether against a trusted key
     n_checks: int
@@ -49,16 +50,16 @@ def summarise(root: str | Path, policy: str | Path | None = None, no_verify: boo
     checked = open_bundle(root, action="summarise", no_verify=no_verify, trust=with_policy_trust(trust, pol))
     bundle, problems = checked.bundle, checked.problems
     verdicts, results = claim_verdicts(bundle.trace, bundle.metrics, pol.checks if pol else None)
+    explained = {id(cv.result): cv for v in verdicts for cv in v.checks}
+    # a policy check no claim speaks for is in no claim verdict: explained with no claim
+    checks = [explained.get(id(r)) or CheckVerdict(r, ()) for r in results]
     return BundleSummary(
         title=str((bundle.manifest.get("project") or {}).get("title") or "Evidence bundle"),
         bundle_id=bundle.manifest["bundle_id"], overall=overall_verdict(verdicts), verdicts=verdicts,
-        failing=[r for r in results if r.blocking], warnings=[r for r in results if r.failed and not r.blocking],
+        failing=[v for v in checks if v.result.blocking],
+        warnings=[v for v in checks if v.result.failed and not v.result.blocking],
         unverified=problems, signature=checked.signature,
         n_checks=len(results))
-
-
-def _claims_of(r: CheckResult, verdicts: list[ClaimVerdict]) -> list[str]:
-    return [v.claim.id for v in verdicts if r in v.results]
 
 
 def _value(r: CheckResult) -> str:
@@ -84,10 +85,13 @@ def to_markdown(s: BundleSummary, dossier: str = "dossier.html") -> str:
         lines.append(f"| {link(v.claim.id)} | {_md(v.claim.title)} | {_ICON[v.verdict]} | {passed}/{len(v.results)} |")
     for head, rows in (("Failing checks", s.failing), ("Warnings", s.warnings)):
         if rows:
-            lines += ["", f"### {head}", "", "| Check | Measured | Required | Claim | Source |", "|---|---|---|---|---|"]
-            for r in rows:
-                claims = ", ".join(link(c) for c in _claims_of(r, s.verdicts)) or "policy"
-                lines.append(f"| `{r.check.metric}` | {_value(r)} | {_bound(r)} | {claims} | {_md(r.check.source)} |")
+            lines += ["", f"### {head}", "", "| Check | Measured | Required | Claim | Source | Verdict |",
+                      "|---|---|---|---|---|---|"]
+            for v in rows:
+                r = v.result
+                claims = ", ".join(link(c) for c in v.claims) or "policy"
+                lines.append(f"| `{r.check.metric}` | {_value(r)} | {_bound(r)} | {claims} | {_md(r.check.source)} "
+                             f"| {_md(v.sentence)} |")
     lines += ["", f"{s.n_checks - len(s.failing) - len(s.warnings)} of {s.n_checks} checks pass, "
               f"{len(s.failing)} fail, {len(s.warnings)} warn."]
     return "\n".join(lines) + "\n"
@@ -105,8 +109,7 @@ def to_text(s: BundleSummary) -> str:
     for head, rows in (("failing checks", s.failing), ("warnings", s.warnings)):
         if rows:
             lines.append(f"{head}:")
-            lines += [f"  {shown(r.check.metric)} = {_value(r)}, required {_bound(r)}"
-                      f" ({shown(', '.join(_claims_of(r, s.verdicts)) or 'policy')})" for r in rows]
+            lines += [f"  {shown(v.sentence)}" for v in rows]
     lines.append(f"{s.n_checks - len(s.failing) - len(s.warnings)} of {s.n_checks} checks pass, "
                  f"{len(s.failing)} fail, {len(s.warnings)} warn")
     return "\n".join(lines) + "\n"

@@ -2,7 +2,10 @@
 # the objectives it supports (ids from the objective catalogue), the evidence items that
 # support it (item ids, stable across runs and seeds) and its default gate checks
 # (same shape as a gate policy). Thresholds are the source paper's figures where it
-# has them; `source` says where each one comes from.
+# has them; `source` says where each one comes from. This file (or a gate policy) is the
+# only place a threshold is stated: runners report measurements, and every verdict and its
+# sentence in the dossier, `summary`, `gate` and `argument` is worded from these checks
+# (evidence/verdicts.py), so editing a threshold here changes all of them.
 goal:
   id: G-1
   statement: >-
@@ -13,8 +16,9 @@ goal:
 
 claims:
   # First on purpose: a reviewer sees that the instruments were calibrated before reading
-  # any measurement they made. The thresholds equal ACCEPTANCE in
-  # evidence/runners/qualification.py (a test keeps the two the same).
+  # any measurement they made. These checks are the acceptance criteria of the
+  # qualification stage: it reports the recovery metrics (CRITERIA in
+  # evidence/runners/qualification.py, each with its direction) and states no threshold.
   - id: CLM-TQ
     title: The analysis instruments are calibrated on planted ground truth
     statement: >-

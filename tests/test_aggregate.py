@@ -13,16 +13,17 @@ from evidence.cli import main
 from evidence.errors import BundleError, PolicyError
 from evidence.gate import run_gate
 from evidence.policy import parse_checks
+from evidence.runners.ooms import SWEEP_ATOMS, SWEEP_AUROC, SWEEP_LAMBDA, SWEEP_TABLE
 
 from _seed_bundles import seed_bundle
 
 SHARES = [0.80, 0.90, 0.70]
-SWEEP_COLS = ["lambda (summed BCE)", "lambda / n_train", "atoms selected", "AUROC"]
+SWEEP_COLS = [SWEEP_LAMBDA, "lambda / n_train", SWEEP_ATOMS, SWEEP_AUROC]
 
 
 def _sweep(seed: int) -> list[dict]:
     rows = [[lam, lam / 100, n + seed, auc - 0.01 * seed] for lam, n, auc in ((1, 6, 0.97), (10, 3, 0.9), (100, 0, 0.5))]
-    return [{"title": "Lambda sweep", "columns": SWEEP_COLS, "rows": rows}]
+    return [{"title": SWEEP_TABLE, "columns": SWEEP_COLS, "rows": rows}]
 
 
 @pytest.fixture

@@ -193,11 +193,27 @@ def test_headline_and_sample_size(trace):
 
 
 def test_fragile_split_without_the_split_check(trace):
-    # a gate policy without the stable_fraction check: the rule still reads the metric itself
+    # a gate policy without the stable_fraction check: the claims file's own check on the split
+    # decides (the rule has no threshold of its own), and its sentence says so
     metrics = {"reliance.split": {"content_share": m(0.95)}, "content_style.split": {"stable_fraction": m(0.7)}}
     checks = [c for c in trace.default_checks() if c.item_id != "content_style.split"]
     d = compute_defeaters(trace, metrics, tags(trace), evaluate(checks, metrics))
-    assert kinds(d, "CLM-REL") == ["fragile split"] and "70%" in d[[x.claim_id for x in d].index("CLM-REL")].message
+    assert kinds(d, "CLM-REL") == ["fragile split"]
+    msg = d[[x.claim_id for x in d].index("CLM-REL")].message
+    assert "content_style.split.stable_fraction = 0.7, >= 0.8 required by CLM-CS" in msg and "NOT met" in msg
+
+
+def test_fragile_split_follows_the_claims_file(trace):
+    """The split is fragile where its claim's check says so, at the claims file's threshold."""
+    from evidence.trace import trace_from_texts
+
+    metrics = {"reliance.split": {"content_share": m(0.95)}, "content_style.split": {"stable_fraction": m(0.7)}}
+    lax = trace_from_texts(trace.catalogue_text, trace.claims_text.replace(
+        '- metric: content_style.split.stable_fraction\n        ">=": 0.80',
+        '- metric: content_style.split.stable_fraction\n        ">=": 0.60'))
+    assert [c.threshold for c in lax.default_checks() if c.item_id == "content_style.split"] == [0.6]
+    d = compute_defeaters(lax, metrics, tags(lax), evaluate(lax.default_checks(), metrics))
+    assert "fragile split" not in kinds(d, "CLM-REL") + kinds(d, "CLM-CS")
 
 
 def test_runners_follow_the_interval_and_sample_names():

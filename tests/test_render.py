@@ -55,7 +55,10 @@ def test_verdicts_in_html(rendered):
     root, report = rendered
     html = (root / "dossier.html").read_text()
     assert report.overall == "fail"  # CLM-REL: 0.6 < 0.75
-    assert "reliance.split.content_share = 0.6, required &gt;= 0.75: FAIL" in html
+    sentence = ("reliance.split.content_share = 0.6, &gt;= 0.75 required by CLM-REL (paper (content share 0.82 "
+                "+- 0.05)): NOT met")
+    # in the claim's checks table, and beside the item's summary (evidence/verdicts.py words both)
+    assert html.count(sentence) >= 2
 
 
 def test_fetcher_refused_outside_resources(rendered):

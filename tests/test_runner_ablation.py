@@ -48,6 +48,8 @@ def test_original_variant_is_the_models_own_accuracy(tmp_path, pipeline, one_thr
     assert m["n_atoms_content"] == cls.contentful.sum() and m["n_atoms_style"] == cls.stylistic.sum()
     assert 0 <= m["coef_share_content"] <= 1 and m["coef_share_content"] + m["coef_share_style"] <= 1 + 1e-9
     assert f"{len(ds)} images" in item["summary"]
+    for phrase in ("supports", "claim", "tolerance", "at most"):  # the verdict is the claims file's
+        assert phrase not in item["summary"], phrase
     saved = np.load(ctx.out_dir / "ablation.npz")
     assert list(saved["variants"]) == ["original", "all", "content", "style"]
     assert saved["keypoints_style"].shape == (len(ds), 4, 2)
@@ -91,3 +93,11 @@ def test_mismatched_classes_are_an_error(tmp_path, pipeline):
     write_dictionary(dirs["ksvd"], D, np.array([0]))
     with pytest.raises(UserError, match="classifies 12 atoms but the 'ksvd' dictionary has 14"):
         _run(tmp_path, dirs)
+
+
+def test_the_tolerance_key_is_gone_and_says_where_thresholds_live():
+    from evidence.config import config_from_dict
+    from evidence.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"ablation\.tolerance: no longer a setting; thresholds live in claims\.yaml"):
+        config_from_dict({"run": {"stages": ["ablation"]}, "ablation": {"tolerance": 0.1}})

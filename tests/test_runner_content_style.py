@@ -12,7 +12,7 @@ from planted_codes import CONTENT, INACTIVE, STYLE, planted_codes, stats_of, wri
 from evidence.artifacts.classes import AtomClasses, read_classes, write_classes
 from evidence.artifacts.codes import write_atom_stats
 from evidence.artifacts.npzio import write_npz
-from evidence.errors import ArtifactError, UserError
+from evidence.errors import ArtifactError, ConfigError, UserError
 from evidence.runners.content_style import ContentStyleConfig, ContentStyleRunner, per_image_tables
 from evidence.trace import load_trace
 
@@ -23,6 +23,12 @@ def _run(tmp_path, codes_dir, **section):
     ContentStyleRunner().run(ctx)
     (item,) = ctx.items
     return ctx, item
+
+
+def assert_no_verdict(item):
+    """The summary states the measurement, never whether it meets a claim (evidence/verdicts.py does)."""
+    for phrase in ("meet", "requirement", "required", "CLM-", "0.80"):
+        assert phrase not in item["summary"], phrase
 
 
 def _values(item):
@@ -46,7 +52,9 @@ def test_planted_classes_are_recovered_and_stable(planted):
     m = _values(item)
     assert (m["n_contentful"], m["n_stylistic"], m["n_inactive"], m["n_active"]) == (6, 6, 2, 12)
     # the planted gap between the two groups is wide: every atom keeps its class
-    assert m["stable_fraction"] == 1.0 and "meets the project's requirement" in item["summary"]
+    assert m["stable_fraction"] == 1.0
+    assert "0 active atom(s) keep their class in fewer than 95% of the resamples" in item["summary"]
+    assert_no_verdict(item)
     assert (m["n_images"], m["n_tokens"], m["min_images_per_domain"]) == (120, 1800, 30)
     assert "120 images (1800 non-cue patch tokens)" in item["summary"]
 
@@ -105,8 +113,10 @@ def test_small_sample_of_similar_atoms_is_reported_unstable(tmp_path):
     _, item = _run(tmp_path, tmp_path / "codes")
     m = _values(item)
     assert m["stable_fraction"] < 0.8
-    assert "does NOT meet the project's requirement of 0.80" in item["summary"]
+    n_unstable = m["n_active"] - round(m["stable_fraction"] * m["n_active"])
+    assert f"{n_unstable} active atom(s) keep their class in fewer than 95%" in item["summary"]
     assert "as few as 2 in one domain" in item["summary"]
+    assert_no_verdict(item)  # the claims file's check says it falls short, beside the summary
 
 
 def test_same_seed_same_bytes_and_offset_changes_the_resamples(tmp_path, planted):
@@ -137,10 +147,17 @@ def test_domain_without_tokens_is_a_user_error(tmp_path):
         _run(tmp_path, tmp_path / "codes")
 
 
-def test_required_stable_fraction_matches_the_claims_file():
+def test_the_threshold_key_is_gone_and_says_where_thresholds_live():
+    from evidence.config import config_from_dict
+
+    assert "stable_fraction_required" not in ContentStyleConfig.__dataclass_fields__
+    with pytest.raises(ConfigError, match=r"content_style\.stable_fraction_required: no longer a setting; "
+                                          r"thresholds live in claims\.yaml, as a claim's check on "
+                                          r"content_style\.split\.stable_fraction"):
+        config_from_dict({"run": {"stages": ["content_style"]}, "content_style": {"stable_fraction_required": 0.8}})
+    # the claims file keeps the check the key used to restate
     checks = [c for c in load_trace().default_checks() if c.metric == "content_style.split.stable_fraction"]
-    assert [(c.op, c.threshold, c.severity) for c in checks] == [(">=", ContentStyleConfig().stable_fraction_required,
-                                                                  "warning")]
+    assert [(c.op, c.threshold, c.severity) for c in checks] == [(">=", 0.80, "warning")]
 
 
 # ----------------------------------------------------------------------------- the classes artifact

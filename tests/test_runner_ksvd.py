@@ -75,7 +75,11 @@ def test_runner_fits_saves_and_emits_fit_quality(tmp_path):
     # fit quality itself is tested on planted data in test_sparse_ksvd; here: sane and near the oracle
     oracle = variance_explained(P.Z[held], P.D, matching_pursuit(P.Z[held], P.D, k))
     assert oracle - 0.05 <= m["variance_explained"] <= oracle + 0.01
-    assert m["variance_explained"] > 0.9 and "meeting the paper's threshold of 0.90" in item["summary"]
+    assert m["variance_explained"] > 0.9 and f"explains {m['variance_explained']:.3f} of the variance" in item["summary"]
+    for phrase in ("meet", "threshold", "0.90", "CLM-"):  # the verdict is the claims file's (evidence/verdicts.py)
+        assert phrase not in item["summary"], phrase
+    (ve_table,) = [t for t in item["tables"] if t["title"] == "Variance explained"]
+    assert ve_table["columns"] == ["tokens", "n", "VE"]
     assert m["n_dead_atoms"] == sum(u == 0 for u in hist["usage_pool"])
     assert m["n_reseeded_atoms"] == sum(c > 0 for c in hist["reseed_counts"])
     assert m["n_atoms"] == K and m["n_heldout_tokens"] == 400
@@ -126,3 +130,12 @@ def test_bad_pool_and_config_are_user_errors(tmp_path):
         _ctx(tmp_path, up, n_atoms=4, nnz=5)
     with pytest.raises(ConfigError, match=r"ksvd.holdout_fraction"):
         _ctx(tmp_path, up, holdout_fraction=1.0)
+
+
+def test_the_threshold_key_is_gone_and_says_where_thresholds_live():
+    from evidence.runners.ksvd import KSVDConfig
+
+    assert "ve_threshold" not in KSVDConfig.__dataclass_fields__
+    with pytest.raises(ConfigError, match=r"ksvd\.ve_threshold: no longer a setting; thresholds live in claims\.yaml, "
+                                          r"as a claim's check on ksvd\.fit\.variance_explained"):
+        config_from_dict({"run": {"stages": ["ksvd"]}, "ksvd": {"ve_threshold": 0.9}})

@@ -325,3 +325,22 @@ def test_rows_without_an_inverse_crop_are_counted_not_hidden(tmp_path, pipeline)
     assert read_features(ctx.out_dir).n_no_inverse == inverse.skipped
     with pytest.raises(UserError, match=r"0 row\(s\) with both .* 16 without an inverse crop"):
         run_on([64, 48], "none")  # no row has an inverse crop at all
+
+
+def test_the_runner_reads_no_trace_and_states_no_claim_threshold(tmp_path, pipeline, monkeypatch):
+    """The trace is not in the stage's cache key, so the runner must not read it: the verdict on the
+    headline AUROC is worded at render time from the bundle's claims file (evidence/verdicts.py)."""
+    import evidence.pipeline
+    import evidence.trace
+    from evidence.codehash import import_graph
+
+    assert not {"evidence.pipeline", "evidence.trace", "evidence.policy"} & import_graph()["evidence.runners.ooms"]
+
+    def refuse(*a, **k):
+        raise AssertionError("the ooms runner read the trace")
+
+    monkeypatch.setattr(evidence.pipeline, "config_trace", refuse)
+    monkeypatch.setattr(evidence.trace, "load_trace", refuse)
+    ctx = _run(tmp_path, pipeline, name="no_trace")
+    summary = {it["id"]: it["summary"] for it in ctx.items}["ooms.frontier"]
+    assert "claim" not in summary and "0.95" not in summary and ": met" not in summary and "asks" not in summary

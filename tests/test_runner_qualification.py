@@ -8,7 +8,7 @@ from scipy.stats import rankdata
 
 from evidence.analysis import content_style, ooms, reliance, roc
 from evidence.errors import ConfigError
-from evidence.runners.qualification import ACCEPTANCE, QualificationRunner
+from evidence.runners.qualification import CRITERIA, QualificationRunner
 from evidence.trace import load_trace
 from evidence.verdicts import FAIL, PASS, claim_verdicts
 
@@ -42,7 +42,6 @@ def test_every_analysis_passes_its_check_at_the_defaults(default_run):
     ctx, item = default_run
     assert _verdict(item) == (PASS, [])
     m = {k: v["value"] for k, v in item["metrics"].items()}
-    assert m["n_criteria_failed"] == 0
     # the planted answers come back well inside the criteria, not just across them
     assert m["cv_precision"] == m["cv_recall"] == 1.0
     assert m["ooms_support_precision"] == m["ooms_support_recall"] == 1.0
@@ -51,17 +50,46 @@ def test_every_analysis_passes_its_check_at_the_defaults(default_run):
     rows = item["tables"][0]["rows"]
     assert [r[0] for r in rows] == ["K-SVD", "content/style CV split", "head reliance", "OOMS L1 logistic fit",
                                     "AUROC"]
-    assert all(r[-1] == "pass" for r in rows)
+    # every criterion metric is named in the table, and the table states no threshold and no result
+    assert sorted(n for r in rows for n in r[-1].split(", ")) == sorted(CRITERIA)
+    assert item["tables"][0]["columns"] == ["analysis", "planted truth", "measured recovery", "metrics"]
+    _no_verdict(item)
     assert "TQ-01" in item["objectives"] and "not a claim of DO-330 compliance" in item["method"]
     assert "3 draw(s)" in item["summary"] and "12000 samples" in item["summary"]
     assert (ctx.out_dir / "qualification.json").is_file()
 
 
-def test_claim_checks_state_the_runners_acceptance_criteria():
+def test_claim_checks_are_the_acceptance_criteria():
+    """Every criterion metric the runner reports has a CLM-TQ check whose direction agrees; the
+    thresholds are in claims.yaml alone."""
     (claim,) = [c for c in load_trace().claims.values() if c.id == "CLM-TQ"]
     assert list(claim.evidence) == [ITEM] and list(claim.objectives) == ["TQ-01"]
-    assert {c.metric_name: (c.op, c.threshold) for c in claim.checks} == ACCEPTANCE
+    assert {c.metric_name for c in claim.checks} == set(CRITERIA)
+    assert all((c.op in (">=", ">")) == CRITERIA[c.metric_name] for c in claim.checks)
     assert all(c.source == "project requirement (tool qualification)" for c in claim.checks)
+
+
+def _no_verdict(item):
+    """The item states measurements; whether they meet the criteria is the claims file's verdict."""
+    text = item["summary"] + " ".join(str(c) for t in item["tables"] for r in t["rows"] for c in r)
+    for phrase in ("criteria failed", "criteria met", "FAIL", "pass", "accept"):
+        assert phrase not in text, phrase
+    assert all("accept" not in (m.get("description") or "") for m in item["metrics"].values())
+
+
+def test_a_custom_claims_file_changes_the_verdict_not_the_item(tmp_path, default_run):
+    """A stricter criterion in claims.yaml fails the claim on the same item, which needs no re-run."""
+    from evidence.trace import trace_from_texts
+
+    _, item = default_run
+    base = load_trace()
+    strict = trace_from_texts(base.catalogue_text, base.claims_text.replace(
+        '- metric: qualification.summary.ksvd_ve_gap\n        "<=": 0.02',
+        '- metric: qualification.summary.ksvd_ve_gap\n        "<=": -1.0'))
+    verdicts, _ = claim_verdicts(strict, {ITEM: item["metrics"]})
+    (v,) = [v for v in verdicts if v.claim.id == "CLM-TQ"]
+    assert v.verdict == FAIL and [r.check.metric_name for r in v.results if r.failed] == ["ksvd_ve_gap"]
+    assert any("<= -1 required by CLM-TQ" in s for s in v.reasons)
 
 
 def _inverted_split(rates):
@@ -103,9 +131,8 @@ def test_a_broken_analysis_fails_its_check(tmp_path, monkeypatch, module, attr, 
     monkeypatch.setattr(module, attr, fake)
     _, item = _run(tmp_path, repeats=1)
     assert _verdict(item) == (FAIL, caught)
-    assert item["metrics"]["n_criteria_failed"]["value"] == len(caught)
-    assert "FAIL" in [r[-1] for r in item["tables"][0]["rows"]]
-    assert item["summary"].startswith(f"{len(caught)} of {len(ACCEPTANCE)} acceptance criteria failed")
+    assert "n_criteria_failed" not in item["metrics"]
+    _no_verdict(item)
 
 
 def test_same_section_same_bytes_whatever_the_run_seed(tmp_path):

@@ -96,22 +96,37 @@ def test_share_table_and_ranking_equal_a_direct_computation(tmp_path, upstream):
     assert "120 images (1800 non-cue patch tokens)" in item["summary"]
 
 
+def _no_verdict(summary):
+    """The summary states the measurement, never whether it meets a claim (evidence/verdicts.py does)."""
+    import re
+
+    for phrase in ("meet", "CLM-", "asks for", "verdict"):
+        assert phrase not in summary, phrase
+    assert not re.search(r"\b0\.75(?!\d)", summary)  # the claim's threshold (a measured 0.750 may appear)
+
+
 def test_head_blind_to_style_atoms_relies_on_content_only(tmp_path, upstream):
     _, item, m = _run(tmp_path, upstream, _dictionary(0.8, 0.0))
     assert m["content_share"] == pytest.approx(1.0)
     assert m["content_share_ci_low"] == pytest.approx(1.0)
-    assert "This meets the 0.75 that claim CLM-REL asks for" in item["summary"]
-    assert "NOT" not in item["summary"]
+    assert "a share 1.000 of its total reliance score on the 6 contentful atoms" in item["summary"]
+    _no_verdict(item["summary"])
 
 
-def test_head_reading_style_atoms_only_is_reported_as_failing(tmp_path, upstream):
+def test_head_reading_style_atoms_only_is_stated_as_measured(tmp_path, upstream):
     _, item, m = _run(tmp_path, upstream, _dictionary(0.0, 0.9))
     assert m["content_share"] == pytest.approx(0.0, abs=1e-12)
-    assert "does NOT meet the 0.75 that claim CLM-REL asks for" in item["summary"]
-    assert "100.0% of the head's reliance sits on stylistic atoms" in item["summary"]
+    assert "1.000 on the 6 stylistic atoms" in item["summary"]
+    _no_verdict(item["summary"])
+    # the verdict is the claims file's, worded by evidence.verdicts
+    from evidence.verdicts import check_verdicts
+
+    (v,) = [v for v in check_verdicts(load_trace(), {"reliance.split": item["metrics"]})
+            if v.check.metric == "reliance.split.content_share"]
+    assert v.verdict == "not met" and ">= 0.75 required by CLM-REL" in v.sentence
 
 
-def test_interval_straddling_the_threshold_is_said(tmp_path, upstream):
+def test_interval_straddling_the_threshold_is_a_defeater_not_runner_text(tmp_path, upstream):
     # tune the content atoms' head alignment until the share is near 0.75
     lo, hi = 0.05, 0.95
     for _ in range(40):
@@ -123,7 +138,17 @@ def test_interval_straddling_the_threshold_is_said(tmp_path, upstream):
         lo, hi = (c, hi) if share < 0.75 else (lo, c)
     _, item, m = _run(tmp_path, upstream, _dictionary((lo + hi) / 2, 0.3))
     assert m["content_share_ci_low"] < 0.75 < m["content_share_ci_high"]
-    assert "the verdict is not settled" in item["summary"]
+    assert f"interval {m['content_share_ci_low']:.3f} to {m['content_share_ci_high']:.3f}" in item["summary"]
+    _no_verdict(item["summary"])
+    # the dossier says the interval reaches across the claim's threshold, when the check passes
+    from evidence.defeaters import compute_defeaters
+    from evidence.policy import evaluate
+
+    trace = load_trace()
+    metrics = {"reliance.split": item["metrics"]}
+    d = compute_defeaters(trace, metrics, {}, evaluate(trace.default_checks(), metrics))
+    assert ("interval crosses threshold" in [x.kind for x in d if x.claim_id == "CLM-REL"]) == \
+        (m["content_share"] >= 0.75)
 
 
 def test_dictionary_of_another_model_is_refused(tmp_path, upstream):
@@ -136,6 +161,11 @@ def test_dictionary_of_another_model_is_refused(tmp_path, upstream):
         _run(tmp_path / "k", upstream, D)
 
 
-def test_required_share_matches_the_claims_file():
-    checks = [c for c in load_trace().default_checks() if c.metric == "reliance.split.content_share"]
-    assert [(c.op, c.threshold) for c in checks] == [(">=", RelianceConfig().share_required)]
+def test_the_threshold_key_is_gone_and_says_where_thresholds_live():
+    from evidence.config import config_from_dict
+    from evidence.errors import ConfigError
+
+    assert "share_required" not in RelianceConfig.__dataclass_fields__
+    with pytest.raises(ConfigError, match=r"reliance\.share_required: no longer a setting; thresholds live in "
+                                          r"claims\.yaml, as a claim's check on reliance\.split\.content_share"):
+        config_from_dict({"run": {"stages": ["reliance"]}, "reliance": {"share_required": 0.75}})

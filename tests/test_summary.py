@@ -64,7 +64,7 @@ def test_plain_text(bundle, capsys):
     rc, text = _run(capsys, bundle)
     assert rc == 0 and "|" not in text and "](" not in text
     assert re.search(r"CLM-DICT\s+FAIL", text) and "overall FAIL" in text
-    assert "ksvd.fit.variance_explained = 0.5, required >= 0.9 (CLM-DICT)" in text
+    assert "ksvd.fit.variance_explained = 0.5, >= 0.9 required by CLM-DICT (paper (VE > 0.90)): NOT met" in text
     assert "unsigned" in text
 
 

@@ -86,7 +86,7 @@ def _cmd_gate(a) -> int:
         tag = {"pass": "PASS", "fail": "FAIL", "missing": "MISSING"}[r.status]
         if r.failed and not r.blocking:
             tag = "WARN"
-        print(f"{tag:8s} {r.message}")
+        print(f"{tag:8s} {shown(outcome.sentence(r))}")
     c = outcome.counts
     print(f"signature: {outcome.signature.line()}")
     print(f"{c['passed']} passed, {c['failed']} failed, {c['warnings']} warnings  -> {outcome.junit}"

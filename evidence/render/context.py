@@ -15,12 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from ..bundle.store import Bundle
-from ..defeaters import (MARGIN_FRACTION, MIN_SAMPLE, MIN_STABLE_FRACTION, Defeater, compute_defeaters, headline,
+from ..defeaters import (MARGIN_FRACTION, MIN_SAMPLE, SPLIT_ITEM, Defeater, compute_defeaters, headline,
                          relative_margin, sample_size)
 from ..defeaters import margin as margin_of
 from ..fsutil import safe_join
 from ..policy import CheckResult
-from ..verdicts import ClaimVerdict, claim_verdicts, overall_verdict
+from ..verdicts import CheckVerdict, ClaimVerdict, by_item, claim_verdicts, explain, overall_verdict
 from .gsn import Argument, build_argument, claim_goal_id, claim_svg, overview_svg, print_overlay
 
 
@@ -271,24 +271,31 @@ def assess(bundle: Bundle, checks=None) -> tuple[list[ClaimVerdict], list[CheckR
     return verdicts, results, defeaters, arg
 
 
+def verdict_view(cv: CheckVerdict) -> dict:
+    """One check's verdict for the templates: its sentence (:mod:`evidence.verdicts`), status and severity."""
+    return {"sentence": cv.sentence, "verdict": cv.verdict, "status": cv.result.status,
+            "severity": cv.check.severity, "claims": list(cv.claims)}
+
+
 def summary_row(v: ClaimVerdict, metrics: dict, defeaters: list[Defeater]) -> dict:
     """One claim of the executive summary: verdict, headline metric, margin, sample size, defeaters."""
     claim = v.claim
     h = headline(claim, v.results)
+    said = {id(cv.result): cv.sentence for cv in v.checks}
     head = None
     if h is not None:
         c = h.check
         unit = ((metrics.get(c.item_id) or {}).get(c.metric_name) or {}).get("unit") or ""
         head = {"metric": c.metric, "value": fmt_value(h.value) if h.value is not None else "missing",
                 "unit": unit, "required": f"{c.op} {fmt_value(c.threshold)}", "status": h.status,
-                "margin": "", "relative": ""}
+                "margin": "", "relative": "", "sentence": said.get(id(h), "")}
         if h.value is not None:
             head["margin"] = f"{margin_of(h.value, c.op, c.threshold):+.3g}"
             rel = relative_margin(h.value, c.op, c.threshold)
             head["relative"] = f"{rel:+.0%}" if rel is not None else ""
     n = sample_size(claim, metrics)
     # why it is not a pass, briefly: failed checks besides the headline, then what could not be evaluated
-    others = [r.message for r in v.results if r.status == "fail" and (h is None or r is not h)]
+    others = [said.get(id(r), r.message) for r in v.results if r.status == "fail" and (h is None or r is not h)]
     unevaluated = [r.check.metric for r in v.results if r.status == "missing"]
     if not v.present:
         others = ["none of the cited evidence items is in the bundle"]
@@ -324,6 +331,9 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
     by_metric: dict[str, list[CheckResult]] = {}
     for r in results:
         by_metric.setdefault(r.check.metric, []).append(r)
+    # every check's verdict and sentence (evidence.verdicts): beside each item's summary, in the
+    # claim sections and the executive summary alike
+    item_checks = by_item(explain(trace, results))
 
     order = item_order(verdicts, bundle.items)
     numbers = {iid: n for n, iid in enumerate(order, start=1)}
@@ -380,6 +390,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         item_views[iid] = {
             "id": iid, "anchor": anchor, "number": numbers[iid],
             "title": it["title"], "summary": it["summary"], "runner": it["runner"],
+            "verdicts": [verdict_view(cv) for cv in item_checks.get(iid, [])],
             "objectives": it["objectives"], "claims": trace.claims_for_item(iid), "metrics": metrics,
             "tables": tables, "figures": figs, "text": text, "text_link": text_link, "method": it.get("method", ""),
             "provenance": it["provenance"],
@@ -395,8 +406,8 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
             "id": v.claim.id, "anchor": "claim-" + v.claim.id.lower(), "title": v.claim.title,
             "statement": v.claim.statement, "verdict": v.verdict, "reasons": v.reasons,
             "objectives": [trace.objectives[o] for o in v.claim.objectives],
-            "checks": [{"name": r.check.name, "message": r.message, "status": r.status,
-                        "severity": r.check.severity, "source": r.check.source} for r in v.results],
+            "checks": [{"name": cv.check.name, "message": cv.sentence, "status": cv.result.status,
+                        "severity": cv.check.severity, "source": cv.check.source} for cv in v.checks],
             "evidence_items": [item_views[i] for i in v.present],
             "missing": v.missing,
             "defeaters": [d for d in defeaters if d.claim_id == v.claim.id],
@@ -437,7 +448,9 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         "claims": claim_sections,
         "summary": [summary_row(v, bundle.metrics, defeaters) for v in verdicts],
         "defeater_counts": {s: sum(1 for d in defeaters if d.severity == s) for s in ("major", "minor")},
-        "defeater_rules": {"margin": f"{MARGIN_FRACTION:.0%}", "stable_fraction": f"{MIN_STABLE_FRACTION:.0%}",
+        "defeater_rules": {"margin": f"{MARGIN_FRACTION:.0%}",
+                           "split_checks": [r.check.name for r in results if r.check.item_id == SPLIT_ITEM]
+                           or [c.name for c in trace.default_checks() if c.item_id == SPLIT_ITEM],
                            "min_sample": [{"metric": k, "minimum": fmt_value(v)} for k, v in MIN_SAMPLE.items()]},
         "gsn_overview": diagram(overview_svg(argument)),
         "appendix": appendix,

@@ -11,7 +11,8 @@ A claim none of whose evidence items is present is ``undeveloped``.
 
 :func:`gsn2x_mapping` is that model in the YAML form the gsn2x tool reads (element id
 -> ``text``, ``supportedBy``, ``inContextOf``, ``undeveloped``, ``challenges``,
-``url``, ``classes``). :func:`overview_svg` and :func:`claim_svg` lay it out as SVG
+``url``, ``classes``); a claim goal's text ends with its verdict and the sentence of each
+of its checks (:mod:`evidence.verdicts`). :func:`overview_svg` and :func:`claim_svg` lay it out as SVG
 text with a small top-down tree layout of our own (no graphviz): one diagram for the
 top level and one per claim. Diagrams are at most ``MAX_WIDTH`` user units wide and
 are drawn at ``PT_PER_UNIT`` points per unit, so that ``FONT`` (10 units) prints at
@@ -63,6 +64,8 @@ class Element:
     undeveloped: bool = False
     url: str = ""  #: dossier anchor
     severity: str = ""  #: of a counter-goal: major or minor
+    #: of a claim goal: its checks' verdict sentences (evidence.verdicts), in the YAML text only
+    checks: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -115,7 +118,8 @@ def build_argument(trace, verdicts, defeaters, item_titles: dict[str, str], item
         claims.append(gid)
         sols = [solution_id(i) for i in v.present]
         els[gid] = Element(gid, "goal", f"{gid}  {c.title}", c.statement, status=v.verdict, name=f"{c.id} {c.title}",
-                           supported_by=sols, undeveloped=not sols, url=f"#claim-{c.id.lower()}")
+                           supported_by=sols, undeveloped=not sols, url=f"#claim-{c.id.lower()}",
+                           checks=[cv.sentence for cv in getattr(v, "checks", [])])
         missing[gid] = list(v.missing)
         for iid in v.present:
             sid = solution_id(iid)
@@ -143,6 +147,8 @@ def gsn2x_mapping(arg: Argument, dossier: str = "dossier.html") -> dict:
         entry: dict = {"text": f"{e.name}: {e.text}" if e.name else e.text}
         if e.status:
             entry["text"] += f" [verdict: {e.status}]"
+        if e.checks:
+            entry["text"] += " Checks: " + "; ".join(e.checks) + "."
             entry["classes"] = ["verdict-" + e.status.replace(" ", "-")]
         if e.kind == "counter":
             entry["classes"] = ["defeater-" + e.severity]

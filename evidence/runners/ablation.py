@@ -7,11 +7,13 @@ contentful atoms only, (c) the stylistic atoms only (classes from the ``content_
 stage); the cue token is left as it is. Keypoint MAE and median error in crop px of the
 original tokens and of each variant (visible keypoints, the accuracy item's definitions)
 are the evidence: if the head relies on content, (b) stays close to (a) and (c)
-degrades. The numerics are :mod:`evidence.analysis.ablation`.
+degrades. How close is close enough is the claims file's (checks on ``rel_mae_content``
+and ``rel_mae_style``); the item states the relative changes and which subset loses less.
+The numerics are :mod:`evidence.analysis.ablation`.
 
 Artifacts: ``ablation.npz`` (keypoints of every variant [M, 4, 2], ``target``,
 ``visible``, ``domain``, ``variants``), ``ablation.json`` (the accuracy table and the
-verdict). Item ``ablation.reliance``.
+relative changes). Item ``ablation.reliance``.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from ..artifacts.classes import read_classes
 from ..artifacts.dictionary import read_dictionary
 from ..errors import UserError
 from ..sections import config_section
-from .base import Runner, metric, pyplot, register, table
+from .base import Runner, metric, pyplot, register, table, threshold_key_removed
 
 #: variant name -> its label in tables and figures
 _VARIANTS = {"all": "all atoms", "content": "contentful atoms only", "style": "stylistic atoms only"}
@@ -40,8 +42,9 @@ class AblationConfig:
     batch_size: int = field(default=64, metadata={"min": 1, "max": 65_536, "help": "images per forward pass"})
     max_images: int = field(default=0, metadata={"min": 0, "max": 100_000_000,
                                                  "help": "cap on images (evenly spaced; 0 = all)"})
-    tolerance: float = field(default=0.10, metadata={"min": 0, "max": 100,
-                                                     "help": "relative MAE increase over all-atoms still 'close'"})
+
+    #: how much MAE a subset may lose is a claim's check (CLM-REL), never the runner's (evidence.config)
+    REMOVED_KEYS = {"tolerance": threshold_key_removed("ablation.reliance.rel_mae_content (and rel_mae_style)")}
 
 
 @register
@@ -72,7 +75,8 @@ class AblationRunner(Runner):
         if not np.isfinite(acc["all"].mae_px) or acc["all"].mae_px <= 0:
             raise UserError(f"ablation.split: split {cfg.split!r} has no visible keypoint to score "
                             f"(or a perfect all-atom reconstruction error of 0)")
-        verdict = ablation_verdict(acc["all"].mae_px, acc["content"].mae_px, acc["style"].mae_px, cfg.tolerance)
+        # only the relative changes and which subset is closer are used: "close enough" is the claims file's
+        verdict = ablation_verdict(acc["all"].mae_px, acc["content"].mae_px, acc["style"].mae_px)
         self._report(ctx, cfg, res, acc, verdict, classes, k)
 
     def _evaluate(self, ctx, cfg: AblationConfig, D: np.ndarray, masks: dict, k: int) -> dict:
@@ -131,7 +135,9 @@ class AblationRunner(Runner):
                  "-" if n == ORIGINAL else acc[n].mae_px / acc["all"].mae_px - 1, acc[n].n_keypoints]
                 for n in names]
         dom_rows = self._per_domain(res, names)
-        ctx.save_json("ablation.json", {"split": cfg.split, "n_images": n_img, "nnz": k, "verdict": verdict._asdict(),
+        ctx.save_json("ablation.json", {"split": cfg.split, "n_images": n_img, "nnz": k,
+                                        "relative": {"rel_mae_content": verdict.rel_content,
+                                                     "rel_mae_style": verdict.rel_style, "closer": verdict.closer},
                                         "accuracy": {n: acc[n]._asdict() for n in names}})
         share_c, share_s = (float(v) for v in res["coef_share"])
         n_c, n_s = int(classes.contentful.sum()), int(classes.stylistic.sum())
@@ -186,22 +192,15 @@ def _summary(cfg, acc, v, n_img, n_tok, n_c, n_s, share_c, share_s) -> str:
             f"is {o:.2f} px with the original tokens and {a:.2f} px with their sparse reconstructions from all "
             f"atoms; from the {n_c} contentful atoms only it is {c:.2f} px ({v.rel_content:+.0%} against all "
             f"atoms) and from the {n_s} stylistic atoms only {s:.2f} px ({v.rel_style:+.0%}). ")
-    tol = f"{v.tolerance:.0%}"
+    # the comparison only: whether content-only stays close enough, and style-only loses enough, is the
+    # claims file's checks on rel_mae_content / rel_mae_style (evidence/verdicts.py words the verdict)
     found = {
-        "content": f"The content-only reconstruction loses at most {tol} against all atoms and the style-only "
-                   f"one loses more: the ablation supports reliance on content.",
-        "style": f"The style-only reconstruction loses at most {tol} against all atoms and the content-only "
-                 f"one loses more: the head relies on stylistic atoms, against the claim of reliance on content.",
-        "either": f"Neither subset loses more than {tol} against all atoms: either class alone carries what "
-                  f"the head uses, so the ablation does not single out content.",
-        "neither": (f"Both subsets lose more than {tol} against all atoms: the head needs atoms of both "
-                    f"classes; " + {
-                        "content": "the content-only reconstruction loses less, so content carries more of what "
-                                   "the head uses, but the ablation does not show that content suffices.",
-                        "style": "the style-only reconstruction loses less, so stylistic atoms carry more of "
-                                 "what the head uses: the ablation does not support reliance on content.",
-                        "tie": "both lose equally."}[v.closer]),
-    }[v.outcome]
+        "content": f"The content-only reconstruction loses less than the style-only one ({v.rel_content:+.0%} "
+                   f"against {v.rel_style:+.0%}).",
+        "style": f"The style-only reconstruction loses less than the content-only one ({v.rel_style:+.0%} "
+                 f"against {v.rel_content:+.0%}).",
+        "tie": "Both reconstructions lose equally.",
+    }[v.closer]
     mass = (f" Of the coefficient mass sum |x|, {share_c:.0%} falls on contentful and {share_s:.0%} on "
             f"stylistic atoms." if np.isfinite(share_c) else "")
     return head + found + mass
@@ -214,10 +213,10 @@ def _method(cfg, k) -> str:
             f"inactive atoms are in neither class, only in 'all atoms'). The cue token (patch 0) is passed through "
             f"unchanged so that the head still knows which runway to locate. The head (soft-argmax over W z) is "
             f"applied unchanged; nothing is retrained. MAE = mean error over visible keypoints, median = median "
-            f"over images of their mean visible-keypoint error, both in crop px. A subset 'stays close' when its "
-            f"MAE is at most {1 + cfg.tolerance:.2f} x the all-atoms MAE (ablation.tolerance); the reference is "
-            f"the all-atoms reconstruction, not the original tokens, so that the reconstruction error itself is "
-            f"not counted against either class. See docs/method.md, head reliance.")
+            f"over images of their mean visible-keypoint error, both in crop px. Relative change of a subset = "
+            f"its MAE / the all-atoms MAE - 1; the reference is the all-atoms reconstruction, not the original "
+            f"tokens, so that the reconstruction error itself is not counted against either class. See "
+            f"docs/method.md, head reliance.")
 
 
 def _fig_bars(names, acc):

@@ -24,7 +24,7 @@ from ..artifacts.classes import AtomClasses, write_classes
 from ..artifacts.codes import AtomStats, Codes, read_atom_stats, read_codes
 from ..errors import ArtifactError, UserError
 from ..sections import config_section
-from .base import Runner, metric, pyplot, register, table
+from .base import Runner, metric, pyplot, register, table, threshold_key_removed
 
 #: tokens merged per step when building the per-image tables (bounds the temporary copies)
 _CHUNK_TOKENS = 1 << 20
@@ -47,10 +47,9 @@ class ContentStyleConfig:
     stable_agreement: float = field(default=0.95, metadata={"gt": 0, "max": 1,
                                                             "help": "share of resamples an atom must keep its "
                                                                     "class in to count as stable"})
-    stable_fraction_required: float = field(default=0.80, metadata={"min": 0, "max": 1,
-                                                                    "help": "stable fraction the CLM-CS check asks "
-                                                                            "for (requirements_trace/claims.yaml); "
-                                                                            "used for the summary's wording"})
+
+    #: a threshold on the split's numbers is a claim's check, never the runner's (evidence.config)
+    REMOVED_KEYS = {"stable_fraction_required": threshold_key_removed("content_style.split.stable_fraction")}
 
 
 class ImageTables(NamedTuple):
@@ -242,14 +241,10 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
     atom_rows = [[j, *[float(c.rates[j, s]) for s in range(S)], float(c.cv[j]), str(labels[j]),
                   float(c.agreement[j]), bool(near[j])] for j in range(K)]
 
-    ok = stable_fraction >= cfg.stable_fraction_required
-    verdict = (f"This meets the project's requirement of {cfg.stable_fraction_required:.2f}: at this sample size "
-               f"the class of most atoms does not hinge on which images were drawn."
-               if ok else
-               f"This does NOT meet the project's requirement of {cfg.stable_fraction_required:.2f}: for "
-               f"{n_act - int(stable.sum())} active atoms the class depends on which images were drawn, so "
-               f"conclusions drawn from individual atoms' classes are not reliable at this sample size "
-               f"({n_img} images, as few as {min_img} in one domain).")
+    n_unstable = n_act - int(stable.sum())
+    # the measurement only: whether it is enough is the claims file's check (evidence/verdicts.py)
+    stability = (f"{n_unstable} active atom(s) keep their class in fewer than {c.min_agreement:.0%} of the "
+                 f"resamples, at {n_img} images (as few as {min_img} in one domain).")
     summary = (
         f"Over {n_img} images ({n_tok} non-cue patch tokens) of split {c.stats_split!r} in {S} domains, "
         f"{n_act} of the {K} atoms are active: {n_con} contentful and {n_sty} stylistic, split at the median CV "
@@ -257,7 +252,7 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
         f"never active and belong to neither class. {int(near.sum())} atom(s) lie within {cfg.near_width:.0%} of "
         f"the threshold. Resampling the images {c.n_resamples} times within domains, "
         f"{stable_fraction:.1%} of the active atoms keep their class in at least {c.min_agreement:.0%} of the "
-        f"resamples (mean agreement {mean_agree:.3f}). {verdict}")
+        f"resamples (mean agreement {mean_agree:.3f}); {stability}")
     if not t_lo <= c.threshold <= t_hi:
         summary += (f" The resampled medians lie {'above' if t_lo > c.threshold else 'below'} the full-sample one: "
                     f"a resample repeats some images and drops others, which spreads the per-domain rates and "

@@ -7,10 +7,10 @@ the batched K-SVD of :mod:`evidence.sparse` is fitted on the rest.
 
 Artifacts: ``dictionary.npy`` (d x K float32, unit columns), ``fit_history.json``
 (per-batch VE, re-seeding, parameters, timings), ``holdout_images.npy`` (held-out image
-ids). Evidence item ``ksvd.fit``: held-out variance explained against the paper's 0.90,
-VE of CLS and patch tokens separately, dead and re-seeded atoms, and figures of the
-per-batch VE curve, the atom-usage histogram and the reconstruction-error
-distribution of CLS vs patch tokens.
+ids). Evidence item ``ksvd.fit``: held-out variance explained (the claims file checks it;
+the runner states the value only), VE of CLS and patch tokens separately, dead and
+re-seeded atoms, and figures of the per-batch VE curve, the atom-usage histogram and the
+reconstruction-error distribution of CLS vs patch tokens.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from ..artifacts.pool import read_pool
 from ..sections import config_section
 from ..errors import UserError
 from ..fsutil import write_json_atomic
-from .base import Runner, metric, pyplot, register, table
+from .base import Runner, metric, pyplot, register, table, threshold_key_removed
 
 
 @config_section("ksvd")
@@ -39,8 +39,9 @@ class KSVDConfig:
                                         metadata={"help": "sparse coder: matching pursuit or OMP"})
     holdout_fraction: float = field(default=0.1, metadata={"gt": 0, "lt": 1,
                                                            "help": "fraction of pool images held out for VE"})
-    ve_threshold: float = field(default=0.90, metadata={"gt": 0, "max": 1,
-                                                        "help": "held-out VE the paper requires"})
+
+    #: the VE a claim asks for is a claim's check, never the runner's (evidence.config)
+    REMOVED_KEYS = {"ve_threshold": threshold_key_removed("ksvd.fit.variance_explained")}
 
     def validate(self) -> list[str]:
         if self.nnz > self.n_atoms:
@@ -130,10 +131,10 @@ class KSVDRunner(Runner):
         write_json_atomic(ctx.out_dir / "fit_history.json", history)
 
         figs = [
-            ctx.save_figure(_fig_ve_curve(model.history_, ve_ho, cfg.ve_threshold), "ksvd_ve_curve.svg",
+            ctx.save_figure(_fig_ve_curve(model.history_, ve_ho), "ksvd_ve_curve.svg",
                             "Variance explained per K-SVD minibatch: before the batch's update (the current "
-                            "dictionary on unseen-this-epoch data) and after it; dashed: the paper's threshold, "
-                            "dotted: held-out VE of the final dictionary."),
+                            "dictionary on unseen-this-epoch data) and after it; dotted: held-out VE of the "
+                            "final dictionary."),
             ctx.save_figure(_fig_usage(usage, n_dead), "ksvd_atom_usage.svg",
                             "Atom usage: number of pool tokens whose code uses each atom (non-zero coefficient), "
                             "histogram over atoms."),
@@ -147,9 +148,7 @@ class KSVDRunner(Runner):
             e = rel_err[m]
             quant = [float(np.quantile(e, p)) for p in q] if e.size else [None] * len(q)
             err_rows.append([name, int(m.sum()), *quant, float(e.mean()) if e.size else None])
-        th = cfg.ve_threshold
-        meets = ve_ho is not None and ve_ho >= th
-        ve_rows = [[name, int(m.sum()), v, th, None if v is None else bool(v >= th)]
+        ve_rows = [[name, int(m.sum()), v]
                    for name, m, v in (("held-out, all", held, ve_ho), ("held-out, CLS", held & is_cls, ve_cls),
                                       ("held-out, patch", held & ~is_cls, ve_patch), ("training", ~held, ve_tr))]
         fmt = (lambda v: "undefined" if v is None else f"{v:.3f}")
@@ -157,10 +156,13 @@ class KSVDRunner(Runner):
             f"A K-SVD dictionary of K = {K} atoms with k = {cfg.nnz} non-zeros per code ({cfg.coder.upper()} "
             f"coding, {cfg.epochs} epochs of minibatches of {cfg.batch_size}) was fitted on {Ztr.shape[0]} pool "
             f"tokens of dimension {D.shape[0]}. On {Zho.shape[0]} tokens of held-out images it explains "
-            f"{fmt(ve_ho)} of the variance (CLS {fmt(ve_cls)}, patch {fmt(ve_patch)}), "
-            f"{'meeting' if meets else 'NOT meeting'} the paper's threshold of {th:.2f}. "
+            f"{fmt(ve_ho)} of the variance (CLS {fmt(ve_cls)}, patch {fmt(ve_patch)}; {fmt(ve_tr)} on the fitted "
+            f"tokens). "
             f"{n_dead} atom(s) are unused on the pool; {n_reseeded_atoms} atom(s) were re-seeded during the fit "
             f"({model.n_reseeded_} re-seeding events).")
+        if ve_ho is None:
+            summary += (" The held-out VE is undefined (null): the held-out tokens are fewer than 2 or have no "
+                        "variance about their mean.")
         if model.n_random_init_:
             summary += (f" The pool had fewer distinct tokens than atoms: {model.n_random_init_} atoms "
                         f"started as random unit vectors.")
@@ -187,7 +189,7 @@ class KSVDRunner(Runner):
                 "final_batch_ve": metric(model.history_[-1]["ve"], "", higher_is_better=True),
             },
             tables=[
-                table("Variance explained", ["tokens", "n", "VE", "threshold", "meets"], ve_rows,
+                table("Variance explained", ["tokens", "n", "VE"], ve_rows,
                       note="VE of a subset is measured around that subset's own mean."),
                 table("Relative reconstruction error of held-out tokens",
                       ["tokens", "n", "median", "q90", "q99", "mean"], err_rows),
@@ -196,14 +198,13 @@ class KSVDRunner(Runner):
         )
 
 
-def _fig_ve_curve(history, ve_ho, threshold):
+def _fig_ve_curve(history, ve_ho):
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6.4, 3.4))
     x = np.arange(1, len(history) + 1)
     ax.plot(x, [h["ve"] for h in history], marker=".", label="batch VE before update")
     ax.plot(x, [h["ve_after"] for h in history], marker=".", alpha=0.6, label="batch VE after update")
-    ax.axhline(threshold, color="k", ls="--", lw=1, label=f"threshold {threshold:.2f}")
     if ve_ho is not None:
         ax.axhline(ve_ho, color="C2", ls=":", lw=1.5, label=f"held-out VE {ve_ho:.3f}")
     epochs = [i + 1 for i in range(1, len(history)) if history[i]["epoch"] != history[i - 1]["epoch"]]

@@ -43,7 +43,13 @@ DEFAULT_LAMBDA_REF = 300.0
 #: provenance input labels carrying the hashes the exported monitor is bound to
 CHECKPOINT_INPUT, DICTIONARY_INPUT = "monitor_checkpoint_sha256", "monitor_dictionary_sha256"
 MONITOR_ITEM = "ooms.monitor"
+#: table titles other modules find tables by (``evidence monitor export`` and ``evidence aggregate``):
+#: cross-module contracts, so every reader imports these names, never the literal titles
 ATOMS_TABLE, CALIBRATION_TABLE, SETTINGS_TABLE = "Monitor atoms", "In-scope calibration scores", "Monitor settings"
+FRONTIER_ITEM = "ooms.frontier"
+SWEEP_TABLE = "Lambda sweep"  #: of ``ooms.frontier``: one row per lambda
+#: the sweep table's columns that ``evidence aggregate`` reads (the frontier overlay across seeds)
+SWEEP_LAMBDA, SWEEP_ATOMS, SWEEP_AUROC = "lambda (summed BCE)", "atoms selected", "AUROC"
 
 
 @config_section("ooms")
@@ -147,7 +153,7 @@ class OomsRunner(Runner):
     config_class = OomsConfig
     extra_sections = ("ksvd",)  # k and the coder of the codes
     emits = {
-        "ooms.frontier": ("auroc_at_lambda_ref", "auroc_at_lambda_ref_low", "auroc_at_lambda_ref_high",
+        FRONTIER_ITEM: ("auroc_at_lambda_ref", "auroc_at_lambda_ref_low", "auroc_at_lambda_ref_high",
                           "n_selected_at_lambda_ref", "content_fraction_at_lambda_ref", "lambda_ref",
                           "lambda_ref_per_sample", "n_train", "n_eval", "n_rows", "n_rows_without_inverse",
                           "n_rows_without_bogo", "best_auroc", "n_selected_at_best_auroc", "lambda_at_best_auroc",
@@ -279,7 +285,6 @@ class OomsRunner(Runner):
 
         figs = [self._fig_frontier(ctx, pts, lam_ref), self._fig_content(ctx, pts, lam_ref, n_train, classes_note)]
         n_ref = int(ref["atoms"].size)
-        check = self._check_text(ctx, ref["ci"].estimate)
         if n_ref == 0:
             ref_text = (f"At the reference lambda = {lam_ref:g} (summed BCE; {lam_ref / n_train:.4g} per training "
                         f"sample) the monitor selects no atom at this sample size ({n_train} training samples): "
@@ -300,7 +305,7 @@ class OomsRunner(Runner):
                    f"{len(f.row_ids)} rows in {len(np.unique(f.row_group))} dependence groups (by {cfg.group_by}), whole "
                    f"groups split into {n_train} training and {n_eval} evaluation samples "
                    f"({f.n_no_inverse} row(s) without an inverse crop and {f.n_no_bogo} without a BOGO crop "
-                   f"were left out). {ref_text} {check} Along the sweep of {len(pts)} penalties the best "
+                   f"were left out). {ref_text} Along the sweep of {len(pts)} penalties the best "
                    f"evaluation AUROC (chosen on the evaluation samples, so optimistic) is {_fmt_ci(best['ci'])} at lambda = {best['lam']:g} "
                    f"({best['lam'] / n_train:.4g} per sample) with {best['atoms'].size} atom(s); at the reference "
                    f"lambda {cf_text}.")
@@ -314,7 +319,7 @@ class OomsRunner(Runner):
             summary += " No lambda of the sweep selects an atom."
         max_kkt = max(q["info"]["kkt_violation_per_sample"] for q in pts)
         ctx.emit(
-            id="ooms.frontier",
+            id=FRONTIER_ITEM,
             title="Out-of-model-scope monitor: the lambda frontier",
             summary=summary,
             objectives=["EXP-05", "EXP-06", "EXP-07", "DA-02", "IMP-08"],
@@ -343,9 +348,9 @@ class OomsRunner(Runner):
                 "n_lambdas": metric(len(pts), ""),
             },
             tables=[
-                table("Lambda sweep", ["lambda (summed BCE)", "lambda / n_train", "atoms selected", "AUROC",
-                                       "95% low", "95% high", "content fraction", "KKT violation / n",
-                                       "optimizer converged", "reference"], rows,
+                table(SWEEP_TABLE, [SWEEP_LAMBDA, "lambda / n_train", SWEEP_ATOMS, SWEEP_AUROC,
+                                    "95% low", "95% high", "content fraction", "KKT violation / n",
+                                    "optimizer converged", "reference"], rows,
                       note="Every lambda's monitor is fitted on the training samples and scored on the evaluation "
                            "samples; the content fraction is empty where no atom is selected."),
                 table("Selected atoms at the reference lambda", ["atom", "beta", "class"], atom_rows,
@@ -362,25 +367,6 @@ class OomsRunner(Runner):
                     f"AUROC of the sweep is chosen on the evaluation samples themselves and is therefore "
                     f"optimistic; the headline is the reference lambda, fixed in advance."),
         )
-
-    @staticmethod
-    def _check_text(ctx, value: float) -> str:
-        """The claims' default check on the headline AUROC, in words (empty when the trace has none)."""
-        try:
-            from ..pipeline import config_trace
-
-            checks = [c for c in config_trace(ctx.config).default_checks()
-                      if c.metric == "ooms.frontier.auroc_at_lambda_ref"]
-        except (UserError, AttributeError, TypeError):
-            return ""
-        if not checks:
-            return ""
-        c = checks[0]
-        ops = {">=": value >= c.threshold, ">": value > c.threshold, "<=": value <= c.threshold,
-               "<": value < c.threshold, "==": value == c.threshold}
-        ok = ops.get(c.op)
-        return (f"The claim's check asks AUROC {c.op} {c.threshold:g}"
-                f"{' (source: ' + c.source + ')' if c.source else ''}: {'met' if ok else 'not met'}.")
 
     def _fig_frontier(self, ctx, pts, lam_ref) -> dict:
         plt = pyplot()

@@ -3,8 +3,11 @@
 The dossier's measurements come from tools whose output nobody checks by hand (K-SVD,
 the content/style split, the reliance score, the OOMS fit, the AUROC). This stage
 calibrates those instruments first: each one is fed a small synthetic problem whose
-answer is known by construction, and the item reports how well the answer comes back
-against a stated acceptance criterion. The idea follows tool qualification as DO-330
+answer is known by construction, and the item reports how well the answer comes back, as
+numbers. The acceptance criteria are checks in ``claims.yaml`` (claim CLM-TQ in the
+built-in file) on those numbers, evaluated by the gate policy like every other check
+(:mod:`evidence.policy`, :mod:`evidence.verdicts`): the runner states no threshold and no
+pass or fail. The idea follows tool qualification as DO-330
 describes it (a tool whose output is not verified must itself be verified); it is a
 calibration in that spirit, not a claim of DO-330 compliance.
 
@@ -19,7 +22,7 @@ Artifacts: ``qualification.json`` (every repeat's measurements). Evidence item
 
 from __future__ import annotations
 
-import operator
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -33,24 +36,24 @@ from .base import Runner, metric, register, table
 #: |cos| at which a learned atom counts as the planted one
 ATOM_MATCH_COS = 0.99
 
-#: metric -> (comparison, threshold): the acceptance criteria of the item's table. The
-#: CLM-TQ checks in requirements_trace/claims.yaml state the same (a test keeps them equal).
-ACCEPTANCE: dict[str, tuple[str, float]] = {
-    "ksvd_atoms_recovered": (">=", 0.9),
-    "ksvd_ve_gap": ("<=", 0.02),
-    "cv_precision": (">=", 0.9),
-    "cv_recall": (">=", 0.9),
-    "reliance_spearman": (">=", 0.9),
-    "ooms_support_precision": (">=", 0.9),
-    "ooms_support_recall": (">=", 0.9),
-    "ooms_kkt_violation": ("<=", 1e-6),
-    "ooms_success": (">=", 1.0),
-    "auroc_abs_diff": ("<=", 1e-9),
+#: the recovery metrics a claim's checks judge (the acceptance criteria), each with its direction:
+#: True when higher is better. Their thresholds are in claims.yaml alone; a test checks that
+#: every one has a check there and that the check's direction agrees.
+CRITERIA: dict[str, bool] = {
+    "ksvd_atoms_recovered": True,
+    "ksvd_ve_gap": False,
+    "cv_precision": True,
+    "cv_recall": True,
+    "reliance_spearman": True,
+    "ooms_support_precision": True,
+    "ooms_support_recall": True,
+    "ooms_kkt_violation": False,
+    "ooms_success": True,
+    "auroc_abs_diff": False,
 }
-_OPS: dict[str, Callable[[float, float], bool]] = {">=": operator.ge, "<=": operator.le}
 
 _OTHER_METRICS = ("n_repeats", "ksvd_n_samples", "cv_n_patches", "reliance_n_images", "ooms_n_samples",
-                 "auroc_n_samples", "n_criteria_failed", "ksvd_ve", "ksvd_oracle_ve", "reliance_max_rel_error",
+                 "auroc_n_samples", "ksvd_ve", "ksvd_oracle_ve", "reliance_max_rel_error",
                  "ooms_lambda_per_sample")
 
 
@@ -195,7 +198,8 @@ _ANALYSES: tuple[tuple[str, Callable[[QualificationConfig, int], dict]], ...] = 
     ("ksvd", qualify_ksvd), ("cv_split", qualify_cv_split), ("reliance", qualify_reliance),
     ("ooms", qualify_ooms), ("auroc", qualify_auroc),
 )
-_WORST_IS_MAX = {"ksvd_ve_gap", "ooms_kkt_violation", "auroc_abs_diff", "reliance_max_rel_error"}
+#: metrics whose worst repeat is the largest: the criteria where lower is better, and the score error
+_WORST_IS_MAX = {m for m, higher in CRITERIA.items() if not higher} | {"reliance_max_rel_error"}
 
 
 def worst(values: list[float], name: str) -> float:
@@ -206,12 +210,6 @@ def worst(values: list[float], name: str) -> float:
     return float(arr.max() if name in _WORST_IS_MAX else arr.min())
 
 
-def passes(name: str, value: float) -> bool:
-    """Whether ``value`` meets the acceptance criterion of metric ``name`` (NaN never does)."""
-    op, thr = ACCEPTANCE[name]
-    return bool(np.isfinite(value) and _OPS[op](value, thr))
-
-
 @register
 class QualificationRunner(Runner):
     name = "qualification"
@@ -220,7 +218,7 @@ class QualificationRunner(Runner):
     config_class = QualificationConfig
     # the planted problems come from the section's own seed: retraining seeds share one calibration
     seed_independent = True
-    emits = {"qualification.summary": tuple(ACCEPTANCE) + _OTHER_METRICS}
+    emits = {"qualification.summary": tuple(CRITERIA) + _OTHER_METRICS}
 
     def run(self, ctx):
         cfg: QualificationConfig = ctx.section
@@ -231,16 +229,16 @@ class QualificationRunner(Runner):
             runs[name] = [fn(cfg, _seed(cfg.seed, a, r)) for r in range(cfg.repeats)]
             ctx.log(f"{name}: {cfg.repeats} planted draw(s) in {time.perf_counter() - t0:.2f} s")
         measured = {m: worst([rep[m] for reps in runs.values() for rep in reps if m in rep], m)
-                    for m in (*ACCEPTANCE, "reliance_max_rel_error", "ksvd_ve", "ksvd_oracle_ve")}
+                    for m in (*CRITERIA, "reliance_max_rel_error", "ksvd_ve", "ksvd_oracle_ve")}
         # the VE pair shown is the repeat with the worst gap, so it matches the gap reported
         gap_rep = max(runs["ksvd"], key=lambda rep: rep["ksvd_ve_gap"])
         measured["ksvd_ve"], measured["ksvd_oracle_ve"] = gap_rep["ksvd_ve"], gap_rep["ksvd_oracle_ve"]
-        verdict = {m: passes(m, measured[m]) for m in ACCEPTANCE}
-        failed = [m for m, ok in verdict.items() if not ok]
+        undefined = [m for m in CRITERIA if not math.isfinite(measured[m])]
         ctx.save_json("qualification.json", {"config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
-                                             "acceptance": ACCEPTANCE, "repeats": runs, "worst": measured,
-                                             "failed": failed})
-        rows = self._rows(cfg, measured, verdict)
+                                             "repeats": runs,
+                                             "worst": {k: (v if math.isfinite(v) else None)
+                                                       for k, v in measured.items()}})
+        rows = self._rows(cfg, measured)
         rep_rows = [[name, r + 1, "; ".join(f"{k} = {v:.6g}" for k, v in rep.items())]
                     for name, reps in runs.items() for r, rep in enumerate(reps)]
         lam_n = cfg.ooms_lambda / cfg.ooms_samples
@@ -249,66 +247,62 @@ class QualificationRunner(Runner):
                  f"{cfg.cv_atoms} atoms x {cfg.cv_domains} domains x {cfg.cv_patches_per_domain} patches; reliance "
                  f"on {cfg.reliance_atoms} atoms from {cfg.reliance_images} images; the OOMS fit on "
                  f"{cfg.ooms_samples} samples; the AUROC on {cfg.auroc_samples} scores")
-        if failed:
-            head = (f"{len(failed)} of {len(ACCEPTANCE)} acceptance criteria failed ({', '.join(failed)}): an "
-                    f"analysis did not recover its planted answer, so its measurements on the model cannot be "
-                    f"taken at face value.")
-        else:
-            head = (f"All {len(ACCEPTANCE)} acceptance criteria met: every analysis recovered its planted answer "
-                    f"(worst of {cfg.repeats} draw(s) shown).")
+        m = measured
+        # the measurements only: each criterion's verdict is the claims file's check on its metric
+        head = (f"Worst of {cfg.repeats} draw(s) per planted problem: K-SVD recovered "
+                f"{m['ksvd_atoms_recovered']:.1%} of the planted atoms with a held-out VE gap of "
+                f"{m['ksvd_ve_gap']:.2g} to the true dictionary; the CV split found the invariant atoms with "
+                f"precision {m['cv_precision']:.3f} and recall {m['cv_recall']:.3f}; the reliance scores rank "
+                f"with Spearman {m['reliance_spearman']:.4f} against the planted ones; the OOMS fit found the "
+                f"support with precision {m['ooms_support_precision']:.3f} and recall "
+                f"{m['ooms_support_recall']:.3f} (KKT violation {m['ooms_kkt_violation']:.1e} per sample, "
+                f"optimizer success {m['ooms_success']:.0f}); the rank AUROC differs from the pairwise count by "
+                f"{m['auroc_abs_diff']:.1e}.")
+        if undefined:
+            head += (f" Undefined (null, a draw gave NaN, so the measurement did not come back): "
+                     f"{', '.join(undefined)}.")
         ctx.emit(
             id="qualification.summary",
             title="Tool qualification: the analyses on planted ground truth",
             summary=f"{head} Sample sizes: {sizes}.",
             objectives=["TQ-01", "QA-01"],
-            metrics=self._metrics(cfg, measured, len(failed), lam_n),
+            metrics=self._metrics(cfg, measured, lam_n),
             tables=[
                 table("Recovery of the planted answers",
-                      ["analysis", "planted truth", "measured recovery", "acceptance criterion", "result"], rows,
-                      note=f"Worst of {cfg.repeats} independent draw(s) per problem."),
+                      ["analysis", "planted truth", "measured recovery", "metrics"], rows,
+                      note=f"Worst of {cfg.repeats} independent draw(s) per problem. The acceptance criteria are "
+                           f"the gate checks on these metrics (the claims file in the bundle, or a gate policy)."),
                 table("Every draw", ["analysis", "draw", "measurements"], rep_rows),
             ],
             method=self._method(cfg, lam_n),
         )
 
     @staticmethod
-    def _rows(cfg: QualificationConfig, m: dict, ok: dict) -> list[list]:
-        def crit(name: str) -> str:
-            op, thr = ACCEPTANCE[name]
-            return f"{name} {op} {thr:g}"
-
-        def res(*names: str) -> str:
-            return "pass" if all(ok[n] for n in names) else "FAIL"
-
+    def _rows(cfg: QualificationConfig, m: dict) -> list[list]:
         return [
             ["K-SVD", f"random unit dictionary, {cfg.ksvd_atoms} atoms in d = {cfg.ksvd_dim}, {cfg.ksvd_nnz}-sparse "
                       f"codes, noise std {cfg.ksvd_noise:g}",
              f"{m['ksvd_atoms_recovered']:.1%} of atoms at |cos| >= {ATOM_MATCH_COS:g}; held-out VE "
              f"{m['ksvd_ve']:.4f} vs {m['ksvd_oracle_ve']:.4f} with the true dictionary",
-             f"{crit('ksvd_atoms_recovered')}; {crit('ksvd_ve_gap')}", res("ksvd_atoms_recovered", "ksvd_ve_gap")],
+             "ksvd_atoms_recovered, ksvd_ve_gap"],
             ["content/style CV split", f"{cfg.cv_atoms // 2} of {cfg.cv_atoms} atoms with one rate on all "
                                        f"{cfg.cv_domains} domains, the rest tied to a home domain",
-             f"contentful precision {m['cv_precision']:.3f}, recall {m['cv_recall']:.3f}",
-             f"{crit('cv_precision')}; {crit('cv_recall')}", res("cv_precision", "cv_recall")],
+             f"contentful precision {m['cv_precision']:.3f}, recall {m['cv_recall']:.3f}", "cv_precision, cv_recall"],
             ["head reliance", f"head with ||W d_j|| known by construction, {cfg.reliance_atoms} atoms",
              f"Spearman {m['reliance_spearman']:.4f} with the true scores (E|x| estimated); exact-input relative "
-             f"error {m['reliance_max_rel_error']:.1e}",
-             crit("reliance_spearman"), res("reliance_spearman")],
+             f"error {m['reliance_max_rel_error']:.1e}", "reliance_spearman"],
             ["OOMS L1 logistic fit", f"{cfg.ooms_support} of {cfg.ooms_features} binary features carry the label",
              f"support precision {m['ooms_support_precision']:.3f}, recall {m['ooms_support_recall']:.3f}; KKT "
              f"violation per sample {m['ooms_kkt_violation']:.1e}; optimizer success {m['ooms_success']:.0f}",
-             "; ".join(crit(n) for n in ("ooms_support_precision", "ooms_support_recall", "ooms_kkt_violation",
-                                         "ooms_success")),
-             res("ooms_support_precision", "ooms_support_recall", "ooms_kkt_violation", "ooms_success")],
+             "ooms_support_precision, ooms_support_recall, ooms_kkt_violation, ooms_success"],
             ["AUROC", f"independent pairwise count on {cfg.auroc_samples} scores with {cfg.auroc_levels} levels",
-             f"|difference| {m['auroc_abs_diff']:.1e}", crit("auroc_abs_diff"), res("auroc_abs_diff")],
+             f"|difference| {m['auroc_abs_diff']:.1e}", "auroc_abs_diff"],
         ]
 
     @staticmethod
-    def _metrics(cfg: QualificationConfig, m: dict, n_failed: int, lam_n: float) -> dict:
+    def _metrics(cfg: QualificationConfig, m: dict, lam_n: float) -> dict:
         def crit(name: str, unit: str, desc: str) -> dict:
-            op, thr = ACCEPTANCE[name]
-            return metric(m[name], unit, higher_is_better=op == ">=", description=f"{desc} (accept {op} {thr:g})")
+            return metric(m[name], unit, higher_is_better=CRITERIA[name], description=desc)
 
         return {
             "ksvd_atoms_recovered": crit("ksvd_atoms_recovered", "",
@@ -331,7 +325,6 @@ class QualificationRunner(Runner):
             "ooms_success": crit("ooms_success", "", "1 when the optimizer reported convergence on every draw"),
             "ooms_lambda_per_sample": metric(lam_n, "", None, "L1 penalty of the fit divided by its sample count"),
             "auroc_abs_diff": crit("auroc_abs_diff", "", "|rank-based AUROC - pairwise count|"),
-            "n_criteria_failed": metric(n_failed, "criteria", False),
             "n_repeats": metric(cfg.repeats, "draws"),
             "ksvd_n_samples": metric(cfg.ksvd_samples, "samples"),
             "cv_n_patches": metric(cfg.cv_patches_per_domain * cfg.cv_domains, "patches"),

@@ -23,7 +23,7 @@ from ..artifacts.codes import AtomStats, read_atom_stats, read_codes
 from ..artifacts.dictionary import read_dictionary
 from ..errors import ArtifactError
 from ..sections import config_section
-from .base import Runner, metric, pyplot, register, table
+from .base import Runner, metric, pyplot, register, table, threshold_key_removed
 from .content_style import bootstrap_rng, check_consistent, per_image_tables
 
 _COLOURS = {"contentful": "C0", "stylistic": "C1", "inactive": "0.6"}
@@ -41,10 +41,9 @@ class RelianceConfig:
     resample: Literal["images", "pose", "scenario"] = field(default="images", metadata={
         "help": "bootstrap unit (see content_style.resample)"})
     top_n: int = field(default=20, metadata={"min": 1, "max": 100_000, "help": "atoms in the top-atoms table"})
-    share_required: float = field(default=0.75, metadata={"min": 0, "max": 1,
-                                                          "help": "content share the CLM-REL check asks for "
-                                                                  "(requirements_trace/claims.yaml); used for the "
-                                                                  "summary's wording"})
+
+    #: a threshold on the content share is a claim's check, never the runner's (evidence.config)
+    REMOVED_KEYS = {"share_required": threshold_key_removed("reliance.split.content_share")}
 
 
 def head_weights(model_path) -> np.ndarray:
@@ -164,26 +163,12 @@ def _emit(ctx, cfg: RelianceConfig, c: AtomClasses, stats: AtomStats, scores, no
                  float(c.agreement[j])] for j in order[:cfg.top_n]]
     top_labels = labels[order[:cfg.top_n]]
 
-    meets = share >= cfg.share_required
-    straddles = boot.low <= cfg.share_required <= boot.high
-    if meets:
-        verdict = (f"This meets the {cfg.share_required:.2f} that claim CLM-REL asks for: most of the head's "
-                   f"linear readout of the tokens draws on atoms whose usage is about the same in every visual "
-                   f"domain.")
-    else:
-        verdict = (f"This does NOT meet the {cfg.share_required:.2f} that claim CLM-REL asks for: "
-                   f"{1 - share:.1%} of the head's reliance sits on stylistic atoms, whose usage varies with the "
-                   f"visual domain, so this evidence does not support the claim that the predictions are driven "
-                   f"by runway content rather than by the domain.")
-    if straddles:
-        verdict += (f" The {pct} interval contains the threshold, so at this sample size the verdict is not "
-                    f"settled either way.")
     summary = (
         f"Over {n_img} images ({n_tok} non-cue patch tokens) of split {c.stats_split!r}, the keypoint head places "
         f"a share {share:.3f} of its total reliance score on the {int(c.contentful.sum())} contentful atoms "
         f"({pct} bootstrap interval {boot.low:.3f} to {boot.high:.3f}, the content/style split recomputed in each "
         f"of {boot.samples.size} resamples; {fixed.low:.3f} to {fixed.high:.3f} with the split held fixed) and "
-        f"{1 - share:.3f} on the {int(c.stylistic.sum())} stylistic atoms. {verdict} The top atom carries "
+        f"{1 - share:.3f} on the {int(c.stylistic.sum())} stylistic atoms. The top atom carries "
         f"{scores[order[0]] / total:.1%} of the total; {n_half} atoms carry half of it and {n_90} carry 90%; "
         f"{int((top_labels == 'contentful').sum())} of the top {top_labels.size} atoms are contentful. The score "
         f"is a linear proxy (head alignment times mean coefficient); the ablation item tests reliance directly.")

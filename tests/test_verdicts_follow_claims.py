@@ -1,0 +1,167 @@
+"""Verdicts come from the claims file (or the gate policy) alone (issue 21).
+
+A bundle whose ``trace/claims.yaml`` moves two thresholds (CLM-DICT's VE check to 0.999,
+CLM-REL's content share to 0.10) must be judged by those thresholds everywhere a verdict
+is stated: the dossier's item sections and executive summary, ``summary`` (text and
+Markdown), ``gate``'s JUnit report and the GSN export of ``argument``; and no runner text
+may state a claim's threshold of its own.
+"""
+
+from __future__ import annotations
+
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import make_item
+from evidence.bundle.store import write_bundle
+from evidence.cli import main
+from evidence.trace import load_trace, trace_from_texts
+
+RUNNERS = Path(__file__).resolve().parents[1] / "evidence" / "runners"
+VE_OLD = '- metric: ksvd.fit.variance_explained\n        ">=": 0.90\n        source: paper (VE > 0.90)'
+VE_NEW = '- metric: ksvd.fit.variance_explained\n        ">=": 0.999\n        source: reviewer (stricter VE)'
+REL_OLD = '- metric: reliance.split.content_share\n        ">=": 0.75\n        source: paper (content share 0.82 +- 0.05)'
+REL_NEW = '- metric: reliance.split.content_share\n        ">=": 0.10\n        source: reviewer (lenient share)'
+#: what the runners used to say of a claim's threshold (content_style, reliance, ksvd, ooms)
+OLD_PHRASES = ("meets the project's requirement", "does NOT meet", "that claim CLM-REL asks for",
+               "the paper's threshold", "The claim's check asks", "This meets")
+
+VE_SENTENCE = "ksvd.fit.variance_explained = 0.986, >= 0.999 required by CLM-DICT (reviewer (stricter VE)): NOT met"
+REL_SENTENCE = "reliance.split.content_share = 0.5, >= 0.1 required by CLM-REL (reviewer (lenient share)): met"
+
+
+def custom_trace():
+    base = load_trace()
+    assert VE_OLD in base.claims_text and REL_OLD in base.claims_text  # the built-in file still reads so
+    text = base.claims_text.replace(VE_OLD, VE_NEW).replace(REL_OLD, REL_NEW)
+    return trace_from_texts(base.catalogue_text, text, "catalogue", "custom claims")
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    """VE 0.986 (passes the built-in 0.90, fails the custom 0.999) and content share 0.5 (the reverse)."""
+    tmp = tmp_path_factory.mktemp("custom_claims")
+    trace = custom_trace()
+    items = [
+        make_item("ksvd.fit", {"variance_explained": 0.986, "n_heldout_tokens": 5000}, claims=["CLM-DICT"],
+                  objectives=["EXP-03"], summary="On 5000 held-out tokens the dictionary explains 0.986 of the variance."),
+        make_item("reliance.split", {"content_share": 0.5, "n_images": 400}, claims=["CLM-REL"], objectives=["HF-01"],
+                  summary="The head places a share 0.500 of its reliance on the contentful atoms."),
+        make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5}, claims=["CLM-REL"],
+                  objectives=["HF-01"]),
+    ]
+    root = write_bundle(tmp / "bundle", items, {it["id"]: tmp for it in items}, trace, "0" * 64, 0)
+    assert "0.999" in (root / "trace" / "claims.yaml").read_text()  # the bundle carries the custom file
+    assert main(["render", str(root), "--no-pdf"]) == 0
+    return root
+
+
+def _run(capsys, *args):
+    capsys.readouterr()
+    rc = main([str(a) for a in args])
+    return rc, capsys.readouterr().out
+
+
+def _exec_row(html: str, claim: str) -> str:
+    rows = re.findall(r'<tbody class="exec-claim">(.*?)</tbody>', html, re.S)
+    (row,) = [r for r in rows if f'href="#claim-{claim.lower()}"' in r]
+    return row
+
+
+def _item_section(html: str, item_id: str) -> str:
+    m = re.search(rf'<article class="item" id="item-{item_id.replace(".", "-")}">(.*?)</article>', html, re.S)
+    assert m, item_id
+    return m.group(1)
+
+
+def test_dossier_follows_the_custom_claims(bundle):
+    html = (bundle / "dossier.html").read_text()
+    esc = lambda s: s.replace(">", "&gt;")  # noqa: E731 (the template escapes the comparator)
+    # the executive summary: verdict, bound and sentence of the custom file
+    dict_row, rel_row = _exec_row(html, "CLM-DICT"), _exec_row(html, "CLM-REL")
+    assert 'verdict-fail">fail<' in dict_row and "&gt;= 0.999" in dict_row and esc(VE_SENTENCE) in dict_row
+    assert 'verdict-pass">pass<' in rel_row and "&gt;= 0.1" in rel_row and esc(REL_SENTENCE) in rel_row
+    # beside each item's summary
+    assert esc(VE_SENTENCE) in _item_section(html, "ksvd.fit")
+    assert esc(REL_SENTENCE) in _item_section(html, "reliance.split")
+    # the built-in thresholds appear nowhere, and no runner phrasing of a verdict either
+    assert not re.search(r"variance_explained &gt;= 0\.9(?![0-9])|&gt;= 0\.9 required by CLM-DICT", html)
+    assert "&gt;= 0.75" not in html
+    for phrase in OLD_PHRASES:
+        assert phrase not in html, phrase
+
+
+def test_summary_text_and_markdown_follow_the_custom_claims(bundle, capsys):
+    rc, text = _run(capsys, "summary", bundle)
+    assert rc == 0 and re.search(r"CLM-DICT\s+FAIL", text) and re.search(r"CLM-REL\s+PASS", text)
+    assert VE_SENTENCE in text and "0.75" not in text
+    rc, md = _run(capsys, "summary", bundle, "--md")
+    assert rc == 0
+    assert re.search(r"\| \[CLM-DICT\]\([^)]*\) \| [^|]* \| FAIL \|", md)
+    assert re.search(r"\| \[CLM-REL\]\([^)]*\) \| [^|]* \| PASS \|", md)
+    assert "| `ksvd.fit.variance_explained` | 0.986 | >= 0.999 |" in md
+    assert VE_SENTENCE.replace(">", "&gt;") in md
+    assert "reliance.split.content_share" not in md  # it passes: not listed
+
+
+def test_gsn_export_follows_the_custom_claims(bundle, tmp_path, capsys):
+    out = tmp_path / "argument.gsn.yaml"
+    rc, _ = _run(capsys, "argument", bundle, "--out", out)
+    assert rc == 0
+    gsn = yaml.safe_load(out.read_text())
+    assert "[verdict: fail]" in gsn["G-CLM-DICT"]["text"] and VE_SENTENCE in gsn["G-CLM-DICT"]["text"]
+    assert "[verdict: pass]" in gsn["G-CLM-REL"]["text"] and REL_SENTENCE in gsn["G-CLM-REL"]["text"]
+    assert "0.75" not in out.read_text()
+
+
+def test_gate_junit_follows_the_custom_claims(bundle, tmp_path, capsys):
+    junit = tmp_path / "junit.xml"
+    rc, out = _run(capsys, "gate", bundle, "--junit", junit)
+    assert rc == 1  # CLM-DICT's error check fails at 0.999
+    assert VE_SENTENCE in out
+    cases = {c.get("name"): c for c in ET.parse(junit).findall(".//testcase")}
+    ve = cases["ksvd.fit.variance_explained >= 0.999"]
+    props = {p.get("name"): p.get("value") for p in ve.find("properties")}
+    assert props["threshold"] == "0.999" and props["verdict"] == "not met" and props["claims"] == "CLM-DICT"
+    assert ve.find("failure").get("message") == VE_SENTENCE
+    rel = cases["reliance.split.content_share >= 0.1"]
+    assert rel.find("failure") is None and rel.find("system-out").text == REL_SENTENCE
+    assert not any(n.startswith(("ksvd.fit.variance_explained >= 0.9 ", "reliance.split.content_share >= 0.75"))
+                   for n in cases)
+
+
+def test_a_policy_check_no_claim_declares_is_said_to_be_the_policys(bundle, tmp_path, capsys):
+    policy = tmp_path / "policy.yaml"
+    policy.write_text("checks:\n  - metric: ksvd.fit.n_heldout_tokens\n    \">=\": 10000\n")
+    junit = tmp_path / "j.xml"
+    rc, out = _run(capsys, "gate", bundle, "--policy", policy, "--junit", junit)
+    # the check is on an item CLM-DICT cites, so it speaks for that claim
+    assert rc == 1 and "ksvd.fit.n_heldout_tokens = 5000, >= 10000 required by CLM-DICT: NOT met" in out
+
+
+def test_no_runner_states_a_claims_threshold_or_verdict():
+    """The wording the runners used to judge their own numbers is gone from their sources, and no
+    config section keeps a threshold of a claim."""
+    from evidence.config import describe_sections, registered_sections
+
+    for path in sorted(RUNNERS.glob("*.py")):
+        src = path.read_text()
+        for phrase in OLD_PHRASES + ("config_trace", "load_trace", "default_checks"):
+            assert phrase not in src, f"{path.name}: {phrase!r}"
+    for name, cls in registered_sections().items():
+        for f in cls.__dataclass_fields__.values():
+            assert "claims.yaml" not in str(f.metadata.get("help", "")), f"{name}.{f.name}"
+    listing = describe_sections()
+    for key in ("stable_fraction_required", "share_required", "ve_threshold"):
+        assert key not in listing, key
+
+
+def test_one_comparator_table():
+    """policy.COMPARATORS is the only table of comparisons: the runners keep none of their own."""
+    for path in sorted(RUNNERS.glob("*.py")):
+        src = path.read_text()
+        assert "operator.ge" not in src and '">=": value' not in src, path.name
