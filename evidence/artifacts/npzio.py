@@ -178,7 +178,7 @@ def check_npy_file(path: Path, what: str) -> None:
         with open(path, "rb") as fp:
             shape, dtype, header = _npy_header(fp)
     except (OSError, ValueError, EOFError) as e:
-        raise ArtifactError(f"{path}: {what}: not a readable .npy file: {e}") from None
+        raise ArtifactError(f"{path}: cannot read {what} as .npy (truncated or corrupt?): {e}") from None
     if dtype.hasobject:
         raise ArtifactError(f"{path}: {what}: dtype {dtype} holds Python objects (refused)")
     nbytes = dtype.itemsize * math.prod(shape)
