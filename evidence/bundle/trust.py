@@ -83,9 +83,10 @@ def keys_from_file(path: str | Path, label: str) -> list[TrustedKey]:
     path = Path(path)
     raw = read_regular_bytes(path, "public key", max_bytes=1 << 20)
     keys = []
-    for n, block in enumerate(_PEM_BLOCK.findall(raw), 1):
+    blocks = _PEM_BLOCK.findall(raw)
+    for n, block in enumerate(blocks, 1):
         key = load_public_key_bytes(block, f"{path} (key {n})")
-        keys.append(TrustedKey(key_fingerprint(key), f"{label} ({path}, key {n})"))
+        keys.append(TrustedKey(key_fingerprint(key), label if len(blocks) == 1 else f"{label}, key {n}"))
     rest = _PEM_BLOCK.sub(b"", raw).decode("utf-8", "replace")
     for lineno, line in enumerate(rest.splitlines(), 1):
         text = line.strip()
@@ -94,7 +95,7 @@ def keys_from_file(path: str | Path, label: str) -> list[TrustedKey]:
         if not _FINGERPRINT.match(text.lower()):
             raise UserError(f"{path}: line {lineno}: expected a PEM public key (from evidence keygen) or a "
                             f"64-hex-digit key fingerprint, got {shown(text[:40])!r}")
-        keys.append(TrustedKey(text.lower(), f"{label} ({path}, fingerprint)"))
+        keys.append(TrustedKey(text.lower(), f"{label}, fingerprint {text[:12].lower()}..."))
     if not keys:
         raise UserError(f"{path}: holds no public key (expected PEM public keys from evidence keygen, or "
                         f"fingerprints, one a line)")
@@ -110,7 +111,7 @@ def trust_from(pubkeys: Sequence[str | Path] = (), require_signature: bool = Fal
         keys += keys_from_file(p, f"--pubkey {p}")
     listed = env.get(TRUSTED_KEYS_ENV, "").strip()
     if listed:
-        keys += keys_from_file(listed, TRUSTED_KEYS_ENV)
+        keys += keys_from_file(listed, f"{TRUSTED_KEYS_ENV}={listed}")
     unique = tuple(dict((k.fingerprint, k) for k in reversed(keys)).values())[::-1]
     return Trust(unique, require_signature)
 
@@ -125,7 +126,7 @@ def trust_from_entries(entries: Iterable[tuple[str, str]], require_signature: bo
         if _FINGERPRINT.match(value):
             keys.append(TrustedKey(value, origin))
         else:
-            keys += keys_from_file(value, origin)
+            keys += keys_from_file(value, f"{origin} ({value})")
     return Trust(tuple(keys), require_signature)
 
 
