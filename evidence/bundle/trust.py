@@ -87,7 +87,8 @@ def keys_from_file(path: str | Path, label: str) -> list[TrustedKey]:
     for n, block in enumerate(blocks, 1):
         key = load_public_key_bytes(block, f"{path} (key {n})")
         keys.append(TrustedKey(key_fingerprint(key), label if len(blocks) == 1 else f"{label}, key {n}"))
-    rest = _PEM_BLOCK.sub(b"", raw).decode("utf-8", "replace")
+    # the PEM blocks blanked out, their line breaks kept: line numbers stay the file's
+    rest = _PEM_BLOCK.sub(lambda m: b"\n" * m.group(0).count(b"\n"), raw).decode("utf-8", "replace")
     for lineno, line in enumerate(rest.splitlines(), 1):
         text = line.strip()
         if not text or text.startswith("#"):
