@@ -130,14 +130,25 @@ def code_digest(module: str) -> str:
         assert path is not None
         files[name] = path
         if path.name == "__init__.py":
-            for data in sorted(path.parent.iterdir()):
-                if data.suffix in DATA_SUFFIXES and data.is_file():
-                    files[f"{name}/{data.name}"] = data
+            for data in _package_data(path.parent):
+                files[f"{name}/{data.relative_to(path.parent).as_posix()}"] = data
     if not files:
         return ""
     for key in sorted(files):
         h.update(key.encode() + b"\0" + _file_digest(files[key]).encode() + b"\0")
     return h.hexdigest()
+
+
+def _package_data(folder: Path) -> list[Path]:
+    """Data files of the package in ``folder``: beside its modules and in sub-folders that are not
+    packages themselves (``bundle/schema/*.json``), sorted."""
+    out = []
+    for p in sorted(folder.iterdir()):
+        if p.is_file() and p.suffix in DATA_SUFFIXES:
+            out.append(p)
+        elif p.is_dir() and not (p / "__init__.py").exists() and p.name != "__pycache__":
+            out += _package_data(p)
+    return out
 
 
 @lru_cache(maxsize=None)

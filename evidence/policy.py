@@ -29,6 +29,7 @@ import yaml
 
 from .config import read_yaml_text
 from .errors import PolicyError
+from .escape import shown
 from .safeload import compose_yaml, load_yaml
 
 COMPARATORS = {
@@ -182,7 +183,9 @@ def load_policy_file(path: str | Path) -> Policy:
     for i, k in enumerate(keys):
         k = k.strip()
         is_fp = len(k) == 64 and all(c in "0123456789abcdefABCDEF" for c in k)
-        resolved.append((k.lower() if is_fp else str((path.parent / k).expanduser()), f"{path}: trusted_keys[{i}]"))
+        key_path = Path(k).expanduser()  # ~/ci.pub as the user means it; a relative path is the policy's
+        resolved.append((k.lower() if is_fp else str(key_path if key_path.is_absolute() else path.parent / key_path),
+                         f"{path}: trusted_keys[{i}]"))
     return Policy(parse_checks(data["checks"], f"{path}: checks", lines=_entry_lines(root, "checks")),
                   require, tuple(resolved))
 
@@ -228,8 +231,8 @@ def evaluate(checks: Iterable[Check], metrics: Mapping[str, Mapping[str, Any]]) 
                                        unit=unit, detail=what, reason=why_null))
             continue
         ok = passes(c.op, value, c.threshold)
-        u = f" {unit}" if unit else ""
-        msg = f"{c.metric}{what} = {_fmt(value)}{u}, required {c.op} {thr}{u}: {'pass' if ok else 'FAIL'}"
+        u = f" {shown(unit)}" if unit else ""  # the bundle's text, in a one-line message
+        msg = f"{shown(c.metric)}{what} = {_fmt(value)}{u}, required {c.op} {thr}{u}: {'pass' if ok else 'FAIL'}"
         results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg, unit=unit, detail=what))
     return results
 

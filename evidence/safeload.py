@@ -13,6 +13,7 @@ than a stated number of bytes (``--policy /dev/zero`` would read forever).
 from __future__ import annotations
 
 import json
+import re
 import stat
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,9 @@ def read_text_bounded(path: str | Path, what: str, error: type[Exception] = User
                     f"expected a UTF-8 {what}") from None
 
 
+_SURROGATE = re.compile("[\ud800-\udfff]")
+
+
 class _BoundedLoader(yaml.SafeLoader):
     """SafeLoader with a nesting cap, an alias-expansion cap, unique keys and checked dates."""
 
@@ -106,6 +110,13 @@ class _BoundedLoader(yaml.SafeLoader):
                         None, None, f"duplicate key {key!r} (first on line {first})", key_node.start_mark)
                 seen[key] = key_node.start_mark.line + 1
         return super().construct_mapping(node, deep=deep)
+
+    def construct_scalar(self, node):
+        value = super().construct_scalar(node)
+        if isinstance(value, str) and _SURROGATE.search(value):
+            raise yaml.constructor.ConstructorError(
+                None, None, "holds half of a surrogate pair (\\ud800-\\udfff), not a character", node.start_mark)
+        return value
 
     def construct_yaml_timestamp(self, node):
         try:
@@ -187,13 +198,33 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _float_sized_int(text: str) -> int:
+    value = int(text)
+    try:
+        float(value)  # every reader compares metrics as floats: 10**400 would overflow there
+    except OverflowError:
+        raise ValueError(f"integer {text[:20]}... is out of the range of a float") from None
+    return value
+
+
+# a \uD800-\uDBFF escape not followed by a \uDC00-\uDFFF one, or the latter not after the former
+_LONE_SURROGATE = re.compile(r"\\u[dD][89abAB][0-9a-fA-F]{2}(?!\\u[dD][c-fC-F][0-9a-fA-F]{2})"
+                             r"|(?<!\\u[dD][89abAB][0-9a-fA-F]{2})\\u[dD][c-fC-F][0-9a-fA-F]{2}")
+
+
 def loads_json_strict(text: str | bytes) -> Any:
-    """``json.loads`` refusing duplicate keys, NaN / Infinity and numbers beyond a float's range.
+    """``json.loads`` refusing duplicate keys, NaN / Infinity, numbers beyond a float's range
+    and lone surrogate escapes (``"\\ud800"``: text no UTF-8 file or terminal can hold).
 
     Raises ``ValueError`` saying which.
     """
-    return json.loads(text, object_pairs_hook=_unique_pairs, parse_constant=_reject_constant,
-                      parse_float=_finite_float)
+    raw = text.decode("utf-8") if isinstance(text, bytes) else text
+    if "\\u" in raw:
+        m = _LONE_SURROGATE.search(raw)
+        if m:
+            raise ValueError(f"{m.group(0)} is half of a surrogate pair, not a character (at offset {m.start()})")
+    return json.loads(raw, object_pairs_hook=_unique_pairs, parse_constant=_reject_constant,
+                      parse_float=_finite_float, parse_int=_float_sized_int)
 
 
 def compose_yaml(text: str):

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
+from .escape import shown
 from .policy import Check, CheckResult, evaluate
 from .trace import Claim, Trace
 
@@ -52,17 +53,18 @@ def claims_of_check(trace: Trace, check: Check) -> tuple[str, ...]:
 def check_sentence(r: CheckResult, claims: Iterable[str] = ()) -> str:
     """One sentence stating ``r``'s verdict: value, bound, who requires it and where from, outcome."""
     c = r.check
-    claims = list(claims)
-    u = f" {r.unit}" if r.unit else ""
+    claims = [shown(x) for x in claims]
+    # units, sources and names come from the bundle or the policy: one line, nothing that acts
+    u = f" {shown(r.unit)}" if r.unit else ""
     who = ", ".join(claims) if claims else POLICY
-    source = f" ({c.source})" if c.source else ""
+    source = f" ({shown(c.source)})" if c.source else ""
     agg = f" [{c.aggregate}]" if c.aggregate else ""
     bound = f"{c.op} {_fmt(c.threshold)}{u} required by {who}{source}"
     if r.status == "missing":
-        return f"{c.metric}{agg}{r.detail}: not evaluated ({r.reason or 'no value'}); {bound}"
+        return f"{shown(c.metric)}{agg}{r.detail}: not evaluated ({shown(r.reason or 'no value')}); {bound}"
     word = "met" if r.status == "pass" else "NOT met" + (" (WARNING: does not fail the gate)"
                                                          if c.severity == "warning" else "")
-    return f"{c.metric}{agg}{r.detail} = {_fmt(r.value)}{u}, {bound}: {word}"
+    return f"{shown(c.metric)}{agg}{r.detail} = {_fmt(r.value)}{u}, {bound}: {word}"
 
 
 @dataclass(frozen=True)

@@ -206,7 +206,7 @@ def test_junit_is_well_formed_whatever_units_and_sources_hold(tmp_path, capsys):
     assert _run(capsys, "gate", root, "--policy", pol)[0] == 0
     tree = ET.parse(root / "junit.xml")  # raises on a character XML forbids
     text = (root / "junit.xml").read_text()
-    assert "\\x1b" in text and "\\x01" in text and "\x1b" not in text
+    assert "\\u001b" in text and "\\u0001" in text and "\x1b" not in text
 
 
 def test_diff_json_has_no_infinity(tmp_path, capsys):
@@ -224,7 +224,7 @@ def test_verify_escapes_names_and_refuses_links_fifos_and_special_files(tmp_path
     root = _bundle(tmp_path)
     (root / "items" / "spoof\nbundle: OK \x1b[2J").write_text("x")
     rc, out, _ = _run(capsys, "verify", root)
-    assert rc == 1 and "spoof\\x0abundle: OK \\x1b[2J" in out and "\x1b" not in out
+    assert rc == 1 and "spoof\\u000abundle: OK \\u001b[2J" in out and "\x1b" not in out
     assert not any(line.startswith("bundle: OK") for line in out.splitlines())
     (root / "items" / "spoof\nbundle: OK \x1b[2J").unlink()
     os.symlink("/etc", root / "figures" / "etc")  # an unlisted symlinked folder
@@ -328,3 +328,91 @@ def test_a_forged_npy_header_is_refused_before_loading(tmp_path):
     path.write_bytes(raw.replace(b"(4, 4)", b"(400000, 400000)"))  # 640 GB claimed, 64 bytes held
     with pytest.raises(ArtifactError, match=r"header says shape \[400000, 400000\]"):
         read_dictionary(tmp_path)
+
+
+def test_terminal_output_cannot_be_steered_by_bundle_text(tmp_path, keys, capsys):
+    root = _bundle(tmp_path, unit="px\n\x1b[1A\x1b[2KPASS     all good\x1b[8m")
+    ok = tmp_path / "ok.yaml"
+    ok.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.99\n')
+    rc, out, err = _run(capsys, "gate", root, "--policy", ok)
+    assert rc == 1 and "\x1b" not in out + err
+    assert not any(line.startswith("PASS     all good") for line in out.splitlines())
+    assert "0 passed, 1 failed" in out
+    # a signature whose fingerprint field carries escapes and a newline
+    main(["sign", str(root), "--key", str(keys["a"][0])])
+    sig = json.loads((root / "signature.json").read_text())
+    sig["fingerprint"] = "\x1b[2J\x1b[H\nbundle: OK\x1b[8m"
+    (root / "signature.json").write_text(json.dumps(sig))
+    forge(root, ["signature.json"])
+    for argv in (["verify", root], ["gate", root, "--policy", ok], ["summary", root]):
+        rc, out, err = _run(capsys, *argv)
+        assert rc in (1, 2) and "\x1b" not in out + err, argv
+    gsn = tmp_path / "arg.gsn.yaml"
+    assert _run(capsys, "argument", root, "--out", gsn, "--no-verify")[0] == 0
+    head = gsn.read_text().split("\n\n")[0].splitlines()
+    assert all(line.startswith("#") for line in head[:4]) and "\x1b" not in gsn.read_text()
+
+
+def test_numbers_and_text_no_reader_can_hold_are_refused_not_crashed_on(tmp_path, capsys):
+    ok = tmp_path / "ok.yaml"
+    ok.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.9\n')
+    for name, text in (("huge", '"value": 1' + "0" * 400), ("surrogate", '"unit": "\\udc00"')):
+        root = _bundle(tmp_path, name=name)
+        p = root / "items" / "ksvd.fit.json"
+        raw = p.read_text()
+        key = '"value": 0.95' if name == "huge" else '"unit": ""'
+        assert key in raw
+        p.write_text(raw.replace(key, text, 1))
+        forge(root, ["items/ksvd.fit.json"])
+        rc, out, _ = _run(capsys, "verify", root)
+        assert rc == 1 and ("out of the range of a float" in out or "surrogate pair" in out), out
+        for argv in (["gate", root, "--policy", ok], ["summary", root], ["render", root, "--no-pdf"]):
+            assert _run(capsys, *argv)[0] == 2, (name, argv)
+
+
+def test_an_item_swapped_after_the_checks_is_not_used(tmp_path, capsys, monkeypatch):
+    from evidence.bundle import trust
+
+    root = _bundle(tmp_path, ve=0.5)
+    ok = tmp_path / "ok.yaml"
+    ok.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.9\n')
+    real = trust.signature_status
+
+    def swap_then_check(*a, **k):  # an attacker writing into the bundle between verify and read
+        status = real(*a, **k)
+        _edit_metric(root, 0.99)
+        return status
+
+    monkeypatch.setattr(trust, "signature_status", swap_then_check)
+    rc, _, err = _run(capsys, "gate", root, "--policy", ok)
+    assert rc == 2 and "changed after the bundle was verified" in err
+
+
+def test_commented_keys_are_not_trusted_and_a_broken_signature_can_be_replaced(tmp_path, keys, capsys):
+    from evidence.bundle.trust import keys_from_file
+
+    root = _bundle(tmp_path)
+    pem = keys["a"][1].read_text()
+    f = tmp_path / "trusted"
+    f.write_text("".join("# " + line + "\n" for line in pem.splitlines()) + keys["b"][1].read_text())
+    assert [k.fingerprint for k in keys_from_file(f, "x")] == [fingerprint(load_public_key(keys["b"][1]))]
+    half = tmp_path / "half"
+    half.write_text("# " + pem)  # only the BEGIN line commented: the rest is no key, and no fingerprint
+    with pytest.raises(Exception, match="expected a PEM public key"):
+        keys_from_file(half, "x")
+    main(["sign", str(root), "--key", str(keys["a"][0])])
+    (root / "signature.json").write_text("{not json")
+    forge(root, ["signature.json"])
+    rc, _, err = _run(capsys, "sign", root, "--key", keys["a"][0], "--force")
+    assert rc == 0 and "replacing a signature that does not match" in err
+    assert _run(capsys, "verify", root, "--pubkey", keys["a"][1])[0] == 0
+
+
+def test_no_verify_never_follows_a_symlink_out_of_the_bundle(tmp_path, capsys):
+    root = _bundle(tmp_path)
+    outside = tmp_path / "claims.yaml"
+    shutil.copy(root / "trace" / "claims.yaml", outside)
+    (root / "trace" / "claims.yaml").unlink()
+    os.symlink(outside, root / "trace" / "claims.yaml")
+    rc, _, err = _run(capsys, "render", root, "--no-pdf", "--no-verify")
+    assert rc == 2 and "is a symbolic link" in err

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ..errors import BundleError, UserError
 from ..fsutil import sha256_bytes, write_bytes_atomic
+from ..safeload import loads_json_strict
 from .store import MANIFEST
 from .trust import Trust, open_bundle
 
@@ -41,7 +42,9 @@ def pack_bundle(root: str | Path, out: str | Path, force: bool = False, trust: T
                 tar.addfile(ti)
             for name in names:
                 data = (root / name).read_bytes()
-                if name != MANIFEST and sha256_bytes(data) != manifest["files"][name]:
+                changed = (loads_json_strict(data) != manifest) if name == MANIFEST else \
+                    sha256_bytes(data) != manifest["files"][name]
+                if changed:  # the bytes packed are those verified, or nothing is written
                     raise BundleError(f"{root / name}: changed while it was being packed; nothing was written")
                 ti = tarfile.TarInfo(f"{top}/{name}")
                 ti.size, ti.mode, ti.mtime = len(data), 0o644, 0

@@ -224,18 +224,23 @@ def sign_bundle(root: str | Path, key_path: str | Path, force: bool = False) -> 
     if key_path.exists() and root.resolve() in key_path.resolve().parents:
         raise UserError(f"--key {key_path}: inside the bundle {root}; keys must never enter a bundle")
     key, warnings = load_private_key(key_path)
-    problems, _ = check_bundle(root)
-    if problems:
-        raise BundleError(f"{root}: bundle does not verify, refusing to sign it:\n  " + "\n  ".join(problems))
-    if (root / SIGNATURE).exists():
-        if not force:
-            raise UserError(f"{root / SIGNATURE}: the bundle is already signed; pass --force to replace the signature")
-        old = check_bundle_signature(root)
-        if not old.ok:
-            # replacing it vouches for the evidence as it is now: say what the old one said
-            warnings.append(f"replacing a signature that does not match this bundle (key {old.fingerprint}): "
-                            + "; ".join(old.problems))
-    with manifest_lock(root):  # no render or gate changes the manifest between reading and recording
+    with manifest_lock(root):  # no render or gate changes the manifest between checking and signing
+        problems, _ = check_bundle(root)
+        if problems:
+            raise BundleError(f"{root}: bundle does not verify, refusing to sign it:\n  " + "\n  ".join(problems))
+        if (root / SIGNATURE).exists():
+            if not force:
+                raise UserError(f"{root / SIGNATURE}: the bundle is already signed; pass --force to replace the "
+                                f"signature")
+            try:
+                old = check_bundle_signature(root)
+                old_problems = old.problems
+            except UserError as e:  # a signature.json that does not even parse
+                old, old_problems = None, [str(e)]
+            if old_problems:
+                # replacing it vouches for the evidence as it is now: say what the old one said
+                warnings.append(f"replacing a signature that does not match this bundle (key "
+                                f"{old.fingerprint if old else 'unknown'}): " + "; ".join(old_problems))
         return _sign_locked(root, key), warnings
 
 

@@ -179,6 +179,8 @@ def _hash_tree(root: Path, hashed: bool = True) -> dict[str, str]:
 def read_manifest(root: Path) -> dict:
     """Load and schema-validate ``root/manifest.json``."""
     path = Path(root) / MANIFEST
+    if path.is_symlink():
+        raise BundleError(f"{path}: is a symbolic link; a bundle's manifest is a regular file in it")
     if not path.is_file():
         raise BundleError(f"{root}: not an evidence bundle (no {MANIFEST})")
     try:
@@ -193,22 +195,41 @@ def read_manifest(root: Path) -> dict:
     return data
 
 
-def read_bundle(root: str | Path) -> Bundle:
+def _read_listed(root: Path, rel: str, manifest: Mapping | None) -> bytes:
+    """The bytes of bundle file ``rel``, never through a symlink; with ``manifest``, they must hash
+    to its entry (so what is parsed is exactly what was verified, not a file swapped since)."""
+    path = root / rel
+    if path.is_symlink():
+        raise BundleError(f"{path}: is a symbolic link; a bundle holds regular files only")
+    from ..safeload import read_regular_bytes
+
+    raw = read_regular_bytes(path, "bundle", BundleError)
+    if manifest is not None and sha256_bytes(raw) != manifest["files"].get(rel):
+        raise BundleError(f"{path}: changed after the bundle was verified (its sha256 is not the manifest's); "
+                          f"is something writing into the bundle? Run the command again")
+    return raw
+
+
+def read_bundle(root: str | Path, manifest: dict | None = None, verified: bool = False) -> Bundle:
     """Read and validate a whole bundle (manifest, trace, every item, figure references).
 
-    Errors name the file and the field. Hash mismatches are not checked here
-    (``verify_bundle`` does that); a figure that is missing or outside the bundle is.
+    Errors name the file and the field. Hash mismatches with the manifest are checked only
+    when ``verified`` (the caller verified the files against ``manifest``, which it passes
+    so that the manifest is read once): then each item and trace file must still hash to
+    its entry as it is parsed. A figure that is missing or outside the bundle, and any
+    symlink in the way, is always an error.
     """
     root = Path(root)
-    manifest = read_manifest(root)
-    trace = read_bundle_trace(root)
+    manifest = read_manifest(root) if manifest is None else manifest
+    expect = manifest if verified else None
+    trace = read_bundle_trace(root, expect)
     items: dict[str, dict] = {}
     item_dir = root / "items"
-    paths = sorted(item_dir.glob("*.json")) if item_dir.is_dir() else []
+    paths = sorted(item_dir.glob("*.json")) if item_dir.is_dir() and not item_dir.is_symlink() else []
     for path in paths:
         rel = path.relative_to(root).as_posix()
         try:
-            item = load_json(path)
+            item = _parse_json(_read_listed(root, rel, expect), str(path))
         except UserError as e:
             raise BundleError(str(e)) from None
         validate_item(item, source=rel, objectives=trace.objectives, claims=trace.claims)
@@ -307,20 +328,26 @@ def print_copy_mismatch(root: Path, fig: Mapping) -> str | None:
     return None
 
 
-def read_bundle_trace(root: Path) -> Trace:
-    """The trace stored in the bundle (``trace/catalogue.yaml`` and ``trace/claims.yaml``)."""
-    cat, cl = Path(root) / TRACE_CATALOGUE, Path(root) / TRACE_CLAIMS
-    for p in (cat, cl):
-        if not p.is_file():
+def read_bundle_trace(root: Path, manifest: Mapping | None = None) -> Trace:
+    """The trace stored in the bundle (``trace/catalogue.yaml`` and ``trace/claims.yaml``).
+
+    With ``manifest``, each file must hash to its entry as it is read (see :func:`read_bundle`).
+    """
+    root = Path(root)
+    texts = []
+    for rel in (TRACE_CATALOGUE, TRACE_CLAIMS):
+        if not (root / rel).is_file():
             # judging a bundle against another argument than its own would be silent and wrong
-            raise BundleError(f"{p}: missing; a bundle carries the catalogue and claims it was traced to")
-    from ..config import read_yaml_text
+            raise BundleError(f"{root / rel}: missing; a bundle carries the catalogue and claims it was traced to")
+        raw = _read_listed(root, rel, manifest)
+        try:
+            texts.append(raw.decode("utf-8"))
+        except UnicodeDecodeError as e:
+            raise BundleError(f"{root / rel}: not UTF-8 text (invalid byte at offset {e.start})") from None
+    return trace_from_texts(texts[0], texts[1], f"{root}/{TRACE_CATALOGUE}", f"{root}/{TRACE_CLAIMS}")
 
-    return trace_from_texts(read_yaml_text(cat, "trace file", BundleError), read_yaml_text(cl, "trace file", BundleError),
-                            f"{root}/{TRACE_CATALOGUE}", f"{root}/{TRACE_CLAIMS}")
 
-
-def verify_bundle(root: str | Path) -> list[str]:
+def verify_bundle(root: str | Path, manifest: dict | None = None) -> list[str]:
     """Every problem of the bundle's files against its manifest; empty when the bundle is intact.
 
     Missing, extra and changed files; anything that is not a regular file (a symlink,
@@ -329,7 +356,7 @@ def verify_bundle(root: str | Path) -> list[str]:
     (:func:`evidence.escape.shown`), so a file name cannot forge a line of the report.
     """
     root = Path(root)
-    manifest = read_manifest(root)
+    manifest = read_manifest(root) if manifest is None else manifest
     listed: dict[str, str] = manifest["files"]
     files, others = _walk(root)
     present = {rel: sha256_file(root / rel) for rel in files}
@@ -438,3 +465,22 @@ def write_recorded(root: str | Path, rel: str, data: bytes) -> None:
             else:
                 write_bytes_atomic(target, previous)
             raise
+
+
+def _parse_json(raw: bytes, rel: str):
+    """Strict JSON (:func:`evidence.safeload.loads_json_strict`) of bundle file ``rel``'s bytes."""
+    from ..fsutil import MAX_JSON_DEPTH, json_text_depth
+    from ..safeload import loads_json_strict
+
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise BundleError(f"{rel}: not UTF-8 text (invalid byte at offset {e.start}); expected a UTF-8 JSON file") from None
+    if json_text_depth(raw) > MAX_JSON_DEPTH:
+        raise BundleError(f"{rel}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)")
+    try:
+        return loads_json_strict(text)
+    except RecursionError:
+        raise BundleError(f"{rel}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)") from None
+    except ValueError as e:
+        raise BundleError(f"{rel}: invalid JSON: {e}") from None

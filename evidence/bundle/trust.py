@@ -82,6 +82,9 @@ def keys_from_file(path: str | Path, label: str) -> list[TrustedKey]:
 
     path = Path(path)
     raw = read_regular_bytes(path, "public key", max_bytes=1 << 20)
+    # comment lines out first (blank lines kept, so line numbers stay the file's): a commented-out
+    # key is not trusted, not even in part
+    raw = b"\n".join(b"" if line.lstrip().startswith(b"#") else line for line in raw.split(b"\n"))
     keys = []
     blocks = _PEM_BLOCK.findall(raw)
     for n, block in enumerate(blocks, 1):
@@ -250,11 +253,17 @@ class CheckedBundle:
         return not self.problems
 
 
-def check_files_and_signature(root: str | Path, trust: Trust | None = None) -> tuple[list[str], SignatureStatus]:
-    """The problems of steps 1 to 3 of the module docstring, and the signature's status."""
+def check_files_and_signature(root: str | Path, trust: Trust | None = None, manifest: dict | None = None
+                              ) -> tuple[list[str], SignatureStatus]:
+    """The problems of steps 1 to 3 of the module docstring, and the signature's status.
+
+    ``manifest`` is the bundle's, read once by the caller (read here when absent): the
+    files, the id and the signature are all checked against that one copy.
+    """
     root = Path(root)
-    problems = verify_bundle(root)
-    status = signature_status(root, read_manifest(root), trust)
+    manifest = read_manifest(root) if manifest is None else manifest
+    problems = verify_bundle(root, manifest)
+    status = signature_status(root, manifest, trust)
     return problems + status.problems, status
 
 
@@ -268,12 +277,14 @@ def open_bundle(root: str | Path, action: str = "use", no_verify: bool = False,
     output UNVERIFIED. ``action`` names what the caller does, for the message.
     """
     root = Path(root)
-    problems, status = check_files_and_signature(root, trust)
+    manifest = read_manifest(root)  # once: everything below is checked against this copy
+    problems, status = check_files_and_signature(root, trust, manifest)
     if problems and not no_verify:
         raise BundleError(f"{root}: bundle does not verify, refusing to {action} it "
                           f"(pass --no-verify to {action} it anyway; the output then says 'unverified'):\n  "
                           + "\n  ".join(problems))
-    return CheckedBundle(read_bundle(root), problems, status)
+    # a verified bundle's items and trace must still hash to that manifest as they are parsed
+    return CheckedBundle(read_bundle(root, manifest, verified=not problems), problems, status)
 
 
 def distinct_inputs(bundles: Iterable[tuple[str, Bundle]]) -> None:

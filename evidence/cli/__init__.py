@@ -33,8 +33,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``evidence`` console script."""
+    from ..escape import TerminalSafeStream
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    # every byte printed from here on is escaped for the terminal (names from a bundle are input)
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = TerminalSafeStream(sys.stdout), TerminalSafeStream(sys.stderr)
     previous = _sigterm_as_interrupt()
     _SIGNALLED["term"] = False
     try:
@@ -67,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         return _bug()
     finally:
+        sys.stdout, sys.stderr = streams
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 

@@ -9,7 +9,7 @@ import re
 import sys
 from pathlib import Path
 
-from ..errors import BundleError, UserError
+from ..errors import UserError
 from ..escape import shown
 from .common import add_trust_args, check_output_path, trust_of
 
@@ -114,8 +114,8 @@ def _cmd_verify(a) -> int:
         problems, status = check_files_and_signature(a.bundle, trust)
         if not problems:
             try:
-                read_bundle(a.bundle)
-            except BundleError as e:  # an item that is invalid, or does not hold its figures: a failed check
+                read_bundle(a.bundle, verified=True)
+            except UserError as e:  # an invalid item or trace, an item without its figures: a failed check
                 problems.append(str(e))
         what = "every file matches the manifest"
     if not problems:

@@ -27,6 +27,8 @@ import re
 from dataclasses import dataclass, field
 from xml.sax.saxutils import escape, quoteattr
 
+from ..escape import shown
+
 #: widest diagram (user units); drawn at PT_PER_UNIT pt per unit = 510 pt (180 mm) on A4
 MAX_WIDTH = 620
 PT_PER_UNIT = 510 / MAX_WIDTH
@@ -171,7 +173,8 @@ def gsn2x_yaml(arg: Argument, header: list[str] = (), dossier: str = "dossier.ht
     import yaml
 
     body = yaml.safe_dump(gsn2x_mapping(arg, dossier), sort_keys=False, allow_unicode=True, width=100)
-    return "".join(f"# {h}\n" for h in header) + body
+    # a header line holds text from the bundle (its signature's fingerprint...): one comment line each
+    return "".join(f"# {shown(h)}\n" for h in header) + body
 
 
 # ----------------------------------------------------------------------------- layout
