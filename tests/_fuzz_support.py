@@ -180,6 +180,10 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+#: the form of a path a manifest may list (manifest.schema.json): an attacker keeps the manifest valid
+_LISTABLE = re.compile(r"^(?!(.*/)?\.\.?(/|$))[A-Za-z0-9_.][A-Za-z0-9_.\-]*(/[A-Za-z0-9_.][A-Za-z0-9_.\-]*)*$")
+
+
 def rehash(bundle: Path, recompute_id: bool) -> bool:
     """Write the sha256 of every readable file under ``bundle`` (symlinks followed, FIFOs skipped)
     into the manifest's ``files``, and the bundle id from them when ``recompute_id``.
@@ -203,7 +207,7 @@ def rehash(bundle: Path, recompute_id: bool) -> bool:
         for n in names:
             p = Path(folder) / n
             rel = (rel_dir / n).as_posix()
-            if rel == "manifest.json":
+            if rel == "manifest.json" or not _LISTABLE.match(rel):  # a name no valid manifest can hold
                 continue
             try:
                 if p.is_file():  # follows a symlink; a FIFO, a dangling link are skipped
@@ -341,6 +345,15 @@ HOSTILE_PATHS = [
 ]
 
 
+def draw_path(draw, paths: list[tuple]) -> tuple:
+    """One of ``paths``: half the time one that goes through first list entries only and at most
+    five levels deep (each field of each kind of entry about as likely), else any."""
+    shallow = [p for p in paths if len(p) <= 5 and all(k == 0 for k in p if isinstance(k, int))]
+    if shallow and draw(st.booleans(), label="shallow path"):
+        return draw(st.sampled_from(shallow), label="path")
+    return draw(st.sampled_from(paths), label="path")
+
+
 def draw_byte_mutation(draw, raw: bytes) -> tuple[bytes, str]:
     """``raw`` with one random byte-level change: a flip, a truncation, bytes appended / inserted /
     overwritten, or the file emptied."""
@@ -393,7 +406,7 @@ def draw_json_mutation(draw, raw: bytes) -> tuple[bytes, str, bool]:
     if op == "replace-document" or not paths:
         value = draw(json_values, label="document")
         return encode_text(json.dumps(value, ensure_ascii=ensure_ascii)), f"document replaced by {value!r}", False
-    path = draw(st.sampled_from(paths), label="path")
+    path = draw_path(draw, paths)
     if op == "delete":
         delete_at(obj, path)
         return encode_text(json.dumps(obj, indent=2, ensure_ascii=ensure_ascii)), f"deleted {list(path)}", False
@@ -454,7 +467,7 @@ def draw_yaml_mutation(draw, text: str) -> tuple[str, str]:
         choice = draw(st.one_of(st.sampled_from(YAML_PAYLOADS), json_values.map(
             lambda v: yaml.safe_dump(v, allow_unicode=False))), label="document")
         return choice, f"document replaced by {choice[:200]!r}"
-    path = draw(st.sampled_from(paths), label="path")
+    path = draw_path(draw, paths)
     if op == "delete":
         delete_at(doc, path)
         return yaml.safe_dump(doc, sort_keys=False), f"deleted {list(path)}"

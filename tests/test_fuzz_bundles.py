@@ -369,7 +369,7 @@ def test_manifest_entry_mutations(bases, command, data):
             try:
                 manifest["bundle_id"] = fz.compute_bundle_id(
                     {k: v for k, v in files.items() if isinstance(v, str)})
-            except TypeError:
+            except (TypeError, UnicodeEncodeError):  # a hash that is no string, a lone surrogate in a key
                 pass
         mpath.write_bytes(fz.encode_text(json.dumps(manifest, indent=2,
                                                     ensure_ascii=data.draw(st.booleans(), label="ascii"))))
