@@ -318,7 +318,7 @@ YAML_PAYLOADS = [
     "!!python/object/apply:os.getcwd []", "!!python/name:os.system", "!!binary aGVsbG8=", "!!set {a, b}",
     "!!timestamp 2026-02-30", "2026-02-30", "2026-13-01T25:61:61Z", "!custom x", "!!omap [a: 1, a: 2]",
     "{[1, 2]: x}", "{? {a: b} : c}", "{<<: [1, 2]}", "{<<: *nothing}", ".nan", ".inf", "-.inf", "1e400",
-    "0x" + "f" * 80, "1" * 5000, "0o" + "7" * 2000, "~", "null", "yes", "no", "on", "=", "<<", "'''",
+    "0x" + "f" * 80, "0x" + "f" * 300, "1" + "0" * 400, "-1" + "0" * 400, "1" * 5000, "0o" + "7" * 2000, "~", "null", "yes", "no", "on", "=", "<<", "'''",
     "\"\\x00\\x1b[31m\\u202e\"", "\"\\ud800\"", "[" * 31 + "]" * 31, "[" * 33 + "]" * 33, "[" * 3000 + "]" * 3000,
     "{a: " * 40 + "b" + "}" * 40,
     # a billion laughs: 9**7 values once expanded, in a few hundred bytes

@@ -7,16 +7,19 @@ feeds the result to ``verify``, ``gate``, ``render``, ``summary``, ``pack``, ``d
 
 P1  the exit code is 0, 1 or 2: never 3 (a traceback), nothing escapes ``main``, no hang;
 P2  no pass on evidence that disagrees with its manifest or signature: after a change of
-    an evidence file (items, figures, trace; also signature.json, the manifest and the
-    kind of a file) of a signed bundle - even with the manifest re-hashed and the bundle
-    id recomputed, as an attacker without the key would - or of an unsigned bundle whose
-    manifest was not consistently re-hashed, ``verify`` exits 1 and every other command 2;
-    with ``--no-verify`` the gate still never passes;
+    an evidence file (items, figures, trace) of a signed bundle - even with the manifest
+    re-hashed and the bundle id recomputed, as an attacker without the key would - or of
+    an unsigned bundle whose manifest was not consistently re-hashed, ``verify`` exits 1
+    and every other command 2; with ``--no-verify`` the gate still never passes. The same
+    for a changed manifest of a signed bundle, a changed signed field of signature.json,
+    manifest entries that no longer match the files, and anything not a regular file
+    (there ``verify`` may also exit 2: a manifest it cannot read is bad input);
 P3  what is written is well-formed: gate's JUnit report parses as XML whatever text the
     bundle or the policy holds, ``diff --json`` prints JSON, ``pack`` writes a tar.gz.
 
 A failure raises an exception whose type names the command, the property and where the
 traceback ended, so hypothesis reports each distinct bug with its own minimal example.
+What the fuzzing found is kept at the end as fixed examples (``FOUND``), run every time.
 Profiles: ``default`` (fixed seed, fast) and ``nightly`` (20 times the examples, random
 seed), chosen with ``EVIDENCE_FUZZ_PROFILE=nightly``; see docs/bundle-format.md, Fuzzing.
 """
@@ -37,6 +40,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
 
 import _fuzz_support as fz
 
@@ -48,7 +52,7 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow, HealthCheck.data_too_large,
                            HealthCheck.filter_too_much])
 settings.register_profile("nightly", parent=settings.get_profile("default"), max_examples=20 * DEFAULT_EXAMPLES,
-                          derandomize=False)
+                          derandomize=False, print_blob=True)
 settings.load_profile(os.environ.get("EVIDENCE_FUZZ_PROFILE", "default"))
 #: examples of the slow tests (a PDF render takes seconds): a fraction of the profile's
 SLOW_EXAMPLES = max(1, settings.default.max_examples // DEFAULT_EXAMPLES)
@@ -161,7 +165,8 @@ def check_outputs(run: fz.Run, work: Path) -> str | None:
 def run_and_check(command: str, a: Path, b: Path, work: Path, bases, signed: bool, tampered: bool,
                   what: str, verify_codes: set[int] = frozenset({1})) -> None:
     """Run ``command``'s invocations; raise the first broken property (P1, P2, P3)."""
-    note(f"mutation: {what}; signed={signed}; P2 applies={tampered}")
+    if currently_in_test_context():  # also called with fixed examples, outside hypothesis
+        note(f"mutation: {what}; signed={signed}; P2 applies={tampered}")
     for argv, allowed in invocations(command, a, b, work, bases, signed, tampered, set(verify_codes)):
         run = fz.run_cli(argv, timeout=90)
         flags = " ".join(x for x in argv[1:] if x.startswith("--") and x not in ("--policy", "--junit", "--out"))
@@ -407,19 +412,30 @@ def _hostile_items(draw, b: Path) -> str:
 
 
 def _hostile_policy(draw, work: Path) -> tuple[Path, str]:
+    """A gate policy with hostile ``source`` texts; sometimes a hostile metric address, a
+    threshold of another type or size (also as raw YAML: tags, aliases, 400-digit ints)."""
     policy = json.loads(json.dumps(fz.POLICY))
     for c in policy["checks"]:
         c["source"] = draw(fz.nasty_text, label="policy source")
     if draw(st.booleans(), label="extra check on a hostile metric address"):
         policy["checks"].append({"metric": "ksvd.fit." + draw(fz.nasty_text, label="metric"), "<=": 1e308,
                                  "severity": "warning", "source": draw(fz.nasty_text, label="source")})
+    threshold = draw(st.sampled_from(["keep", "value", "yaml"]), label="first threshold")
+    marker = "THRESHOLD_MARKER_5c1e"
+    if threshold == "value":
+        policy["checks"][0][">="] = draw(fz.json_scalars.filter(lambda v: v == v), label="threshold")
+    elif threshold == "yaml":
+        policy["checks"][0][">="] = marker
     path = work / "hostile-policy.yaml"
     try:
-        path.write_text(yaml.safe_dump(policy, allow_unicode=draw(st.booleans(), label="unicode")),
-                        encoding="utf-8", errors="surrogatepass")
+        text = yaml.safe_dump(policy, allow_unicode=draw(st.booleans(), label="unicode"))
     except yaml.YAMLError:
-        path.write_text(yaml.safe_dump(policy), encoding="utf-8", errors="surrogatepass")
-    return path, json.dumps([c.get("source") for c in policy["checks"]], ensure_ascii=True)
+        text = yaml.safe_dump(policy)
+    if threshold == "yaml":
+        text = text.replace(marker, draw(st.sampled_from(fz.YAML_PAYLOADS), label="threshold YAML"), 1)
+    path.write_text(text, encoding="utf-8", errors="surrogatepass")
+    shown = [c.get("source") for c in policy["checks"]] + [policy["checks"][0][">="]]
+    return path, json.dumps(shown, ensure_ascii=True, default=str)
 
 
 @given(data=st.data())
@@ -432,7 +448,7 @@ def test_gate_junit_is_well_formed_whatever_the_text(bases, data):
         what = _hostile_items(data.draw, b)
         fz.rehash(b, recompute_id=True)  # unsigned: a legitimately different bundle; signed: tampered
         policy, sources = _hostile_policy(data.draw, work)
-        note(f"items: {what}; policy sources: {sources}")
+        note(f"items: {what}; policy sources and first threshold: {sources}")
         for extra in ([], ["--no-verify"]):
             junit = work / f"junit{len(extra)}.xml"
             run = fz.run_cli(["gate", str(b), "--policy", str(policy), "--junit", str(junit), *extra])
@@ -462,3 +478,70 @@ def test_render_pdf_with_hostile_text(bases, data):
                           f"P1 broken; hostile text: {what}\n" + _describe(run, work))
         if run.rc == 0 and not (b / "dossier.pdf").read_bytes().startswith(b"%PDF-"):
             raise failure("P3 render-pdf", f"dossier.pdf is not a PDF; hostile text: {what}")
+
+
+# --- what the fuzzing found, kept as fixed examples ------------------------------------------------
+
+def _set_json(rel: str, path: tuple, value):
+    def apply(b: Path) -> None:
+        obj = json.loads((b / rel).read_bytes())
+        fz.set_at(obj, path, value)
+        (b / rel).write_text(json.dumps(obj, indent=2))
+    return apply
+
+
+def _replace_text(rel: str, old: str, new: str):
+    def apply(b: Path) -> None:
+        text = (b / rel).read_text()
+        assert old in text, f"{rel} no longer holds {old!r}: update this example"
+        (b / rel).write_text(text.replace(old, new, 1))
+    return apply
+
+
+def _delete_yaml(rel: str, path: tuple):
+    def apply(b: Path) -> None:
+        doc = yaml.safe_load((b / rel).read_text())
+        fz.delete_at(doc, path)
+        (b / rel).write_text(yaml.safe_dump(doc, sort_keys=False))
+    return apply
+
+
+#: minimal mutations hypothesis found that made a command exit 3; each gives a consistently
+#: re-hashed unsigned bundle (a legitimately different one: only P1 applies)
+FOUND = {
+    "item figures is true": _set_json("items/ksvd.fit.json", ("figures",), True),
+    "item objectives is an int": _set_json("items/ksvd.fit.json", ("objectives",), 7),
+    "item claims is true": _set_json("items/reliance.split.json", ("claims",), True),
+    "trace int of 5000 digits": _replace_text("trace/catalogue.yaml", "id: easa-ai-cp-issue02", "id: " + "1" * 5000),
+    "claims threshold an int beyond a float": _replace_text("trace/claims.yaml", '">=": 0.9', '">=": 1' + "0" * 400),
+    "catalogue without its title": _delete_yaml("trace/catalogue.yaml", ("catalogue", "title")),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FOUND))
+def test_mutations_found_by_fuzzing(bases, name):
+    """P1 for every command on each mutation in FOUND; all failing commands are reported at once."""
+    problems = []
+    for command in COMMANDS:
+        with example_dir(bases) as work:
+            a, b = _pair(bases, work, False)
+            FOUND[name](b)
+            fz.rehash(b, recompute_id=True)
+            try:
+                run_and_check(command, a, b, work, bases, False, False, name)
+            except AssertionError as e:
+                problems.append(str(e).replace(str(work), "$W"))
+    assert not problems, f"{len(problems)} command(s) broke a property:\n\n" + "\n\n".join(problems)
+
+
+@pytest.mark.parametrize("threshold", ["1" + "0" * 400, "0x" + "f" * 300, "1" * 5000])
+def test_policy_threshold_found_by_fuzzing(bases, threshold):
+    """P1 for gate and summary given a policy whose threshold is an int no float holds."""
+    with example_dir(bases) as work:
+        _, b = _pair(bases, work, False)
+        policy = work / "policy.yaml"
+        policy.write_text(f'checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": {threshold}\n')
+        for argv in (["gate", str(b), "--policy", str(policy), "--junit", str(work / "j.xml")],
+                     ["summary", str(b), "--policy", str(policy)]):
+            run = fz.run_cli(argv)
+            assert run.escaped is None and run.rc in (0, 1, 2), _describe(run, work)
