@@ -126,8 +126,8 @@ def parse_checks(entries: Any, where: str, claim: str | None = None,
         if len(ops) != 1:
             raise PolicyError(f"{at}: expected exactly one comparator of {list(COMPARATORS)}, got {len(ops)}")
         thr = e[ops[0]]
-        if isinstance(thr, bool) or not isinstance(thr, (int, float)) or not math.isfinite(thr):
-            raise PolicyError(f"{at}.{ops[0]}: expected a finite number, got {thr!r}")
+        if isinstance(thr, bool) or not isinstance(thr, (int, float)) or not _finite_float(thr):
+            raise PolicyError(f"{at}.{ops[0]}: expected a finite number, got {str(thr)[:40]!r}")
         sev = e.get("severity", "error")
         if sev not in SEVERITIES:
             raise PolicyError(f"{at}.severity: expected 'error' or 'warning', got {sev!r}")
@@ -235,6 +235,14 @@ def evaluate(checks: Iterable[Check], metrics: Mapping[str, Mapping[str, Any]]) 
         msg = f"{shown(c.metric)}{what} = {_fmt(value)}{u}, required {c.op} {thr}{u}: {'pass' if ok else 'FAIL'}"
         results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg, unit=unit, detail=what))
     return results
+
+
+def _finite_float(x: int | float) -> bool:
+    """Whether ``x`` is a number a float can hold (an int of 400 digits is not)."""
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
 
 
 def passes(op: str, value: float, threshold: float) -> bool:

@@ -118,6 +118,12 @@ class _BoundedLoader(yaml.SafeLoader):
                 None, None, "holds half of a surrogate pair (\\ud800-\\udfff), not a character", node.start_mark)
         return value
 
+    def construct_yaml_int(self, node):
+        try:
+            return super().construct_yaml_int(node)
+        except ValueError as e:  # Python refuses to parse integers of over 4300 digits
+            raise yaml.constructor.ConstructorError(None, None, f"integer too long ({e})", node.start_mark) from None
+
     def construct_yaml_timestamp(self, node):
         try:
             return super().construct_yaml_timestamp(node)
@@ -127,6 +133,7 @@ class _BoundedLoader(yaml.SafeLoader):
 
 
 _BoundedLoader.add_constructor("tag:yaml.org,2002:timestamp", _BoundedLoader.construct_yaml_timestamp)
+_BoundedLoader.add_constructor("tag:yaml.org,2002:int", _BoundedLoader.construct_yaml_int)
 
 
 def _check_expansion(root) -> None:

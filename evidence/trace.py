@@ -139,6 +139,8 @@ def parse_catalogue(text: str, origin: str) -> tuple[dict, list[str], dict[str, 
             _text(v, f"{origin}: catalogue.source", "the guidance document (and issue) followed, as text")
         elif v is not None and (isinstance(v, (bool, list, dict)) or not str(v).strip()):
             raise TraceError(f"{origin}: catalogue.{k}: expected text, got {_got(v)}")
+    # the optional fields are always there (empty when absent): a reader asks for them by name
+    info = {**{k: "" for k in CATALOGUE_FIELDS}, **{k: v for k, v in info.items() if v is not None}}
     phases = _text_list(data.get("phases"), f"{origin}: phases", "phase names", "a phase name (text)",
                         optional=True)
     objectives: dict[str, Objective] = {}

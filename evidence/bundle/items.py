@@ -121,7 +121,12 @@ def validate_item(item: Any, source: str = "item", objectives: Iterable[str] | N
                 for p in _nonfinite_paths(item)] + problems
     problems += schema_errors(item, "item")
     if isinstance(item, dict):
-        for j, fig in enumerate(item.get("figures") or []):
+        # the schema reports a field of the wrong type; these loops only read lists
+        def listed(key: str) -> list:
+            value = item.get(key)
+            return value if isinstance(value, list) else []
+
+        for j, fig in enumerate(listed("figures")):
             printed = fig.get("print") if isinstance(fig, dict) else None
             for where, path in ((f"figures[{j}].path", fig.get("path") if isinstance(fig, dict) else None),
                                 (f"figures[{j}].print.path", printed.get("path") if isinstance(printed, dict) else None)):
@@ -129,12 +134,12 @@ def validate_item(item: Any, source: str = "item", objectives: Iterable[str] | N
                     problems.append(f"{where}: {path!r} escapes the bundle ('..' is not allowed)")
         if objectives is not None:
             known = set(objectives)
-            for i, o in enumerate(item.get("objectives") or []):
+            for i, o in enumerate(listed("objectives")):
                 if isinstance(o, str) and o not in known:
                     problems.append(f"objectives[{i}]: unknown objective id {o!r} (not in the objective catalogue)")
         if claims is not None:
             known_c = set(claims)
-            for i, c in enumerate(item.get("claims") or []):
+            for i, c in enumerate(listed("claims")):
                 if isinstance(c, str) and c not in known_c:
                     problems.append(f"claims[{i}]: unknown claim id {c!r} (not in claims file)")
     if problems:
