@@ -220,22 +220,26 @@ def load_json(path: str | Path) -> Any:
     from .safeload import read_regular_bytes
 
     path = Path(path)
-    raw = read_regular_bytes(path, "JSON")
+    return parse_json_bytes(read_regular_bytes(path, "JSON"), str(path))
+
+
+def parse_json_bytes(raw: bytes, name: str, error: type[Exception] = UserError) -> Any:
+    """Strict JSON of the bytes ``raw`` of file ``name`` (as :func:`load_json`); ``error`` names it."""
+    from .safeload import loads_json_strict
+
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise UserError(f"{path}: not UTF-8 text (invalid byte at offset {e.start}); "
-                        f"expected a UTF-8 JSON file") from None
+        raise error(f"{name}: not UTF-8 text (invalid byte at offset {e.start}); "
+                    f"expected a UTF-8 JSON file") from None
     if json_text_depth(raw) > MAX_JSON_DEPTH:
-        raise UserError(f"{path}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)")
+        raise error(f"{name}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)")
     try:
-        from .safeload import loads_json_strict
-
         return loads_json_strict(text)
     except RecursionError:
-        raise UserError(f"{path}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)") from None
+        raise error(f"{name}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)") from None
     except ValueError as e:
-        raise UserError(f"{path}: invalid JSON: {e}") from None
+        raise error(f"{name}: invalid JSON: {e}") from None
 
 
 def safe_join(root: str | Path, rel: str) -> Path:

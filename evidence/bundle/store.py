@@ -27,7 +27,8 @@ from typing import Iterable, Mapping
 
 from ..errors import BundleError, UserError
 from ..escape import shown
-from ..fsutil import load_json, make_temp_dir, replace_dir, safe_join, sha256_bytes, sha256_file, write_json_atomic, write_text_atomic
+from ..fsutil import (load_json, make_temp_dir, parse_json_bytes, replace_dir, safe_join, sha256_bytes, sha256_file,
+                      write_json_atomic, write_text_atomic)
 from ..trace import Trace, trace_from_texts
 from .items import SCHEMA_VERSION, figure_files, schema_errors, validate_item
 from .lock import manifest_lock
@@ -229,7 +230,7 @@ def read_bundle(root: str | Path, manifest: dict | None = None, verified: bool =
     for path in paths:
         rel = path.relative_to(root).as_posix()
         try:
-            item = _parse_json(_read_listed(root, rel, expect), str(path))
+            item = parse_json_bytes(_read_listed(root, rel, expect), str(path), BundleError)
         except UserError as e:
             raise BundleError(str(e)) from None
         validate_item(item, source=rel, objectives=trace.objectives, claims=trace.claims)
@@ -465,22 +466,3 @@ def write_recorded(root: str | Path, rel: str, data: bytes) -> None:
             else:
                 write_bytes_atomic(target, previous)
             raise
-
-
-def _parse_json(raw: bytes, rel: str):
-    """Strict JSON (:func:`evidence.safeload.loads_json_strict`) of bundle file ``rel``'s bytes."""
-    from ..fsutil import MAX_JSON_DEPTH, json_text_depth
-    from ..safeload import loads_json_strict
-
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise BundleError(f"{rel}: not UTF-8 text (invalid byte at offset {e.start}); expected a UTF-8 JSON file") from None
-    if json_text_depth(raw) > MAX_JSON_DEPTH:
-        raise BundleError(f"{rel}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)")
-    try:
-        return loads_json_strict(text)
-    except RecursionError:
-        raise BundleError(f"{rel}: JSON nested too deeply (expected at most {MAX_JSON_DEPTH} levels)") from None
-    except ValueError as e:
-        raise BundleError(f"{rel}: invalid JSON: {e}") from None
