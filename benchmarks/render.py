@@ -10,15 +10,15 @@ the child process and the PDF layout process it forks, less disturbed when other
 load the machine; with the layout beside the HTML, wall time can be below CPU time)
 and the ratio.
 
-Last measured (2026-12-15, 2 idle cores, the demo dossier, best of 5): 3.53 s HTML + PDF
-(64 pages) against 9.30 s for the baseline (73 pages), so the 4 s target is met. What
-took it there from 6.2 s (profiled: WeasyPrint's work per box, per table cell above all):
-the PDF writer's shortcuts of render/fastpdf.py (each object serialized once, zlib level
-6, opaque PNGs copied as they are; -0.6 s), SVG figures shown from their PNG copy (-0.5
-s), the traceability matrix, the long listings and the short body tables as lines of
+Last measured (2026-12-21, the demo dossier, best of 3, load average 1.6 on 2 cores):
+7.62 s HTML + PDF against 5.08 s for dc37f07, the commit before render/fastpdf.py was
+removed (issue 21: nothing patches pydyf, WeasyPrint or Pillow any more; target within
+1.6x: 1.50x) and before the PDF carried each check's verdict sentence. An earlier
+measurement (2026-12-15, idle cores) gave 3.53 s for dc37f07's renderer; what took it
+there from 6.2 s: the patches just removed (-0.6 s), SVG figures shown from their PNG
+copy (-0.5 s), the traceability matrix, long listings and short body tables as lines of
 text (-0.7 s), metrics tables in three columns (-0.25 s), a GSN box's text as one
-element (-0.4 s) and smaller CSS costs (-0.2 s). What remains is about 0.25 s per claim
-section, mostly its metrics tables.
+element (-0.4 s) and smaller CSS costs (-0.2 s).
 
 Bundles: ``--bundle PATH`` times a given bundle (e.g. ``runs/demo/bundle``; it is
 copied, never changed); ``--base-bundle PATH`` gives the baseline its own bundle (the
