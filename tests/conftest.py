@@ -82,3 +82,15 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture
+def keys(tmp_path):
+    """Two Ed25519 key pairs outside any bundle: {'a': (priv, pub), 'b': (priv, pub)}."""
+    from evidence.cli import main
+
+    out = {}
+    for k in ("a", "b"):
+        assert main(["keygen", "--out", str(tmp_path / "keys" / k)]) == 0
+        out[k] = (tmp_path / "keys" / k, tmp_path / "keys" / f"{k}.pub")
+    return out

@@ -4,7 +4,6 @@ import json
 import shutil
 import stat
 
-import pytest
 
 from conftest import bundle_from, make_item, svg_figure
 from evidence.bundle.signing import SIGNATURE, check_bundle_signature, evidence_manifest_bytes, fingerprint, \
@@ -20,16 +19,6 @@ def _bundle(tmp_path, name="bundle", value=0.95):
                        figures=[fig]),
              make_item("reliance.split", {"content_share": 0.8}, claims=["CLM-REL"], objectives=["HF-01"])]
     return bundle_from(tmp_path, items, stage, name=name)
-
-
-@pytest.fixture
-def keys(tmp_path):
-    """Two key pairs outside any bundle: {'a': (priv, pub), 'b': (priv, pub)}."""
-    out = {}
-    for k in ("a", "b"):
-        assert main(["keygen", "--out", str(tmp_path / "keys" / k)]) == 0
-        out[k] = (tmp_path / "keys" / k, tmp_path / "keys" / f"{k}.pub")
-    return out
 
 
 def _verify(root, pub, capsys):

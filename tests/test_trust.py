@@ -31,15 +31,6 @@ def _bundle(tmp_path, name="bundle", ve=0.95, unit="", figures=True):
     return bundle_from(tmp_path, items, stage, name=name)
 
 
-@pytest.fixture
-def keys(tmp_path):
-    out = {}
-    for k in ("a", "b"):
-        assert main(["keygen", "--out", str(tmp_path / "keys" / k)]) == 0
-        out[k] = (tmp_path / "keys" / k, tmp_path / "keys" / f"{k}.pub")
-    return out
-
-
 def forge(root, rels):
     """What an attacker does after editing files: re-hash them and recompute the bundle id."""
     m = read_manifest(root)
@@ -204,7 +195,7 @@ def test_junit_is_well_formed_whatever_units_and_sources_hold(tmp_path, capsys):
     pol = tmp_path / "policy.yaml"
     pol.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.9\n    source: "paper \\x01 \\u0008"\n')
     assert _run(capsys, "gate", root, "--policy", pol)[0] == 0
-    tree = ET.parse(root / "junit.xml")  # raises on a character XML forbids
+    ET.parse(root / "junit.xml")  # raises on a character XML forbids
     text = (root / "junit.xml").read_text()
     assert "\\u001b" in text and "\\u0001" in text and "\x1b" not in text
 
