@@ -4,7 +4,6 @@ import json
 import shutil
 import stat
 
-
 from conftest import bundle_from, make_item, svg_figure
 from evidence.bundle.signing import SIGNATURE, check_bundle_signature, evidence_manifest_bytes, fingerprint, \
     load_public_key
