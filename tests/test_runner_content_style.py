@@ -207,3 +207,20 @@ def test_malformed_classes_are_refused(tmp_path, change, message):
 def test_missing_classes_file_names_the_stage(tmp_path):
     with pytest.raises(ArtifactError, match="did the content_style stage run"):
         read_classes(tmp_path)
+
+
+@pytest.mark.parametrize("unit, words", [("images", "drawing every domain's images with replacement"),
+                                         ("pose", "drawing whole camera poses with replacement")])
+def test_method_text_describes_the_bootstrap_unit_that_ran(tmp_path, monkeypatch, unit, words):
+    """The method paragraph names the configured unit (a pose bootstrap is not 'images within domains')."""
+    import evidence.runners.content_style as cs
+
+    write_codes_stage(tmp_path / "codes")
+    # a pose is one image per domain here: clusters of 4 consecutive image ids across domains
+    monkeypatch.setattr(cs, "image_clusters",
+                        lambda ctx, codes, tables, resample: None if resample == "images"
+                        else np.argsort(np.argsort(tables.domain, kind="stable"), kind="stable") % 30)
+    _, item = _run(tmp_path, tmp_path / "codes", resample=unit)
+    assert words in item["method"]
+    other = "camera poses" if unit == "images" else "images within domains"
+    assert other not in item["method"] + item["summary"]

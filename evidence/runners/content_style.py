@@ -126,6 +126,28 @@ def image_clusters(ctx, codes: Codes, tables: ImageTables, resample: str) -> np.
     return dependence_groups([by_id[i] for i in ids], resample)
 
 
+#: the bootstrap unit, as a figure caption or summary names it
+_UNIT_NOUN = {"images": "images within domains", "pose": "camera poses (all domains' renderings together)",
+              "scenario": "approach scenarios"}
+
+#: how each bootstrap unit is drawn, in the words of the item's method text
+_RESAMPLE_TEXT = {
+    "images": "drawing every domain's images with replacement (each domain keeps its image count)",
+    "pose": ("drawing whole camera poses with replacement (one pose is rendered in every domain, and its "
+             "renderings are drawn together, so a domain's image count varies between resamples)"),
+    "scenario": ("drawing whole approach scenarios with replacement (all frames of one approach are drawn "
+                 "together, so a domain's image count varies between resamples)"),
+}
+
+
+def resample_description(resample: str) -> str:
+    """How the configured bootstrap unit (``images``, ``pose`` or ``scenario``) draws a resample.
+
+    Method texts quote it so that they describe the resampling that ran, not a default.
+    """
+    return _RESAMPLE_TEXT[resample]
+
+
 def check_consistent(stats: AtomStats, codes: Codes, tables: ImageTables, where: str) -> int:
     """Check that the codes and the streamed statistics describe the same tokens.
 
@@ -227,7 +249,7 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
                         f"stylistic at or above); shaded: within {cfg.near_width:.0%} of it."),
         ctx.save_figure(_fig_agreement(c), "cv_agreement.svg",
                         f"Bootstrap class agreement of every active atom against its CV ({c.n_resamples} resamples "
-                        f"of the images within domains); dotted: the stable level {c.min_agreement:.2f}, "
+                        f"of the {_UNIT_NOUN[cfg.resample]}); dotted: the stable level {c.min_agreement:.2f}, "
                         f"dashed: the threshold."),
     ]
     class_rows = []
@@ -250,7 +272,7 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
         f"{n_act} of the {K} atoms are active: {n_con} contentful and {n_sty} stylistic, split at the median CV "
         f"{c.threshold:.4f} (95% bootstrap range of the median {t_lo:.4f} to {t_hi:.4f}); {K - n_act} atom(s) are "
         f"never active and belong to neither class. {int(near.sum())} atom(s) lie within {cfg.near_width:.0%} of "
-        f"the threshold. Resampling the images {c.n_resamples} times within domains, "
+        f"the threshold. Resampling the {_UNIT_NOUN[cfg.resample]} {c.n_resamples} times, "
         f"{stable_fraction:.1%} of the active atoms keep their class in at least {c.min_agreement:.0%} of the "
         f"resamples (mean agreement {mean_agree:.3f}); {stability}")
     if not t_lo <= c.threshold <= t_hi:
@@ -267,8 +289,8 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
         f"patch tokens of split {c.stats_split!r} (streamed counts of the codes stage). CV = population standard "
         f"deviation (ddof 0) / mean of the {S} rates. Atoms with zero rate everywhere are inactive and excluded. "
         f"Threshold = median CV over the active atoms; contentful iff CV < threshold (strict, so an atom at the "
-        f"median is stylistic). Stability: {c.n_resamples} bootstrap resamples drawing every domain's images with "
-        f"replacement (each domain keeps its image count), from the stored per-token codes (a repeated atom in one "
+        f"median is stylistic). Stability: {c.n_resamples} bootstrap resamples "
+        f"{resample_description(cfg.resample)}, from the stored per-token codes (a repeated atom in one "
         f"code counted once); the split is recomputed in each resample (its own median) and an atom agrees when it "
         f"keeps its class (falling inactive is a disagreement). Stable = agreement >= {c.min_agreement:.2f}; "
         f"stable fraction over the active atoms. Near the threshold = |CV - threshold| <= {cfg.near_width:g} x "
