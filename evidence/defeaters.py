@@ -22,6 +22,11 @@ Rules (one function each, ``RULES`` in order):
   also carries ``X_ci_low`` and ``X_ci_high`` (the bootstrap interval, see
   docs/bundle-format.md, Metric names), or the older spelling ``X_low`` /
   ``X_high``, and the comparator gives different answers at the two ends.
+* ``hangs on one atom`` (major): a passing check on metric ``X`` whose item also
+  carries ``X_loo_min`` and ``X_loo_max`` (the range of ``X`` when each of the most
+  relied-on atoms in turn is given the other class, see docs/bundle-format.md, Metric
+  names), and the comparator gives different answers at the two ends: one atom's
+  class decides the verdict.
 * ``small sample`` (minor): a cited item's sample-size metrics (``MIN_SAMPLE``) below
   their minimums (one defeater per item naming them all).
 * ``objective without evidence`` (minor): objectives the claim supports that no item
@@ -64,6 +69,8 @@ MIN_SAMPLE: dict[str, int] = {
 SAMPLE_ORDER = ("n_eval", "n_test_samples", "n_calibration", "n_images", "n_heldout_tokens", "n_tokens")
 #: suffix pairs naming a metric's interval: the documented one first, then the older spelling
 INTERVAL_SUFFIXES = (("_ci_low", "_ci_high"), ("_low", "_high"))
+#: suffix pair naming the leave-one-atom-out range of a metric (one atom's class flipped at a time)
+LOO_SUFFIXES = ("_loo_min", "_loo_max")
 
 
 @dataclass(frozen=True)
@@ -201,6 +208,25 @@ def interval_crosses(facts: ClaimFacts, metrics, item_objectives) -> list[Defeat
     return out
 
 
+def one_atom_decides(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
+    out = []
+    lo_s, hi_s = LOO_SUFFIXES
+    for r in _passing(facts):
+        c = r.check
+        lo_e = _metric(metrics, c.item_id, c.metric_name + lo_s)
+        hi_e = _metric(metrics, c.item_id, c.metric_name + hi_s)
+        lo = _num(lo_e.get("value")) if lo_e else None
+        hi = _num(hi_e.get("value")) if hi_e else None
+        if lo is None or hi is None:
+            continue
+        if passes(c.op, lo, c.threshold) != passes(c.op, hi, c.threshold):
+            out.append(Defeater(facts.claim.id, "hangs on one atom",
+                                f"{c.metric} = {fmt(r.value)} passes {c.op} {fmt(c.threshold)}, but giving one "
+                                f"of the most relied-on atoms the other class moves it within [{fmt(lo)}, "
+                                f"{fmt(hi)}]: a single atom's class decides the verdict", MAJOR, c.metric))
+    return out
+
+
 def small_sample(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
     out = []
     for iid in facts.present:  # one defeater per item, naming every count below its minimum
@@ -269,7 +295,7 @@ def seed_fails(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
 
 
 Rule = Callable[[ClaimFacts, Mapping[str, Mapping[str, Any]], Mapping[str, Any]], list[Defeater]]
-RULES: tuple[Rule, ...] = (interval_crosses, seed_fails, fragile_split, thin_margin, small_sample,
+RULES: tuple[Rule, ...] = (interval_crosses, one_atom_decides, seed_fails, fragile_split, thin_margin, small_sample,
                            objective_without_evidence, gallery_awaiting)
 
 

@@ -242,3 +242,19 @@ def test_runners_follow_the_interval_and_sample_names():
     assert n_intervals >= 3  # reliance.split, content_style.split, ooms.frontier at least
     every = {n for names in declared.values() for n in names}
     assert set(SAMPLE_ORDER) <= every, set(SAMPLE_ORDER) - every
+
+
+def test_one_atom_decides_the_verdict(trace):
+    """A passing share whose leave-one-atom-out range reaches across the threshold is a major defeater."""
+    robust = {"reliance.split": {"content_share": m(0.85), "content_share_loo_min": m(0.80),
+                                 "content_share_loo_max": m(0.88)}}
+    assert kinds(run(trace, robust), "CLM-REL") == []
+    hanging = {"reliance.split": {"content_share": m(0.85), "content_share_loo_min": m(0.66),
+                                  "content_share_loo_max": m(0.88)}}
+    d = [x for x in run(trace, hanging) if x.claim_id == "CLM-REL"]
+    assert [x.kind for x in d] == ["hangs on one atom"] and d[0].severity == MAJOR
+    assert "[0.66, 0.88]" in d[0].message and d[0].source == "reliance.split.content_share"
+    # a failing check already fails its claim: no defeater on top
+    failing = {"reliance.split": {"content_share": m(0.5), "content_share_loo_min": m(0.4),
+                                  "content_share_loo_max": m(0.8)}}
+    assert "hangs on one atom" not in kinds(run(trace, failing), "CLM-REL")
