@@ -46,11 +46,10 @@ class EmbeddingsRunner(Runner):
         from ..analysis.pooling import dictionary_pool_indices
 
         from ..data.dataset import load_stage_dataset, stage_crop_dataset
-        from ..model import load_trained
+        from ..artifacts.checkpoint import read_model
 
         cfg: EmbeddingsConfig = ctx.section
-        model, _ = load_trained(ctx.upstream("training") / "model.pt", map_location=ctx.device)
-        model.to(ctx.device)
+        model, _ = read_model(ctx.upstream("training"), ctx.device)
         dataset = load_stage_dataset(ctx.upstream("data"))
         Z, is_cls, image, patch, domain, row_ids = [], [], [], [], [], []
         domains: list[str] = []

@@ -19,6 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..artifacts.checkpoint import write_model
 from ..sections import config_section
 from ..errors import UserError
 from ..fsutil import dumps_json, write_json_atomic
@@ -227,13 +228,7 @@ def execute(model_cfg: ModelConfig, train_cfg: TrainingConfig, seed: int, datase
     flat = flat_metrics(ev)
     out_dir.mkdir(parents=True, exist_ok=True)
     model.cpu()
-    from ..fsutil import atomic_path
-
-    # saved through a file object: given a path, torch names the archive's folder after the
-    # (random) temporary file, and the same model would not be the same bytes
-    with atomic_path(out_dir / "model.pt") as tmp, open(tmp, "wb") as f:
-        torch.save({"model": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
-                    "model_config": mc, "epoch": int(epoch), "metrics": flat}, f)
+    write_model(out_dir, model, mc, epoch, flat)
     arrays = {k for k, v in ev.items() if isinstance(v, np.ndarray)}
     write_json_atomic(out_dir / "metrics.json", _finite({
         **{k: v for k, v in ev.items() if k not in arrays}, "flat": flat,
