@@ -1,5 +1,6 @@
-"""The ablation runner on a tiny pipeline: the original variant is the model's own accuracy, and a head
-blind to the non-content atoms gives content-only = all-atoms."""
+"""The ablation runner on a tiny pipeline: the original variant is the model's own accuracy, a head
+blind to the non-content atoms gives content-only = all-atoms, and the random-partition control is seeded
+from the run seed and agrees with the head's own forward pass on a random part."""
 
 import numpy as np
 import pytest
@@ -22,8 +23,8 @@ def pipeline(tmp_path_factory):
     return tp.build(tmp_path_factory.mktemp("tiny"))
 
 
-def _run(tmp_path, dirs, extra=None):
-    ctx = stage_context(tmp_path, "ablation", tp.config(extra), upstream=dirs)
+def _run(tmp_path, dirs, extra=None, name=None):
+    ctx = stage_context(tmp_path, "ablation", tp.config(extra), upstream=dirs, name=name)
     ctx.out_dir.mkdir(parents=True)
     AblationRunner().run(ctx)
     (item,) = ctx.items
@@ -101,3 +102,94 @@ def test_the_tolerance_key_is_gone_and_says_where_thresholds_live():
 
     with pytest.raises(ConfigError, match=r"ablation\.tolerance: no longer a setting; thresholds live in claims\.yaml"):
         config_from_dict({"run": {"stages": ["ablation"]}, "ablation": {"tolerance": 0.1}})
+
+
+_RANDOM_METRICS = ("rel_mae_random_q05", "rel_mae_random_q50", "rel_mae_random_q95",
+                   "rel_mae_random_style_size_q05", "rel_mae_random_style_size_q50", "rel_mae_random_style_size_q95",
+                   "content_only_percentile", "style_only_percentile")
+
+
+def _random_part_rel_mae(dirs, mask, mae_all):
+    """Oracle: one atom mask through the unbatched path (the head's forward pass on rebuilt tokens)."""
+    from evidence.analysis.ablation import ablation_keypoints, variant_accuracy
+    from evidence.artifacts.dictionary import read_dictionary
+    from evidence.sparse import matching_pursuit
+
+    ds = stage_crop_dataset(dirs["data"], "test")
+    model, _ = load_trained(dirs["training"] / "model.pt")
+    D = read_dictionary(dirs["ksvd"])
+    with torch.no_grad():
+        patches = model(torch.stack([ds[i]["image"] for i in range(len(ds))])).patches.numpy()
+    idx, val = matching_pursuit(patches[:, 1:].reshape(-1, patches.shape[2]), D, tp.NNZ)
+
+    def head(t):
+        with torch.no_grad():
+            return model.head(torch.from_numpy(t))[0].numpy()
+
+    kp = ablation_keypoints(patches, idx, val, D, {"part": mask}, head)
+    target = np.stack([ds[i]["keypoints"].numpy() for i in range(len(ds))])
+    vis = np.stack([ds[i]["visibility"].numpy() for i in range(len(ds))]).astype(bool)
+    return variant_accuracy(kp, target, vis, ds.size)["part"].mae_px / mae_all - 1
+
+
+def test_random_split_control(tmp_path, pipeline, one_thread):
+    from evidence.analysis.ablation import random_partitions
+    from evidence.runners.ablation import random_split_rng
+
+    dirs, cls = pipeline["dirs"], pipeline["classes"]
+    n_c, n_s = int(cls.contentful.sum()), int(cls.stylistic.sum())
+    assert n_c != n_s  # the tiny split is 5 + 6: the two controls are separate sets
+    ctx, item = _run(tmp_path, dirs, {"ablation": {"n_random_splits": 40}}, name="a")
+    validate_item(item, objectives=load_trace().objectives, claims=load_trace().claims)
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    assert m["n_random_splits"] == 40 and m["n_random_subsets_content"] == m["n_random_subsets_style"] == 40
+    assert item["metrics"]["content_only_percentile"]["unit"] == "%"
+    saved = np.load(ctx.out_dir / "ablation.npz")
+    first, rf, rs = saved["random_first"], saved["random_rel_mae_first"], saved["random_rel_mae_second"]
+    # the seed rule: [run seed, stream] through random_partitions over the classed atoms
+    expect, _ = random_partitions(cls.active, n_c, 40, random_split_rng(ctx.seed))
+    np.testing.assert_array_equal(first, expect)
+    assert (first.sum(1) == n_c).all() and not (first & ~cls.active).any()
+    assert len({r.tobytes() for r in first}) > 30  # 11 choose 5 = 462 partitions
+    # brute force of the emitted numbers from the saved per-partition values
+    for name, value, ctrl in (("content_only_percentile", m["rel_mae_content"], rf),
+                              ("style_only_percentile", m["rel_mae_style"], rs)):
+        assert m[name] == pytest.approx(100 * ((ctrl < value).sum() + 0.5 * (ctrl == value).sum()) / ctrl.size)
+    for q, level in (("q05", 0.05), ("q50", 0.5), ("q95", 0.95)):
+        assert m[f"rel_mae_random_{q}"] == pytest.approx(np.quantile(rf, level))
+        assert m[f"rel_mae_random_style_size_{q}"] == pytest.approx(np.quantile(rs, level))
+    # the batched path against the head's forward pass, on two random parts
+    assert rf[0] == pytest.approx(_random_part_rel_mae(dirs, first[0], m["mae_px_all"]), abs=1e-5)
+    assert rs[3] == pytest.approx(_random_part_rel_mae(dirs, cls.active & ~first[3], m["mae_px_all"]), abs=1e-5)
+    assert "40 random partitions of the 11 classed atoms into 5 + 6" in item["summary"]
+    assert "[run seed 0, 0x41424c54]" in item["method"]
+    for phrase in ("carries more", "carry more", "supports", "claim", "at most", "significant"):
+        assert phrase not in item["summary"], phrase
+    fig = ctx.out_dir / "figures" / "ablation_random.svg"
+    assert fig.is_file()
+    # same seed: the same bytes; another run seed: other partitions
+    ctx2, item2 = _run(tmp_path, dirs, {"ablation": {"n_random_splits": 40}}, name="b")
+    assert (ctx2.out_dir / "figures" / "ablation_random.svg").read_bytes() == fig.read_bytes()
+    assert item2["metrics"] == item["metrics"]
+    ctx3, _ = _run(tmp_path, dirs, {"run": {"stages": ["ablation"], "seed": 5},
+                                    "ablation": {"n_random_splits": 40}}, name="c")
+    assert (np.load(ctx3.out_dir / "ablation.npz")["random_first"] != first).any()
+
+
+def test_no_random_splits(tmp_path, pipeline, one_thread):
+    ctx, item = _run(tmp_path, pipeline["dirs"], {"ablation": {"n_random_splits": 0}})
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    assert m["n_random_splits"] == 0 and m["n_random_subsets_content"] == 0
+    assert all(m[name] is None for name in _RANDOM_METRICS)
+    assert "ablation.n_random_splits = 0" in item["summary"] and "null" in item["summary"]
+    assert not (ctx.out_dir / "figures" / "ablation_random.svg").exists()
+    assert np.load(ctx.out_dir / "ablation.npz")["random_first"].shape == (0, tp.K)
+
+
+@pytest.mark.parametrize("value", [-1, 5001])
+def test_n_random_splits_is_bounded(value):
+    from evidence.config import config_from_dict
+    from evidence.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="ablation.n_random_splits"):
+        config_from_dict({"run": {"stages": ["ablation"]}, "ablation": {"n_random_splits": value}})

@@ -9,6 +9,12 @@ head needs to pick the target runway is never ablated (docs/method.md, head reli
 
 If the head relies on content, (b) stays close to (a) and (c) degrades;
 :func:`ablation_verdict` names which of the four possible outcomes was observed.
+
+Both classes lose accuracy whenever half the atoms are taken away, so the two losses
+mean something only beside a control: random partitions of the same atoms into parts of
+the classes' sizes (:func:`random_partitions`), fed to the head the same way
+(:func:`linear_head_keypoints`, every partition in one sparse product instead of a
+forward pass each), and where each class falls among them (:func:`random_split_comparison`).
 """
 
 from __future__ import annotations
@@ -16,9 +22,10 @@ from __future__ import annotations
 from typing import Callable, Mapping, NamedTuple
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..training.metrics import keypoint_errors_px, mae_px, median_px
-from ._checks import AnalysisInputError, as_real
+from ._checks import AnalysisInputError, as_generator, as_real, check_int
 from .pooling import CUE_PATCH
 from .reliance import reconstruct
 
@@ -140,3 +147,188 @@ def ablation_verdict(mae_all: float, mae_content: float, mae_style: float,
                (False, False): NEITHER}[(close_c, close_s)]
     closer = CONTENT if rel_c < rel_s else STYLE if rel_s < rel_c else "tie"
     return AblationVerdict(outcome, rel_c, rel_s, closer, float(tolerance))
+
+
+#: quantile levels of the random-partition distribution that are reported
+RANDOM_QUANTILES = (0.05, 0.50, 0.95)
+#: logits [variants, images, patches, keypoints] per readout call of :func:`linear_head_keypoints`
+MAX_LOGITS_PER_CALL = 1 << 22
+
+
+class RandomSplitComparison(NamedTuple):
+    """Result of :func:`random_split_comparison` (relative MAE changes, ``MAE / MAE(all) - 1``).
+
+    control_content / control_style: the random subsets each class is compared with, those of
+    the class's own size ([n_c] and [n_s] values). q_content / q_style: their quantiles at
+    ``levels`` (numpy's ``linear`` rule). content_percentile / style_percentile, 0..100: the
+    mid-rank percentile of each class's value among its control
+    (:func:`percentile_among`). pooled: whether both parts of every partition were used for
+    both controls (the classes have the same size).
+    """
+
+    control_content: np.ndarray
+    control_style: np.ndarray
+    q_content: np.ndarray
+    q_style: np.ndarray
+    content_percentile: float
+    style_percentile: float
+    pooled: bool
+    levels: tuple
+
+
+def random_partitions(pool, n_first: int, n_splits: int, seed) -> tuple[np.ndarray, np.ndarray]:
+    """``n_splits`` random partitions of the atoms in ``pool`` into ``n_first`` atoms and the rest.
+
+    ``pool`` [K] bool: the atoms partitioned (atoms outside it are in neither part);
+    ``n_first``: 0..``pool.sum()``; ``seed``: int or numpy Generator. Returns ``(first,
+    second)``, both bool [n_splits, K]: ``first[r]`` holds ``n_first`` atoms of the pool drawn
+    uniformly without replacement and ``second[r]`` the other pool atoms, so that the two parts
+    have the sizes of a class split of the same pool. Partitions are independent draws (two of
+    them can coincide when the pool is small, as they would by chance).
+    """
+    pool = np.asarray(pool)
+    if pool.dtype != bool or pool.ndim != 1:
+        raise AnalysisInputError(f"pool: expected a bool mask [K], got {pool.dtype} {pool.shape}")
+    atoms = np.flatnonzero(pool)
+    n_first = check_int(n_first, "n_first", min_value=0)
+    n_splits = check_int(n_splits, "n_splits", min_value=0)
+    if n_first > atoms.size:
+        raise AnalysisInputError(f"n_first: expected at most the {atoms.size} atoms of the pool, got {n_first}")
+    rng = as_generator(seed)
+    first = np.zeros((n_splits, pool.shape[0]), bool)
+    if n_splits and atoms.size:
+        drawn = rng.permuted(np.broadcast_to(atoms, (n_splits, atoms.size)), axis=1)[:, :n_first]
+        np.put_along_axis(first, drawn, True, axis=1)
+    return first, pool & ~first
+
+
+def linear_head_keypoints(patches, idx, val, D, masks, W, readout: Callable[[np.ndarray], np.ndarray], *,
+                          cue_patch: int = CUE_PATCH, max_logits: int = MAX_LOGITS_PER_CALL) -> np.ndarray:
+    """Keypoints [V, B, n_kp, 2] float64 of a head ``readout(tokens @ W.T)`` fed V masked reconstructions.
+
+    The same as :func:`ablation_keypoints` with one variant per row of ``masks`` for a head
+    whose tokens enter only through the logits ``tokens @ W.T`` (the soft-argmax head), without
+    rebuilding any token: a reconstruction's logits are ``sum_t x_t m_{j_t} (W d_{j_t})``, so the
+    logits of every variant are one sparse product of the codes with ``W D`` masked per variant.
+    ``patches`` [B, N, d], ``idx`` / ``val`` [B*(N-1), k] and ``D`` [d, K] as in
+    :func:`ablation_keypoints`; ``masks`` [V, K] bool (atoms kept per variant); ``W`` [n_kp, d];
+    ``readout``: logits [B', N, n_kp] float32 -> keypoints [B', n_kp, 2]. The cue patch keeps its
+    original logits. Variants are read out ``max_logits // (B N n_kp)`` at a time (at least one).
+    Logits are summed in float64 and handed to ``readout`` in float32, the head's own precision.
+    """
+    P = as_real(patches, "patches", ndim=3, shape_doc="[B, N, d]")
+    B, N, d = P.shape
+    if not 0 <= cue_patch < N:
+        raise AnalysisInputError(f"cue_patch: expected a patch index in 0..{N - 1}, got {cue_patch}")
+    keep = non_cue_patches(N, cue_patch)
+    D = as_real(D, "D", ndim=2, shape_doc="[d, K]")
+    W = as_real(W, "W", ndim=2, shape_doc="[n_kp, d]")
+    if D.shape[0] != d or W.shape[1] != d:
+        raise AnalysisInputError(f"D [d, K] and W [n_kp, d]: expected d = {d} (the token width of patches), "
+                                 f"got shapes {D.shape} and {W.shape}")
+    K, n_kp = D.shape[1], W.shape[0]
+    masks = np.asarray(masks)
+    if masks.dtype != bool or masks.ndim != 2 or masks.shape[1] != K:
+        raise AnalysisInputError(f"masks: expected bool [V, K={K}] (atoms kept per variant), "
+                                 f"got {masks.dtype} {masks.shape}")
+    idx, val = np.asarray(idx), np.asarray(val)
+    if idx.ndim != 2 or idx.shape != val.shape or idx.shape[0] != B * keep.size:
+        raise AnalysisInputError(f"idx / val: expected matching code rows, one per non-cue token, [B*(N-1), k] = "
+                                 f"[{B * keep.size}, k], got shapes {idx.shape} and {val.shape}")
+    if idx.dtype.kind not in "iu" or (idx.size and (idx.min() < 0 or idx.max() >= K)):
+        raise AnalysisInputError(f"idx: expected integer atom ids in 0..{K - 1}")
+    T, k = idx.shape
+    # duplicate atoms in a row (possible in matching pursuit) are summed, as reconstruct sums them
+    codes = sp.csr_matrix((val.astype(np.float64).ravel(), idx.ravel(), np.arange(0, T * k + 1, k)), shape=(T, K))
+    WD = (W @ D).T  # [K, n_kp]: each atom's logit contribution per unit coefficient
+    cue_logits = P[:, cue_patch] @ W.T  # [B, n_kp]
+    V = masks.shape[0]
+    out = np.empty((V, B, n_kp, 2))
+    step = max(1, int(max_logits) // (B * N * n_kp))
+    for s in range(0, V, step):
+        m = masks[s:s + step]
+        Vc = m.shape[0]
+        masked = (m[:, :, None] * WD[None]).transpose(1, 0, 2).reshape(K, Vc * n_kp)  # [K, Vc*n_kp]
+        logits = np.empty((Vc, B, N, n_kp), np.float32)
+        logits[:, :, cue_patch] = cue_logits
+        logits[:, :, keep] = np.asarray(codes @ masked).reshape(B, keep.size, Vc, n_kp).transpose(2, 0, 1, 3)
+        kp = np.asarray(readout(logits.reshape(Vc * B, N, n_kp)), dtype=np.float64)
+        if kp.shape != (Vc * B, n_kp, 2):
+            raise AnalysisInputError(f"readout: expected keypoints [{Vc * B}, {n_kp}, 2], got shape {kp.shape}")
+        out[s:s + Vc] = kp.reshape(Vc, B, n_kp, 2)
+    return out
+
+
+def variant_error_sums(keypoints, target, visible, size: float) -> tuple[np.ndarray, int]:
+    """Summed error over visible keypoints of every variant, and how many keypoints were scored.
+
+    ``keypoints`` [V, M, n_kp, 2] in [0, 1] of the crop side (from :func:`linear_head_keypoints`);
+    ``target`` [M, n_kp, 2]; ``visible`` [M, n_kp] bool; ``size``: crop side in px. Returns
+    (sums [V] in px, n visible keypoints): sums over batches divided by the summed counts give each
+    variant's MAE in crop px, the definition of :func:`variant_accuracy`.
+    """
+    kp = as_real(keypoints, "keypoints", ndim=4, shape_doc="[V, M, n_kp, 2]", allow_empty=True)
+    tgt = np.asarray(target, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool)
+    if kp.shape[1:] != tgt.shape or tgt.shape[:2] != vis.shape or kp.shape[-1] != 2:
+        raise AnalysisInputError(f"keypoints [V, M, n_kp, 2], target [M, n_kp, 2], visible [M, n_kp]: shapes "
+                                 f"{kp.shape}, {tgt.shape}, {vis.shape} disagree")
+    err = np.linalg.norm((kp - tgt) * float(size), axis=-1)  # [V, M, n_kp]
+    return np.where(vis, err, 0.0).sum(axis=(1, 2)), int(vis.sum())
+
+
+def percentile_among(value: float, samples) -> float:
+    """Mid-rank percentile, 0..100, of ``value`` among ``samples`` [n]: ``100 (below + equal / 2) / n``.
+
+    ``below`` counts samples strictly below ``value`` and ``equal`` those equal to it, so a
+    value below every sample is at 0, above every sample at 100, and a tie counts half (a value
+    equal to all n samples is at 50). NaN when there are no samples.
+    """
+    x = as_real(samples, "samples", ndim=1, shape_doc="[n]", allow_empty=True)
+    v = float(value)
+    if not np.isfinite(v):
+        raise AnalysisInputError(f"value: expected a finite number, got {value!r}")
+    if x.size == 0:
+        return float("nan")
+    return float(100.0 * ((x < v).sum() + 0.5 * (x == v).sum()) / x.size)
+
+
+def sample_quantiles(samples, levels=RANDOM_QUANTILES) -> np.ndarray:
+    """Quantiles [len(levels)] of ``samples`` [n] at ``levels`` in [0, 1], numpy's ``linear`` rule.
+
+    The ``linear`` rule (Hyndman & Fan type 7): sorted samples ``x_(0) <= ... <= x_(n-1)``,
+    position ``h = (n - 1) q``, value ``x_(floor h) + (h - floor h)(x_(floor h + 1) - x_(floor h))``.
+    NaN for every level when there are no samples.
+    """
+    x = as_real(samples, "samples", ndim=1, shape_doc="[n]", allow_empty=True)
+    q = as_real(levels, "levels", ndim=1, shape_doc="[L]")
+    if ((q < 0) | (q > 1)).any():
+        raise AnalysisInputError(f"levels: expected quantile levels in [0, 1], got {q.tolist()}")
+    if x.size == 0:
+        return np.full(q.shape, np.nan)
+    return np.quantile(x, q, method="linear")
+
+
+def random_split_comparison(rel_content: float, rel_style: float, rel_first, rel_second, n_content: int,
+                            n_style: int, levels=RANDOM_QUANTILES) -> RandomSplitComparison:
+    """Where content-only and style-only fall among random partitions of the same atoms.
+
+    ``rel_content`` / ``rel_style``: the classes' relative MAE changes; ``rel_first`` /
+    ``rel_second`` [R]: those of the parts of R random partitions (:func:`random_partitions`
+    with ``n_first = n_content``), ``first`` of ``n_content`` atoms and ``second`` of
+    ``n_style``. Each class is compared with the random subsets of its own size: the first
+    parts for content and the second for style, or, when ``n_content == n_style``, both parts
+    of every partition for both classes (2R values, each a uniform random subset of that size;
+    the two parts of one partition are complements, not independent draws). See
+    :class:`RandomSplitComparison`.
+    """
+    first = as_real(rel_first, "rel_first", ndim=1, shape_doc="[R]", allow_empty=True)
+    second = as_real(rel_second, "rel_second", ndim=1, shape_doc="[R]", allow_empty=True)
+    if first.shape != second.shape:
+        raise AnalysisInputError(f"rel_first / rel_second: expected one value per partition each, got "
+                                 f"{first.shape[0]} and {second.shape[0]}")
+    pooled = check_int(n_content, "n_content", min_value=0) == check_int(n_style, "n_style", min_value=0)
+    ctrl_c, ctrl_s = (np.concatenate([first, second]),) * 2 if pooled else (first, second)
+    return RandomSplitComparison(ctrl_c, ctrl_s, sample_quantiles(ctrl_c, levels), sample_quantiles(ctrl_s, levels),
+                                 percentile_among(rel_content, ctrl_c), percentile_among(rel_style, ctrl_s),
+                                 bool(pooled), tuple(float(q) for q in levels))
