@@ -74,11 +74,12 @@ reliance:
 ooms:
   split: test             # 4800 rows -> 9600 crops (BOGO + inverse), 6720 to fit and 2880 to evaluate
   lambdas: [0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500, 1000]
-  # the paper's lambda = 300 in its convention (BCE summed over ~66,000 samples, 0.0045 per sample); on the
-  # demo's 6720 training samples it is 0.045 per sample and selects no atom: a finding the dossier states,
-  # not one to tune away. The grid shows where atoms enter (at lambda ~30, the paper's per-sample value,
-  # between 60 atoms at 20 and 18 at 50).
-  lambda_ref: 300
+  # The reference penalty keeps the paper's strength per training sample. The paper's lambda = 300 is in
+  # the summed convention: BCE summed over its training samples, which are 70% of its 47,472 test images,
+  # each giving a BOGO and an inverse-BOGO crop: 0.7 x 2 x 47,472 = 66,460.8 (~66,461) samples, so
+  # 300 / 66,460.8 = 0.0045139 per sample. Here, on 6720 training samples, that is lambda = 30.33 summed.
+  # (lambda_ref = 300 summed, 0.045 per sample here, is ten times the paper's strength and selects no atom.)
+  lambda_ref_per_sample: 0.0045139
   # the generator renders each camera pose in all four domains: those four rows (and each row's two
   # crops) are one dependence group, kept on one side of the split and resampled together
   group_by: pose

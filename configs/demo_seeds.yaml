@@ -57,9 +57,11 @@ reliance:
 ooms:
   split: test             # 144 rows -> 288 crops (BOGO + inverse), ~200 to fit and ~86 to evaluate
   lambdas: [0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500, 1000]
-  # the paper's lambda = 300 in its convention (BCE summed over ~66,000 samples, 0.0045 per sample); on the
-  # demo's ~200 training samples it is 1.5 per sample and selects no atom: a finding the dossier states,
-  # not one to tune away. The grid shows where atoms enter.
-  lambda_ref: 300
+  # The reference penalty keeps the paper's strength per training sample. The paper's lambda = 300 is in
+  # the summed convention: BCE summed over its training samples, which are 70% of its 47,472 test images,
+  # each giving a BOGO and an inverse-BOGO crop: 0.7 x 2 x 47,472 = 66,460.8 (~66,461) samples, so
+  # 300 / 66,460.8 = 0.0045139 per sample; on the ~200 training samples here about 0.9 summed.
+  # (lambda_ref = 300 summed would be 1.5 per sample here, over 300 times the paper's strength: no atom.)
+  lambda_ref_per_sample: 0.0045139
   bootstrap: 1000
   knn_k: 5

@@ -126,3 +126,116 @@ def test_lambda_path_keeps_the_given_order_and_matches_cold_fits():
 def test_errors(A, y, lam, match):
     with pytest.raises(AnalysisInputError, match=match):
         fit_constrained_l1_logreg(A, y, lam)
+
+
+# ----------------------------------------------------------------------------- content enrichment
+
+
+def _brute_force_p(N: int, C: int, n: int, x: int) -> float:
+    """P(at least x contentful) over every n-subset of N atoms of which the first C are contentful."""
+    from itertools import combinations
+
+    hits = total = 0
+    for sub in combinations(range(N), n):
+        total += 1
+        hits += sum(j < C for j in sub) >= x
+    return hits / total
+
+
+@pytest.mark.parametrize("N", [1, 4, 7, 9])
+def test_hypergeometric_p_matches_a_brute_force_enumeration_of_subsets(N):
+    from evidence.analysis.enrichment import content_enrichment, hypergeom_sf_at_least
+
+    for C in range(N + 1):
+        for n in range(N + 1):
+            for x in range(max(0, n - (N - C)), min(n, C) + 1):
+                want = _brute_force_p(N, C, n, x)
+                assert hypergeom_sf_at_least(x, N, C, n) == pytest.approx(want, abs=1e-12), (N, C, n, x)
+                # the same through the masks: x contentful and n - x stylistic atoms selected,
+                # two unclassified atoms beside them that must not count
+                con = np.r_[np.arange(N) < C, False, False]
+                cls = np.r_[np.ones(N, bool), False, False]
+                sel = np.zeros(N + 2, bool)
+                sel[:x] = True
+                sel[C:C + n - x] = True
+                sel[N] = True
+                e = content_enrichment(sel, con, cls)
+                assert (e.n_classified, e.n_contentful, e.n_selected, e.n_selected_contentful) == (N, C, n, x)
+                assert e.n_selected_unclassified == 1
+                assert e.p_value == pytest.approx(want, abs=1e-12)
+
+
+def test_enrichment_of_a_planted_selection():
+    import math
+
+    from evidence.analysis.enrichment import content_enrichment
+
+    # 40 atoms: 30 classified (15 contentful, 15 stylistic), 10 inactive; the selection holds
+    # 8 contentful, 2 stylistic and 2 inactive atoms
+    cls = np.r_[np.ones(30, bool), np.zeros(10, bool)]
+    con = np.r_[np.ones(15, bool), np.zeros(25, bool)]
+    sel = np.zeros(40, bool)
+    sel[[0, 2, 4, 6, 8, 10, 12, 14, 20, 21, 33, 39]] = True
+    e = content_enrichment(sel, con, cls)
+    assert (e.n_selected, e.n_selected_contentful, e.n_selected_unclassified) == (10, 8, 2)
+    assert e.base_rate == 0.5 and e.fraction == 0.8 and e.enrichment == pytest.approx(1.6)
+    closed = sum(math.comb(15, k) * math.comb(15, 10 - k) for k in range(8, 11)) / math.comb(30, 10)
+    assert e.p_value == pytest.approx(closed, rel=1e-12)
+    # a selection at the base rate is no enrichment; one all stylistic is depleted (p = 1)
+    sel2 = np.zeros(40, bool)
+    sel2[[0, 1, 2, 20, 21, 22]] = True
+    e2 = content_enrichment(sel2, con, cls)
+    assert e2.enrichment == pytest.approx(1.0) and 0.5 < e2.p_value < 1
+    assert content_enrichment(np.arange(40) >= 15, con, cls).p_value == 1.0
+
+
+def test_the_monitor_fit_selects_the_planted_contentful_atoms_and_the_test_sees_it():
+    import math
+
+    from evidence.analysis.enrichment import content_enrichment
+
+    # the signal is planted on 6 of 20 contentful atoms out of 40 classified: a fit that recovers
+    # it is strongly enriched; the unpenalised fit selects nearly everything, near the base rate
+    pl = planted_logreg(n=4000, K=40, n_true=6, seed=3)
+    con = pl.support.copy()
+    con[np.flatnonzero(~pl.support)[:14]] = True
+    cls = np.ones(40, bool)
+    path = lambda_path(pl.A, pl.y, [40.0, 0.0])
+    e = content_enrichment(path[0].info["selected"], con, cls)
+    assert np.array_equal(path[0].info["selected"], pl.support)
+    assert e.fraction == 1.0 and e.enrichment == pytest.approx(2.0)
+    # all 6 drawn from the 20 contentful of 40: C(20, 6) / C(40, 6), about 0.0101
+    assert e.p_value == pytest.approx(math.comb(20, 6) / math.comb(40, 6), rel=1e-12)
+    e0 = content_enrichment(path[1].info["selected"], con, cls)
+    assert e0.n_selected > 20 and abs(e0.enrichment - 1) < 0.5 and e0.p_value > e.p_value
+
+
+def test_no_atom_selected_is_well_defined():
+    from evidence.analysis.enrichment import content_enrichment
+
+    cls = np.r_[np.ones(6, bool), False]
+    con = np.r_[np.ones(3, bool), np.zeros(4, bool)]
+    e = content_enrichment(np.zeros(7, bool), con, cls)
+    assert (e.n_selected, e.fraction, e.enrichment, e.p_value, e.base_rate) == (0, None, None, 1.0, 0.5)
+    # only an unclassified atom selected: nothing was drawn from the population either
+    e = content_enrichment(np.r_[np.zeros(6, bool), True], con, cls)
+    assert (e.n_selected, e.n_selected_unclassified, e.fraction, e.p_value) == (0, 1, None, 1.0)
+    # no contentful atom at all: the base rate is 0 and the ratio undefined
+    e = content_enrichment(np.r_[True, np.zeros(6, bool)], np.zeros(7, bool), cls)
+    assert (e.base_rate, e.fraction, e.enrichment, e.p_value) == (0.0, 0.0, None, 1.0)
+    # no classified atom: no base rate
+    e = content_enrichment(np.zeros(7, bool), np.zeros(7, bool), np.zeros(7, bool))
+    assert (e.base_rate, e.p_value) == (None, 1.0)
+
+
+@pytest.mark.parametrize("sel, con, cls, match", [
+    ([True, False], [True, False], [True], "expected 1 entries"),
+    ([True, False], [True, True], [True, False], "atom 1 is contentful but not classified"),
+    ([0.5, 0.0], [True, False], [True, True], "boolean mask"),
+    ([2, 0], [True, False], [True, True], "0/1"),
+])
+def test_enrichment_errors(sel, con, cls, match):
+    from evidence.analysis.enrichment import content_enrichment
+
+    with pytest.raises(AnalysisInputError, match=match):
+        content_enrichment(np.array(sel), np.array(con), np.array(cls))

@@ -10,6 +10,7 @@ written as PNG files.
 from __future__ import annotations
 
 import json
+import math
 
 import cv2
 import numpy as np
@@ -31,7 +32,7 @@ from evidence.data.dataset import load_stage_dataset, stage_crop_dataset
 from evidence.errors import ArtifactError, ConfigError
 from evidence.model import build_model, load_trained
 from evidence.runners.data import DataRunner
-from evidence.runners.ooms import OomsRunner
+from evidence.runners.ooms import ENRICHMENT_TABLE, OomsRunner
 from evidence.sparse import matching_pursuit
 from evidence.trace import load_trace
 
@@ -142,8 +143,25 @@ def test_items_validate_and_the_sweep_agrees_with_independent_oracles(ran):
     score = b + A[~tr].astype(float) @ beta
     assert m["auroc_at_lambda_ref"]["value"] == pytest.approx(roc_auc_score(y[~tr], score), abs=1e-9)
     classes = read_classes(ran["ctx"].upstream("content_style"))
-    if atoms.size:
-        assert m["content_fraction_at_lambda_ref"]["value"] == pytest.approx(classes.contentful[atoms].mean())
+    assert atoms.size  # the enrichment below needs a selection
+    # content enrichment, from the counts by the closed form of the hypergeometric tail
+    N, C = int(classes.active.sum()), int(classes.contentful.sum())
+    n, x = int(classes.active[atoms].sum()), int(classes.contentful[atoms].sum())
+    tail = sum(math.comb(C, j) * math.comb(N - C, n - j) for j in range(x, min(n, C) + 1)) / math.comb(N, n)
+    assert m["content_fraction_at_lambda_ref"]["value"] == pytest.approx(x / n)
+    assert m["content_base_rate"]["value"] == pytest.approx(C / N)
+    assert m["content_enrichment_at_lambda_ref"]["value"] == pytest.approx((x / n) / (C / N))
+    assert m["content_enrichment_p_at_lambda_ref"]["value"] == pytest.approx(tail, rel=1e-12)
+    assert (m["n_selected_classified_at_lambda_ref"]["value"], m["n_selected_contentful_at_lambda_ref"]["value"],
+            m["n_classified_atoms"]["value"], m["n_contentful_atoms"]["value"]) == (n, x, N, C)
+    assert f"{x} of the {n} classified selected atoms are contentful" in fr["summary"]
+    enr = next(t for t in fr["tables"] if t["title"] == ENRICHMENT_TABLE)
+    assert [r[0] for r in enr["rows"]] == [r[0] for r in sweep] and [r[2] for r in enr["rows"]] == [r[2] for r in sweep]
+    ref_row = next(r for r in enr["rows"] if r[-1])
+    assert ref_row[3:9] == [n, x, m["content_fraction_at_lambda_ref"]["value"], m["content_base_rate"]["value"],
+                            m["content_enrichment_at_lambda_ref"]["value"],
+                            m["content_enrichment_p_at_lambda_ref"]["value"]]
+    assert enr["rows"][-1][2:9] == [0, 0, 0, None, C / N, None, 1.0]  # lambda = 1000 selects nothing: p = 1
     sel = fr["tables"][1]["rows"]
     assert sorted(r[0] for r in sel) == atoms.tolist()
     assert all(r[2] == classes.labels()[r[0]] for r in sel)
@@ -297,6 +315,32 @@ def test_export_refuses_overwrite_and_a_bundle_without_the_monitor(ran, exported
                           "0" * 64, 0)
     assert main(["monitor", "export", str(bundle), "--out", str(tmp_path / "m.json")]) == 2
     assert "has no ooms.monitor item" in capsys.readouterr().err
+
+
+def test_no_atom_at_the_reference_lambda_is_said_and_the_export_refuses_it(tmp_path, pipeline, capsys):
+    ctx = _run(tmp_path, pipeline, name="empty", lambda_ref=1e6)  # a penalty no atom outweighs
+    items = {it["id"]: it for it in ctx.items}
+    fr, mon = items["ooms.frontier"], items["ooms.monitor"]
+    m = fr["metrics"]
+    assert m["n_selected_at_lambda_ref"]["value"] == 0 and mon["metrics"]["n_selected"]["value"] == 0
+    assert m["content_enrichment_p_at_lambda_ref"]["value"] == 1.0
+    for name in ("content_fraction_at_lambda_ref", "content_enrichment_at_lambda_ref"):
+        assert m[name]["value"] is None  # not available: a check on it reads 'not evaluated'
+    assert m["content_base_rate"]["value"] is not None
+    assert "selects no atom" in fr["summary"] and "no content fraction and no enrichment" in fr["summary"]
+    assert "refuses it unless --allow-empty" in mon["summary"]
+    bundle = write_bundle(tmp_path / "bundle", ctx.items, {it["id"]: ctx.out_dir for it in ctx.items}, load_trace(),
+                          "0" * 64, 0)
+    out = tmp_path / "empty.json"
+    capsys.readouterr()
+    assert main(["monitor", "export", str(bundle), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "selects no atom at the reference lambda = 1e+06" in err and "--allow-empty" in err
+    assert "ooms.lambda_ref" in err and not out.exists()
+    assert main(["monitor", "export", str(bundle), "--out", str(out), "--allow-empty"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["atoms"] == [] and doc["beta"] == [] and doc["lambda"] == 1e6
+    assert "no atom" in capsys.readouterr().err
 
 
 def test_rows_without_an_inverse_crop_are_counted_not_hidden(tmp_path, pipeline):

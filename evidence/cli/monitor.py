@@ -4,7 +4,9 @@
 by the ``ooms`` runner) and writes the monitor as a small JSON file: format version,
 the sha256 of the model checkpoint and dictionary it belongs to, ``k``, the selected
 atoms with their weights ``beta``, the intercept ``b`` and the threshold on ``p_IMS``
-that keeps ``--retention`` of the in-scope evaluation samples.
+that keeps ``--retention`` of the in-scope evaluation samples. A monitor with no selected
+atom gives every input the same ``p_IMS`` and flags nothing, so ``export`` refuses to
+write one (exit 2) unless ``--allow-empty``.
 
 ``score --monitor monitor.json --checkpoint model.pt [--dictionary D] IMAGE...`` runs
 the model on each image, codes its pooled summary, prints ``p_IMS`` and, for each
@@ -53,6 +55,8 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
     e.add_argument("--retention", type=float, default=0.95, metavar="R",
                    help="share of in-scope evaluation samples the threshold keeps (default 0.95)")
     e.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    e.add_argument("--allow-empty", action="store_true",
+                   help="write the monitor even when it selects no atom (it then flags no input)")
     e.add_argument("--no-verify", action="store_true",
                    help="export from a bundle whose files do not match its manifest (the file records it)")
     add_trust_args(e)
@@ -155,7 +159,15 @@ def cmd_export(a) -> int:
     item = bundle.items.get(MONITOR_ITEM)
     if item is None:
         raise UserError(f"{a.bundle}: has no {MONITOR_ITEM} item; run the 'ooms' stage (run.stages) to make one")
-    doc = monitor_from_item(item, a.retention, f"{a.bundle}/items/{MONITOR_ITEM}.json")
+    where = f"{a.bundle}/items/{MONITOR_ITEM}.json"
+    doc = monitor_from_item(item, a.retention, where)
+    if not doc["atoms"] and not a.allow_empty:
+        raise UserError(
+            f"{where}: the monitor selects no atom at the reference lambda = {doc['lambda']:g} (summed BCE; "
+            f"{doc['lambda_per_sample']:.4g} per training sample): it would give every input the same p_IMS and "
+            f"flag none, so it is not written. Lower the penalty (ooms.lambda_ref, or ooms.lambda_ref_per_sample; "
+            f"the ooms.frontier item's lambda sweep shows where atoms enter) and re-run the ooms stage, or pass "
+            f"--allow-empty to write it anyway")
     doc["source"] = {"bundle_id": bundle.manifest.get("bundle_id"), "item": MONITOR_ITEM,
                      "config_sha256": item["provenance"].get("config_sha256"), "verified": not problems,
                      "signature": checked.signature.state, "signer": checked.signature.fingerprint,
@@ -163,6 +175,9 @@ def cmd_export(a) -> int:
     write_text_atomic(a.out, json.dumps(doc, indent=2, sort_keys=True) + "\n")
     print(f"{a.out}: {len(doc['atoms'])} atom(s), b = {doc['b']:.6g}, threshold p_IMS < {doc['threshold']:.6g} "
           f"flags out of scope (keeps {doc['retention']:.0%} of in-scope evaluation samples)")
+    if not doc["atoms"]:
+        print(f"{a.out}: written with --allow-empty: the monitor has no atom, every input gets the same p_IMS "
+              f"and none is flagged", file=sys.stderr)
     return 0
 
 

@@ -20,7 +20,12 @@ reference lambda (summed BCE; ``lambda_ref_per_sample`` sets it per training sam
 instead). Every lambda's monitor is scored on the evaluation part with
 :mod:`evidence.analysis.monitor_score` (the code the exported monitor uses).
 
-Items: ``ooms.frontier`` (the sweep), ``ooms.comparison`` (Mahalanobis, k-NN cosine and
+Content enrichment (:mod:`evidence.analysis.enrichment`): at every lambda, the contentful
+share of the selected atoms among those the content/style split classifies, against the
+share over all classified atoms, with a one-sided hypergeometric p-value; an empty selection
+has no share (null) and p = 1.
+
+Items: ``ooms.frontier`` (the sweep and the enrichment), ``ooms.comparison`` (Mahalanobis, k-NN cosine and
 soft-argmax entropy against the atom monitor on the same split), ``ooms.monitor`` (the
 monitor at the reference lambda, with what ``evidence monitor export`` needs: its atoms,
 weights, intercept, the in-scope calibration scores and, in the provenance inputs, the
@@ -50,6 +55,12 @@ FRONTIER_ITEM = "ooms.frontier"
 SWEEP_TABLE = "Lambda sweep"  #: of ``ooms.frontier``: one row per lambda
 #: the sweep table's columns that ``evidence aggregate`` reads (the frontier overlay across seeds)
 SWEEP_LAMBDA, SWEEP_ATOMS, SWEEP_AUROC = "lambda (summed BCE)", "atoms selected", "AUROC"
+ENRICHMENT_TABLE = "Content enrichment along the sweep"  #: of ``ooms.frontier``: one row per lambda
+#: the content-enrichment metrics of ``ooms.frontier`` (at the reference lambda, and the population)
+ENRICHMENT_METRICS = ("content_fraction_at_lambda_ref", "content_base_rate", "content_enrichment_at_lambda_ref",
+                      "content_enrichment_p_at_lambda_ref", "n_selected_classified_at_lambda_ref",
+                      "n_selected_contentful_at_lambda_ref", "n_selected_unclassified_at_lambda_ref",
+                      "n_classified_atoms", "n_contentful_atoms")
 
 
 @config_section("ooms")
@@ -144,6 +155,59 @@ def _fmt_ci(ci) -> str:
     return f"{ci.estimate:.3f} [{ci.low:.3f}, {ci.high:.3f}]"
 
 
+def _enrichment_metrics(e) -> dict:
+    """The :data:`ENRICHMENT_METRICS` of one :class:`evidence.analysis.enrichment.Enrichment` (or None: all null)."""
+    def v(name):
+        return None if e is None else getattr(e, name)
+
+    return {
+        "content_fraction_at_lambda_ref": metric(
+            v("fraction"), "", True, "share of the selected atoms the content/style split classifies that are "
+                                     "contentful (null: no classified atom selected)"),
+        "content_base_rate": metric(v("base_rate"), "", description="share of all classified atoms that are "
+                                                                    "contentful: what a random pick gives"),
+        "content_enrichment_at_lambda_ref": metric(
+            v("enrichment"), "x base rate", True,
+            "content fraction / base rate at the reference lambda (1 = no enrichment; null: no classified atom "
+            "selected, or no contentful atom at all)"),
+        "content_enrichment_p_at_lambda_ref": metric(
+            v("p_value"), "probability", False,
+            "one-sided hypergeometric P(X >= contentful selected) for as many atoms drawn at random from the "
+            "classified ones (1 when none is selected)"),
+        "n_selected_classified_at_lambda_ref": metric(v("n_selected"), "atoms",
+                                                      description="selected atoms with a class (the draws)"),
+        "n_selected_contentful_at_lambda_ref": metric(v("n_selected_contentful"), "atoms"),
+        "n_selected_unclassified_at_lambda_ref": metric(
+            v("n_selected_unclassified"), "atoms", description="selected atoms the split leaves unclassified "
+                                                               "(inactive on its split): left out of the test"),
+        "n_classified_atoms": metric(v("n_classified"), "atoms", description="active atoms of the content/style "
+                                                                            "split (the population)"),
+        "n_contentful_atoms": metric(v("n_contentful"), "atoms"),
+    }
+
+
+def _enrichment_text(e, n_selected: int, classes_note: str | None) -> str:
+    """The clause of the frontier summary on content enrichment at the reference lambda."""
+    if e is None:
+        return f"the content fraction and its enrichment are unavailable: {classes_note}"
+    if n_selected == 0:
+        return ("no atom is selected, so there is no content fraction and no enrichment (the one-sided "
+                "hypergeometric p is 1: an empty selection is no evidence of enrichment)")
+    base = (f"a base rate of {e.n_contentful} contentful of {e.n_classified} classified atoms "
+            f"({e.base_rate:.0%})" if e.base_rate is not None else "no classified atom at all")
+    left = (f"; {e.n_selected_unclassified} selected atom(s) have no class and are left out"
+            if e.n_selected_unclassified else "")
+    if e.n_selected == 0:
+        return (f"none of the {n_selected} selected atom(s) has a class in the content/style split, so there is "
+                f"no content fraction and no enrichment (p = 1)")
+    if e.enrichment is None:
+        return (f"{e.n_selected_contentful} of the {e.n_selected} classified selected atoms are contentful against "
+                f"{base}, so the enrichment is undefined (one-sided hypergeometric p = {e.p_value:.3g}){left}")
+    return (f"{e.n_selected_contentful} of the {e.n_selected} classified selected atoms are contentful "
+            f"({e.fraction:.0%}) against {base}: {e.enrichment:.2f} times the base rate, one-sided hypergeometric "
+            f"p = {e.p_value:.3g}{left}")
+
+
 @register
 class OomsRunner(Runner):
     name = "ooms"
@@ -154,7 +218,7 @@ class OomsRunner(Runner):
     extra_sections = ("ksvd",)  # k and the coder of the codes
     emits = {
         FRONTIER_ITEM: ("auroc_at_lambda_ref", "auroc_at_lambda_ref_low", "auroc_at_lambda_ref_high",
-                          "n_selected_at_lambda_ref", "content_fraction_at_lambda_ref", "lambda_ref",
+                          "n_selected_at_lambda_ref", *ENRICHMENT_METRICS, "lambda_ref",
                           "lambda_ref_per_sample", "n_train", "n_eval", "n_rows", "n_rows_without_inverse",
                           "n_rows_without_bogo", "best_auroc", "n_selected_at_best_auroc", "lambda_at_best_auroc",
                           "max_kkt_violation_per_sample", "n_lambdas", "n_groups_train", "n_groups_eval"),
@@ -244,6 +308,7 @@ class OomsRunner(Runner):
 
     # ------------------------------------------------------------------ fit and sweep
     def _sweep(self, ctx, cfg: OomsConfig, f, classes) -> dict:
+        from ..analysis.enrichment import content_enrichment
         from ..analysis.monitor_score import p_ims
         from ..analysis.ooms import lambda_path
         from ..analysis.roc import bootstrap_auroc_ci
@@ -252,8 +317,14 @@ class OomsRunner(Runner):
         y = f.label.astype(bool)
         tr, ev = f.is_train, ~f.is_train
         n_train = int(tr.sum())
-        lam_ref = (cfg.lambda_ref_per_sample * n_train if cfg.lambda_ref_per_sample is not None
-                   else cfg.lambda_ref if cfg.lambda_ref is not None else DEFAULT_LAMBDA_REF)
+        if cfg.lambda_ref_per_sample is not None:
+            lam_ref = cfg.lambda_ref_per_sample * n_train
+            lam_src = (f"ooms.lambda_ref_per_sample = {cfg.lambda_ref_per_sample:g} per training sample x "
+                       f"{n_train} training samples")
+        else:
+            lam_ref = cfg.lambda_ref if cfg.lambda_ref is not None else DEFAULT_LAMBDA_REF
+            lam_src = (f"ooms.lambda_ref = {lam_ref:g}, summed BCE" if cfg.lambda_ref is not None
+                       else f"the default {lam_ref:g}, summed BCE (ooms.lambda_ref unset)")
         lams = sorted(set(float(v) for v in cfg.lambdas) | {float(lam_ref)})
         ctx.log(f"fitting {len(lams)} penalties on {n_train} samples ({A.shape[1]} atoms)")
         path = lambda_path(A[tr], y[tr], lams, tol=cfg.select_tol)
@@ -262,11 +333,13 @@ class OomsRunner(Runner):
             atoms = np.flatnonzero(pt.info["selected"])
             p = p_ims(A[ev], atoms, pt.beta[atoms], pt.b)
             ci = bootstrap_auroc_ci(p, y[ev], B=cfg.bootstrap, seed=int(ctx.seed), groups=f.sample_group()[ev])
-            cf = (float(classes.contentful[atoms].mean()) if classes is not None and atoms.size else None)
+            enr = (content_enrichment(pt.info["selected"], classes.contentful, classes.active)
+                   if classes is not None else None)
             points.append({"lam": pt.lam, "b": pt.b, "atoms": atoms, "beta": pt.beta[atoms], "ci": ci,
-                           "p_eval": p, "content_fraction": cf, "info": pt.info})
+                           "p_eval": p, "content_fraction": None if enr is None else enr.fraction,
+                           "enrichment": enr, "info": pt.info})
         ref = next(q for q in points if q["lam"] == float(lam_ref))
-        return {"points": points, "ref": ref, "lam_ref": float(lam_ref), "n_train": n_train,
+        return {"points": points, "ref": ref, "lam_ref": float(lam_ref), "lam_src": lam_src, "n_train": n_train,
                 "n_eval": int(ev.sum()), "A": A, "y": y, "classes": classes}
 
     # ------------------------------------------------------------------ evidence: frontier
@@ -294,13 +367,8 @@ class OomsRunner(Runner):
             ref_text = (f"At the reference lambda = {lam_ref:g} (summed BCE; {lam_ref / n_train:.4g} per training "
                         f"sample) the monitor selects {n_ref} atom(s) and its evaluation AUROC is "
                         f"{_fmt_ci(ref['ci'])}.")
-        cf_ref = ref["content_fraction"]
-        if classes is None:
-            cf_text = f"the content fraction is unavailable: {classes_note}"
-        elif n_ref == 0:
-            cf_text = "no atom is selected, so there is no content fraction"
-        else:
-            cf_text = f"{cf_ref:.0%} of the selected atoms are contentful"
+        e = ref["enrichment"]
+        cf_text = _enrichment_text(e, n_ref, classes_note)
         summary = (f"{f.n} crops of split {f.split!r}: the BOGO (in scope) and inverse-BOGO (out of scope) crop of "
                    f"{len(f.row_ids)} rows in {len(np.unique(f.row_group))} dependence groups (by {cfg.group_by}), whole "
                    f"groups split into {n_train} training and {n_eval} evaluation samples "
@@ -329,8 +397,7 @@ class OomsRunner(Runner):
                 "auroc_at_lambda_ref_low": metric(ref["ci"].low, "", True, "bootstrap 95% interval, low end"),
                 "auroc_at_lambda_ref_high": metric(ref["ci"].high, "", True, "bootstrap 95% interval, high end"),
                 "n_selected_at_lambda_ref": metric(n_ref, "atoms"),
-                "content_fraction_at_lambda_ref": metric(cf_ref, "", True,
-                                                         "share of the selected atoms that are contentful"),
+                **_enrichment_metrics(e),
                 "lambda_ref": metric(lam_ref, "summed log-loss", description="reference penalty, summed BCE"),
                 "lambda_ref_per_sample": metric(lam_ref / n_train, "log-loss per sample",
                                                 description="lambda_ref / n_train"),
@@ -355,6 +422,21 @@ class OomsRunner(Runner):
                            "samples; the content fraction is empty where no atom is selected."),
                 table("Selected atoms at the reference lambda", ["atom", "beta", "class"], atom_rows,
                       note=None if atom_rows else "No atom is selected at the reference lambda."),
+                table(ENRICHMENT_TABLE, [SWEEP_LAMBDA, "lambda / n_train", SWEEP_ATOMS, "classified selected",
+                                         "contentful selected", "content fraction", "base rate",
+                                         "enrichment (x base rate)", "p (one-sided hypergeometric)", "reference"],
+                      [[q["lam"], q["lam"] / n_train, int(q["atoms"].size)]
+                       + ([None] * 6 if q["enrichment"] is None else
+                          [q["enrichment"].n_selected, q["enrichment"].n_selected_contentful,
+                           q["enrichment"].fraction, q["enrichment"].base_rate, q["enrichment"].enrichment,
+                           q["enrichment"].p_value])
+                       + [q["lam"] == lam_ref] for q in pts],
+                      note=("Among the atoms the content/style split classifies (its active atoms): content "
+                            "fraction = contentful selected / classified selected, base rate = contentful / "
+                            "classified atoms, enrichment = their ratio, p = P(X >= contentful selected) for X "
+                            "hypergeometric (as many atoms drawn at random from the classified ones); p = 1 and "
+                            "no fraction where no atom is selected." if classes is not None
+                            else f"Unavailable: {classes_note}.")),
             ],
             figures=figs,
             method=(f"docs/method.md, OOMS monitor. Sign-constrained L1 logistic regression (b <= 0, beta >= 0) "
@@ -365,7 +447,10 @@ class OomsRunner(Runner):
                     f"(ooms.group_by = {cfg.group_by!r}); whole groups split {cfg.train_fraction:.0%} / "
                     f"{1 - cfg.train_fraction:.0%} with the run seed, so no group is in both parts. The 'best' "
                     f"AUROC of the sweep is chosen on the evaluation samples themselves and is therefore "
-                    f"optimistic; the headline is the reference lambda, fixed in advance."),
+                    f"optimistic; the headline is the reference lambda, fixed in advance ({fit['lam_src']}). "
+                    f"Content enrichment: the selected atoms' contentful share among the atoms the content/style "
+                    f"split classifies, against that share over all classified atoms, with a one-sided "
+                    f"hypergeometric test (P(X >= observed), scipy.stats.hypergeom)."),
         )
 
     def _fig_frontier(self, ctx, pts, lam_ref) -> dict:
@@ -390,21 +475,42 @@ class OomsRunner(Runner):
 
     def _fig_content(self, ctx, pts, lam_ref, n_train, classes_note) -> dict:
         plt = pyplot()
-        fig, ax = plt.subplots(figsize=(5.5, 3.4))
+        fig, (ax, axp) = plt.subplots(2, 1, figsize=(5.5, 4.8), sharex=True, height_ratios=(3, 2))
         lam = np.array([q["lam"] for q in pts])
-        cf = np.array([np.nan if q["content_fraction"] is None else q["content_fraction"] for q in pts])
-        pos = lam > 0
-        ax.plot(lam[pos], cf[pos], "o-", color="#2e7d32", ms=4)
+        enr = [q["enrichment"] for q in pts]
+        cf = np.array([np.nan if e is None or e.fraction is None else e.fraction for e in enr])
+        pv = np.array([np.nan if e is None else e.p_value for e in enr])
+        pos = lam > 0  # a log axis has no place for lambda = 0
+        ax.plot(lam[pos], cf[pos], "o-", color="#2e7d32", ms=4, label="selected atoms")
+        base = next((e.base_rate for e in enr if e is not None and e.base_rate is not None), None)
+        if base is not None:
+            ax.axhline(base, color="0.45", lw=1, ls=":", label=f"base rate (all classified atoms) = {base:.2f}")
         ax.set_xscale("log")
-        ax.axvline(lam_ref, color="#c0392b", lw=1, ls="--", label=f"reference lambda = {lam_ref:g}")
-        ax.set_xlabel("lambda (summed BCE)")
-        ax.set_ylabel("content fraction of selected atoms")
+        for a in (ax, axp):
+            a.axvline(lam_ref, color="#c0392b", lw=1, ls="--")
+        ax.plot([], [], color="#c0392b", lw=1, ls="--", label=f"reference lambda = {lam_ref:g}")
+        ax.set_ylabel("content fraction")
         ax.set_ylim(-0.02, 1.02)
         top = ax.secondary_xaxis("top", functions=(lambda v: v / n_train, lambda v: v * n_train))
         top.set_xlabel("lambda / n_train")
-        ax.legend(fontsize=8)
-        cap = ("Share of the selected atoms that are contentful (content/style split) against lambda; no point "
-               "where no atom is selected.")
+        # plain '%g' tick labels: the default log labels are mathtext, which costs seconds per figure
+        from matplotlib.ticker import FuncFormatter, NullFormatter
+
+        for a in (axp.xaxis, top.xaxis):
+            a.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            a.set_minor_formatter(NullFormatter())
+        ax.legend(fontsize=7)
+        # -log10 p on a linear axis: a log-scaled p axis would add mathtext tick labels
+        with np.errstate(divide="ignore"):
+            axp.plot(lam[pos], -np.log10(np.maximum(pv[pos], 1e-300)), "o-", color="#6a1b9a", ms=4)
+        axp.set_ylim(bottom=0)
+        axp.set_ylabel("-log10 enrichment p")
+        axp.set_xlabel("lambda (summed BCE)")
+        cap = ("Top: share of the selected atoms that are contentful (among those the content/style split "
+               "classifies) against lambda, and the share over all classified atoms (the base rate); no point where "
+               "no atom is selected. Bottom: -log10 of the one-sided hypergeometric p-value of that share "
+               "(P(X >= observed) for as many atoms drawn at random from the classified ones; p = 1, so 0, where "
+               "none is selected).")
         if classes_note:
             cap += f" Empty: {classes_note}."
         return ctx.save_figure(fig, "ooms_content_fraction.svg", cap)
@@ -520,13 +626,16 @@ class OomsRunner(Runner):
         ctx.emit(
             id=MONITOR_ITEM,
             title="Exportable runtime monitor",
-            summary=(f"The atom monitor at the reference lambda = {fit['lam_ref']:g}: intercept b = {ref['b']:.4g} "
+            summary=(f"The atom monitor at the reference lambda = {fit['lam_ref']:g} (BCE summed over the "
+                     f"{fit['n_train']} training samples; {fit['lam_ref'] / fit['n_train']:.4g} per training sample; "
+                     f"{fit['lam_src']}): intercept b = {ref['b']:.4g} "
                      f"and {n_sel} selected atom(s) of K = {f.n_atoms}, on codes with k = {k} ({coder}). A crop is "
                      f"flagged out of scope when p_IMS < {det.threshold:.6g}, the threshold that keeps "
                      f"{cfg.retention:.0%} of the {int(ye.sum())} in-scope evaluation samples; it flags "
                      f"{det.detection_rate:.0%} of the {int((~ye).sum())} out-of-scope ones. "
                      + ("With no atom the monitor gives every input the same p_IMS and flags none: at this "
-                        "sample size it is no monitor. " if n_sel == 0 else "") +
+                        "penalty and sample size it is no monitor, and 'evidence monitor export' refuses it unless "
+                        "--allow-empty. " if n_sel == 0 else "") +
                      "'evidence monitor export' writes it as monitor.json, bound by sha256 to the checkpoint and "
                      "dictionary recorded in this item's provenance."),
             objectives=["IMP-08", "EXP-08"],
