@@ -205,3 +205,85 @@ def test_streamed_variance_explained_equals_in_memory():
     ve = variance_explained(Z, P.D, matching_pursuit(Z, P.D, 2, chunk_size=64))
     assert 0.5 < ve < 0.99
     assert enc.variance_explained() == pytest.approx(ve, abs=1e-7)
+
+
+def _oracle_inverse_tokens(pipeline, split):
+    """Non-cue patch tokens of the inverse crops of ``split`` by row id, from a direct forward pass."""
+    model, _ = load_trained(pipeline["training"] / "model.pt")
+    ds = stage_crop_dataset(pipeline["data"], split, mode="inverse", dataset=load_stage_dataset(pipeline["data"]))
+    out = {}
+    for i in range(len(ds)):
+        it = ds[i]
+        with torch.no_grad():
+            out[it["row_id"]] = model(it["image"][None]).patches.numpy()[0, 1:]
+    return out
+
+
+def _ve(Z, D):
+    return variance_explained(Z, D, matching_pursuit(Z, D, NNZ))
+
+
+def test_coverage_compares_in_scope_and_inverse_tokens_of_the_same_rows(pipeline, run):
+    ctx, codes, _ = run
+    [item] = ctx.items
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    assert set(CodesRunner.emits["codes.summary"]) == set(m)
+    Z, rows, dom = _oracle_tokens(pipeline, "test")
+    inv = _oracle_inverse_tokens(pipeline, "test")
+    N1 = codes.grid ** 2 - 1
+    paired = [j for j, r in enumerate(rows) if r in inv]
+    assert len(paired) == m["n_coverage_rows"] == 4  # every test row, well under codes.coverage_rows
+    Zin = np.concatenate([Z[j * N1:(j + 1) * N1] for j in paired])
+    Zout = np.concatenate([inv[rows[j]] for j in paired])
+    D = pipeline["D"]
+    ve_in, ve_out = _ve(Zin, D), _ve(Zout, D)
+    assert m["n_coverage_tokens"] == len(paired) * N1
+    assert m["ve_in_scope_sample"] == pytest.approx(ve_in, abs=1e-5)
+    assert m["ve_in_scope_sample"] == pytest.approx(m["variance_explained"], abs=1e-5)  # here: the same tokens
+    assert m["ve_out_of_scope"] == pytest.approx(ve_out, abs=1e-5)
+    assert m["unexplained_ratio_oos_to_in_scope"] == pytest.approx((1 - ve_out) / (1 - ve_in), rel=1e-4)
+
+    def energy(Zs):
+        idx, val = matching_pursuit(Zs, D, NNZ)
+        rec = np.einsum("nk,nkd->nd", val.astype(np.float64), D.T[idx].astype(np.float64))
+        return np.mean(((Zs - rec) ** 2).sum(1) / (Zs.astype(np.float64) ** 2).sum(1))
+
+    assert m["residual_energy_ratio_oos_to_in_scope"] == pytest.approx(energy(Zout) / energy(Zin), rel=1e-4)
+    (cov,) = [t for t in item["tables"] if t["title"].startswith("Coverage")]
+    # per domain: one row each here, VE about that domain's own tokens
+    by_dom = {r[1]: r for r in cov["rows"] if r[0] == "domain"}
+    for j in paired:
+        name = codes.domains[dom[j]]
+        zi, zo = Z[j * N1:(j + 1) * N1], inv[rows[j]]
+        assert by_dom[name][2:6] == [1, N1, pytest.approx(_ve(zi, D), abs=1e-5), pytest.approx(_ve(zo, D), abs=1e-5)]
+    assert m["ve_min_domain"] == pytest.approx(min(r[4] for r in by_dom.values()))
+    # ODD band from the CSV's along-track distance (NM) against the LARDv2 default bands (metres)
+    ds = stage_crop_dataset(pipeline["data"], "test", dataset=load_stage_dataset(pipeline["data"]))
+    metres = [float(ds.samples[j].meta["along_track_distance"]) * 1852.0 for j in paired]
+    edges = {"close": (280, 2500), "medium": (2500, 4500), "far": (4500, 6000)}
+    want = {}
+    for j, x in zip(paired, metres):
+        (band,) = [b for b, (lo, hi) in edges.items() if lo <= x < hi]
+        want.setdefault(band, []).append(j)
+    by_band = {r[1].split(" ")[0]: r for r in cov["rows"] if r[0] == "ODD distance band"}
+    assert set(by_band) == set(want)
+    for band, js in want.items():
+        zi = np.concatenate([Z[j * N1:(j + 1) * N1] for j in js])
+        assert by_band[band][2:5] == [len(js), len(js) * N1, pytest.approx(_ve(zi, D), abs=1e-5)]
+    assert m["ve_min_odd_band"] == pytest.approx(min(r[4] for r in by_band.values()))
+    assert "Coverage, on 4 rows of the test split" in item["summary"]
+
+
+def test_coverage_rows_cap_and_switch_off(tmp_path, pipeline):
+    ctx = _run(tmp_path, pipeline, name="cap", coverage_rows=2)
+    [item] = ctx.items
+    assert item["metrics"]["n_coverage_rows"]["value"] == 2
+    assert item["metrics"]["n_coverage_tokens"]["value"] == 2 * 8
+    ctx = _run(tmp_path, pipeline, name="off", coverage_rows=0)
+    [item] = ctx.items
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    assert m["n_coverage_rows"] == 0 and m["ve_out_of_scope"] is None and m["ve_min_domain"] is None
+    assert not [t for t in item["tables"] if t["title"].startswith("Coverage")]
+    assert "No coverage table: codes.coverage_rows is 0." in item["summary"]
+    with pytest.raises(ConfigError, match="codes.coverage_rows"):
+        _config(coverage_rows=-1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -76,8 +77,9 @@ def test_runner_fits_saves_and_emits_fit_quality(tmp_path):
     oracle = variance_explained(P.Z[held], P.D, matching_pursuit(P.Z[held], P.D, k))
     assert oracle - 0.05 <= m["variance_explained"] <= oracle + 0.01
     assert m["variance_explained"] > 0.9 and f"explains {m['variance_explained']:.3f} of the variance" in item["summary"]
-    for phrase in ("meet", "threshold", "0.90", "CLM-"):  # the verdict is the claims file's (evidence/verdicts.py)
+    for phrase in ("meet", "threshold", "CLM-"):  # the verdict is the claims file's (evidence/verdicts.py)
         assert phrase not in item["summary"], phrase
+    assert not re.search(r"(?<![\d.])0\.90?(?!\d)", item["summary"])  # CLM-DICT's 0.90 (a VE of 0.903 may be)
     (ve_table,) = [t for t in item["tables"] if t["title"] == "Variance explained"]
     assert ve_table["columns"] == ["tokens", "n", "VE"]
     assert m["n_dead_atoms"] == sum(u == 0 for u in hist["usage_pool"])
@@ -139,3 +141,59 @@ def test_the_threshold_key_is_gone_and_says_where_thresholds_live():
     with pytest.raises(ConfigError, match=r"ksvd\.ve_threshold: no longer a setting; thresholds live in claims\.yaml, "
                                           r"as a claim's check on ksvd\.fit\.variance_explained"):
         config_from_dict({"run": {"stages": ["ksvd"]}, "ksvd": {"ve_threshold": 0.9}})
+
+
+def test_baselines_and_coverage_on_the_same_held_out_tokens(tmp_path):
+    """ve_pca_k, ve_random_dict, the gain and the per-domain VE, recomputed independently."""
+    up, P = _pool(tmp_path)
+    ctx = _ctx(tmp_path, up)
+    KSVDRunner().run(ctx)
+    (item,) = ctx.items
+    m = {k_: v["value"] for k_, v in item["metrics"].items()}
+    assert set(KSVDRunner.emits["ksvd.fit"]) == set(m)
+    image = np.arange(N_IMG * PER_IMG) // PER_IMG
+    held = np.isin(image, np.load(ctx.out_dir / "holdout_images.npy"))
+    Ztr, Zho = P.Z[~held].astype(np.float64), P.Z[held].astype(np.float64)
+    den = ((Zho - Zho.mean(0)) ** 2).sum()
+    for key, mu in (("ve_pca_k", Ztr.mean(0)), ("ve_pca_k_uncentred", np.zeros(d))):
+        V = np.linalg.svd(Ztr - mu, full_matrices=False)[2][:k].T  # top-k right singular vectors
+        rec = mu + (Zho - mu) @ V @ V.T
+        assert m[key] == pytest.approx(1 - ((Zho - rec) ** 2).sum() / den, abs=1e-9), key
+    # planted k-sparse data over K atoms: far from any k-dimensional subspace, and random atoms do worse
+    assert m["ve_pca_k"] < m["variance_explained"] - 0.2
+    assert m["ve_random_dict"] < m["variance_explained"] - 0.3
+    assert m["ve_gain_over_pca"] == pytest.approx((m["variance_explained"] - m["ve_pca_k"]) / (1 - m["ve_pca_k"]))
+    (base,) = [t for t in item["tables"] if t["title"] == "Dictionary against baselines (held-out tokens)"]
+    assert [r[-1] for r in base["rows"]] == pytest.approx([m["variance_explained"], m["ve_pca_k"],
+                                                         m["ve_pca_k_uncentred"], m["ve_random_dict"]])
+    assert f"explains {m['ve_pca_k']:.3f}" in item["summary"] and "ve_pca_k" in item["method"]
+    # coverage: per domain (0 = xplane, 1 = ges) the VE of the held-out tokens of that domain alone
+    D = np.load(ctx.out_dir / "dictionary.npy")
+    domain = image % 2
+    (cov,) = [t for t in item["tables"] if t["title"] == "Coverage of the held-out tokens"]
+    dom_rows = [r for r in cov["rows"] if r[0] == "domain"]
+    assert [r[1] for r in dom_rows] == ["xplane", "ges"]
+    for g, row in enumerate(dom_rows):
+        mask = held & (domain == g)
+        ve = variance_explained(P.Z[mask], D, matching_pursuit(P.Z[mask], D, k))
+        assert row[2:5] == [len(np.unique(image[mask])), int(mask.sum()), pytest.approx(ve, abs=1e-6)]
+    assert m["ve_min_domain"] == pytest.approx(min(r[4] for r in dom_rows))
+    kinds = {r[1]: r[4] for r in cov["rows"] if r[0] == "token kind"}
+    assert kinds == {"CLS": pytest.approx(m["ve_cls"]), "patch": pytest.approx(m["ve_patch"])}
+    hist = json.loads((ctx.out_dir / "fit_history.json").read_text())
+    assert hist["controls"]["ve_pca_k"] == pytest.approx(m["ve_pca_k"])
+
+
+def test_the_gain_is_null_and_said_so_when_pca_leaves_nothing_unexplained(tmp_path):
+    """Tokens of exact rank 2 (< k): PCA explains everything, the gain over it is undefined."""
+    rng = np.random.default_rng(5)
+    n = N_IMG * PER_IMG
+    Z = (rng.standard_normal((n, 2)) @ rng.standard_normal((2, d))).astype(np.float32)
+    up, _ = _pool(tmp_path, Z=Z)
+    ctx = _ctx(tmp_path, up, epochs=1)
+    KSVDRunner().run(ctx)
+    (item,) = ctx.items
+    m = {k_: v["value"] for k_, v in item["metrics"].items()}
+    assert m["ve_pca_k"] == pytest.approx(1.0, abs=1e-9)
+    assert m["ve_gain_over_pca"] is None
+    assert "The gain over PCA is undefined (null)" in item["summary"]

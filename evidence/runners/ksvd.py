@@ -10,7 +10,11 @@ Artifacts: ``dictionary.npy`` (d x K float32, unit columns), ``fit_history.json`
 ids). Evidence item ``ksvd.fit``: held-out variance explained (the claims file checks it;
 the runner states the value only), VE of CLS and patch tokens separately, dead and
 re-seeded atoms, and figures of the per-batch VE curve, the atom-usage histogram and the
-reconstruction-error distribution of CLS vs patch tokens.
+reconstruction-error distribution of CLS vs patch tokens. Beside the VE, on the same
+held-out tokens (:mod:`evidence.analysis.dictionary_controls`, docs/method.md, "Dictionary
+against baselines and coverage"): the VE of rank-k PCA fitted on the training part, of
+k-sparse codes over a seeded random dictionary of the same K, the gain over PCA, and the
+held-out VE per domain and token kind.
 """
 
 from __future__ import annotations
@@ -70,7 +74,9 @@ class KSVDRunner(Runner):
     config_class = KSVDConfig
     emits = {"ksvd.fit": ("variance_explained", "ve_cls", "ve_patch", "ve_train", "n_dead_atoms",
                           "n_dead_atoms_heldout", "n_reseeded_atoms", "n_reseed_events", "n_atoms", "nnz",
-                          "n_train_tokens", "n_heldout_tokens", "final_batch_ve")}
+                          "n_train_tokens", "n_heldout_tokens", "final_batch_ve",
+                          "ve_pca_k", "ve_pca_k_uncentred", "ve_random_dict", "ve_gain_over_pca",
+                          "ve_min_domain")}
 
     def run(self, ctx) -> None:
         from ..sparse import KSVD, SparseInputError, residual_sq_norms, variance_explained
@@ -117,6 +123,8 @@ class KSVDRunner(Runner):
         ve_tr = ve_of(~held)
         n_dead = int((usage == 0).sum())
         n_reseeded_atoms = int((model.reseed_counts_ > 0).sum())
+        controls = _controls(Ztr, Zho, K, cfg, ctx.seed, ve_ho)
+        coverage = _coverage(Z[held], err[held], pool.domain[held], is_cls[held], image[held], pool.domains)
 
         write_dictionary(ctx.out_dir, D, np.unique(image[held]))
         history = {
@@ -125,6 +133,7 @@ class KSVDRunner(Runner):
             "fit_seconds": model.fit_seconds_, "n_random_init": model.n_random_init_,
             "reseed_counts": model.reseed_counts_.tolist(), "usage_pool": usage.tolist(),
             "heldout_ve": ve_ho, "heldout_ve_cls": ve_cls, "heldout_ve_patch": ve_patch, "train_ve": ve_tr,
+            "controls": {k: _none_if_nan(v) for k, v in controls.items()},
             "batches": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}
                         for h in model.history_],
         }
@@ -151,7 +160,7 @@ class KSVDRunner(Runner):
         ve_rows = [[name, int(m.sum()), v]
                    for name, m, v in (("held-out, all", held, ve_ho), ("held-out, CLS", held & is_cls, ve_cls),
                                       ("held-out, patch", held & ~is_cls, ve_patch), ("training", ~held, ve_tr))]
-        fmt = (lambda v: "undefined" if v is None else f"{v:.3f}")
+        fmt = (lambda v: "undefined" if v is None or not np.isfinite(v) else f"{v:.3f}")
         summary = (
             f"A K-SVD dictionary of K = {K} atoms with k = {cfg.nnz} non-zeros per code ({cfg.coder.upper()} "
             f"coding, {cfg.epochs} epochs of minibatches of {cfg.batch_size}) was fitted on {Ztr.shape[0]} pool "
@@ -166,6 +175,21 @@ class KSVDRunner(Runner):
         if model.n_random_init_:
             summary += (f" The pool had fewer distinct tokens than atoms: {model.n_random_init_} atoms "
                         f"started as random unit vectors.")
+        c = controls
+        summary += (
+            f" On the same held-out tokens, PCA of rank k = {cfg.nnz} fitted on the training tokens explains "
+            f"{fmt(c['ve_pca_k'])} ({fmt(c['ve_pca_k_uncentred'])} without its mean offset) and {cfg.nnz}-sparse "
+            f"{cfg.coder.upper()} codes over a random unit-norm dictionary of the same K = {K} explain "
+            f"{fmt(c['ve_random_dict'])}; the dictionary explains {fmt(c['ve_gain_over_pca'])} of the variance "
+            f"PCA leaves unexplained.")
+        if not np.isfinite(c["ve_gain_over_pca"]):
+            summary += (" The gain over PCA is undefined (null): the held-out VE is undefined or PCA leaves no "
+                        "variance unexplained.")
+        dom_ok = [(v, name) for name, v in zip(pool.domains, coverage["domain_ve"]) if np.isfinite(v)]
+        if dom_ok:
+            v_min, d_min = min(dom_ok)
+            summary += (f" Per domain the held-out VE ranges from {v_min:.3f} ({d_min}) to "
+                        f"{max(dom_ok)[0]:.3f} ({max(dom_ok)[1]}).")
         ctx.emit(
             id="ksvd.fit",
             title="Sparse dictionary (K-SVD): fit quality",
@@ -187,15 +211,94 @@ class KSVDRunner(Runner):
                 "n_train_tokens": metric(int(Ztr.shape[0]), "tokens"),
                 "n_heldout_tokens": metric(int(Zho.shape[0]), "tokens"),
                 "final_batch_ve": metric(model.history_[-1]["ve"], "", higher_is_better=True),
+                "ve_pca_k": metric(c["ve_pca_k"], "", description=(
+                    f"held-out VE of the rank-{cfg.nnz} (= nnz) PCA of the training tokens, centred: "
+                    f"mean + {cfg.nnz} principal directions")),
+                "ve_pca_k_uncentred": metric(c["ve_pca_k_uncentred"], "", description=(
+                    f"held-out VE of the projection on the top {cfg.nnz} right singular vectors of the "
+                    f"uncentred training tokens (no offset)")),
+                "ve_random_dict": metric(c["ve_random_dict"], "", description=(
+                    f"held-out VE of {cfg.nnz}-sparse {cfg.coder.upper()} codes over a seeded random unit-norm "
+                    f"dictionary of K = {K} atoms")),
+                "ve_gain_over_pca": metric(c["ve_gain_over_pca"], "", higher_is_better=True, description=(
+                    "(VE - ve_pca_k) / (1 - ve_pca_k): share of the variance PCA leaves unexplained that the "
+                    "dictionary explains; null when undefined")),
+                "ve_min_domain": metric(coverage["ve_min_domain"], "", higher_is_better=True,
+                                        description="lowest held-out VE over the pool's domains (each about its "
+                                                    "own mean)"),
             },
             tables=[
                 table("Variance explained", ["tokens", "n", "VE"], ve_rows,
                       note="VE of a subset is measured around that subset's own mean."),
+                table("Dictionary against baselines (held-out tokens)",
+                      ["model", "atoms / directions", "non-zeros per token", "VE"],
+                      [[f"K-SVD dictionary ({cfg.coder.upper()})", K, cfg.nnz, ve_ho],
+                       ["PCA, centred (training mean + principal directions)", cfg.nnz, cfg.nnz, c["ve_pca_k"]],
+                       ["PCA, uncentred (no offset)", cfg.nnz, cfg.nnz, c["ve_pca_k_uncentred"]],
+                       [f"random unit-norm dictionary ({cfg.coder.upper()})", K, cfg.nnz, c["ve_random_dict"]]],
+                      note=(f"All on the same {Zho.shape[0]} held-out tokens, VE = 1 - ||Z - R||^2 / ||Z - mean Z||^2 "
+                            f"about their own mean; PCA fitted on the {Ztr.shape[0]} training tokens. Gain over "
+                            f"centred PCA (VE - VE_pca) / (1 - VE_pca) = {fmt(c['ve_gain_over_pca'])}.")),
+                table("Coverage of the held-out tokens", ["grouping", "group", "images", "tokens", "VE", "1 - VE"],
+                      coverage["rows"],
+                      note="Each group's VE is about that group's own mean, from the same codes as the "
+                           "held-out VE."),
                 table("Relative reconstruction error of held-out tokens",
                       ["tokens", "n", "median", "q90", "q99", "mean"], err_rows),
             ],
             figures=figs,
+            method=(
+                f"Held-out images: {cfg.holdout_fraction:g} of the pool's images, seeded. VE = 1 - ||Z - R||^2 / "
+                f"||Z - mean Z||^2 on the held-out tokens (float64 sums). Baselines on the same tokens: PCA of rank "
+                f"k = {cfg.nnz} fitted by an eigendecomposition of the training tokens' scatter matrix, centred "
+                f"(R = m + P(z - m), m the training mean; the headline ve_pca_k) and uncentred (R = Pz); a random "
+                f"dictionary of K = {K} Gaussian columns normalised to unit length, seeded from the run seed, coded "
+                f"by {cfg.coder.upper()} at k = {cfg.nnz}. The gain over PCA is (VE - VE_pca) / (1 - VE_pca), "
+                f"undefined when 1 - VE_pca <= 1e-9. Coverage: the held-out VE per domain and per token kind, each "
+                f"group about its own mean."),
         )
+
+
+#: stream tag of the random-dictionary control's seed (independent of the fit's and the hold-out's streams)
+_RANDOM_DICT_STREAM = 0x52414E44
+
+
+def _none_if_nan(v):
+    return None if v is None or not np.isfinite(v) else float(v)
+
+
+def _controls(Ztr, Zho, K: int, cfg: KSVDConfig, seed: int, ve_ho) -> dict[str, float]:
+    """The baselines of docs/method.md, "Dictionary against baselines and coverage" (NaN where undefined)."""
+    from ..analysis.dictionary_controls import (gain_over_baseline, pca_variance_explained,
+                                                random_dictionary_variance_explained)
+
+    if Zho.shape[0] < 2:  # as the held-out VE itself: undefined
+        nan = float("nan")
+        return {"ve_pca_k": nan, "ve_pca_k_uncentred": nan, "ve_random_dict": nan, "ve_gain_over_pca": nan}
+    ve_pca = pca_variance_explained(Ztr, Zho, cfg.nnz, centred=True)
+    rseed = int(np.random.SeedSequence([int(seed), _RANDOM_DICT_STREAM]).generate_state(1)[0])
+    return {"ve_pca_k": ve_pca,
+            "ve_pca_k_uncentred": pca_variance_explained(Ztr, Zho, cfg.nnz, centred=False),
+            "ve_random_dict": random_dictionary_variance_explained(Zho, K, cfg.nnz, rseed, cfg.coder),
+            "ve_gain_over_pca": gain_over_baseline(ve_ho, ve_pca)}
+
+
+def _coverage(Zho, err_ho, domain_ho, is_cls_ho, image_ho, domains) -> dict:
+    """Held-out VE per domain and per token kind, from the residuals already computed."""
+    from ..analysis.dictionary_controls import grouped_variance_explained
+
+    rows = []
+    dom_ve, dom_n = grouped_variance_explained(Zho, err_ho, domain_ho, len(domains))
+    kind_ve, kind_n = grouped_variance_explained(Zho, err_ho, (~is_cls_ho).astype(np.int64), 2)
+    for grouping, names, ids, ve, n in (("domain", list(domains), domain_ho, dom_ve, dom_n),
+                                        ("token kind", ["CLS", "patch"], (~is_cls_ho).astype(np.int64),
+                                         kind_ve, kind_n)):
+        for g, name in enumerate(names):
+            v = float(ve[g])
+            rows.append([grouping, str(name), int(np.unique(image_ho[ids == g]).size), int(n[g]),
+                         v, 1.0 - v])
+    finite = dom_ve[np.isfinite(dom_ve)]
+    return {"rows": rows, "domain_ve": dom_ve, "ve_min_domain": float(finite.min()) if finite.size else float("nan")}
 
 
 def _fig_ve_curve(history, ve_ho):
