@@ -3,8 +3,10 @@ import pytest
 
 from evidence.analysis import AnalysisInputError
 from evidence.analysis.content_style import cv_split
-from evidence.analysis.reliance import (bootstrap_content_share, content_share, cumulative_reliance, head_norms,
-                                        mean_abs_per_atom, reconstruct, reliance_scores)
+from evidence.analysis.reliance import (bootstrap_content_share, content_share, content_share_null_mean,
+                                        content_share_null_sd, content_share_permutation_test, cumulative_reliance,
+                                        flipped_shares, head_norms, mean_abs_per_atom, reconstruct, reliance_scores,
+                                        sample_spread)
 
 
 def _tiny():
@@ -124,3 +126,158 @@ def test_bootstrap_content_share_needs_exactly_one_split_source():
 def test_mean_abs_counts_unused_patches_as_zero():
     abs_sums = np.array([[2.0, 0.0], [1.0, 3.0]])  # two images, summed |x| per atom
     np.testing.assert_allclose(mean_abs_per_atom(abs_sums, [4, 6]), [0.3, 0.3])
+
+
+def _assignments(eligible, n_c):
+    """Every contentful mask with n_c atoms among the eligible ones (the permutation null's support)."""
+    from itertools import combinations
+
+    ids = np.flatnonzero(eligible)
+    for pick in combinations(ids, n_c):
+        m = np.zeros(eligible.size, bool)
+        m[list(pick)] = True
+        yield m
+
+
+def _small_case(seed, K=7, inactive=(), high=False):
+    """Scores of K atoms, 3 contentful (at random, or among the highest when ``high``)."""
+    rng = np.random.default_rng(seed)
+    scores = rng.gamma(0.7, size=K)
+    eligible = np.ones(K, bool)
+    eligible[list(inactive)] = False
+    scores[~eligible] = 0.0  # an inactive atom has E|x| = 0
+    contentful = np.zeros(K, bool)
+    if high:
+        ranked = [j for j in np.argsort(-scores) if eligible[j]]
+        contentful[[ranked[0], ranked[1], ranked[3]]] = True
+    else:
+        contentful[rng.choice(np.flatnonzero(eligible), 3, replace=False)] = True
+    return scores, contentful, eligible
+
+
+@pytest.mark.parametrize("seed,inactive", [(0, ()), (1, (2,)), (2, (0, 5))])
+def test_null_mean_and_sd_equal_the_enumeration_of_every_assignment(seed, inactive):
+    scores, contentful, eligible = _small_case(seed, inactive=inactive)
+    shares = np.array([content_share(scores, m) for m in _assignments(eligible, int(contentful.sum()))])
+    assert content_share_null_mean(scores, contentful, eligible) == pytest.approx(shares.mean(), rel=1e-12)
+    assert content_share_null_sd(scores, contentful, eligible) == pytest.approx(shares.std(), rel=1e-12)
+    # the classifiable set matters: with inactive atoms, n_c / K is not the null mean
+    assert content_share_null_mean(scores, contentful, eligible) == pytest.approx(3 / eligible.sum())
+    assert content_share_null_mean(scores, contentful) == pytest.approx(3 / scores.size)
+
+
+def test_null_mean_counts_eligible_atoms_that_score():
+    # eligible atoms carry half of the total: the null can only reach that half
+    scores = np.array([1.0, 1.0, 2.0])
+    assert content_share_null_mean(scores, np.array([True, False, False]), np.array([True, True, False])) == 0.25
+
+
+@pytest.mark.parametrize("seed,inactive,high", [(3, (), False), (4, (1,), False), (5, (), True), (6, (2,), True)])
+def test_permutation_p_value_matches_the_exact_enumeration(seed, inactive, high):
+    scores, contentful, eligible = _small_case(seed, inactive=inactive, high=high)
+    observed = content_share(scores, contentful)
+    shares = np.array([content_share(scores, m) for m in _assignments(eligible, int(contentful.sum()))])
+    exact = float((shares >= observed).mean())  # P(share >= observed) under uniform assignment
+    n = 20000
+    res = content_share_permutation_test(scores, contentful, eligible, n_permutations=n, seed=seed)
+    se = np.sqrt(exact * (1 - exact) / n)
+    assert abs(res.p_value - (1 + n * exact) / (1 + n)) < 5 * se + 1e-12
+    assert res.observed == pytest.approx(observed)
+    assert (res.n_eligible, res.n_contentful, res.samples.size) == (eligible.sum(), 3, n)
+    # every permuted share is one of the enumerated ones, each about equally often
+    values = np.unique(np.round(shares, 12))
+    assert np.isin(np.round(res.samples, 12), values).all()
+
+
+def test_permutation_p_value_at_the_extremes_and_its_seeding():
+    scores = np.array([5.0, 4.0, 3.0, 2.0, 1.0])
+    top = np.array([True, True, False, False, False])  # the highest share any assignment reaches
+    res = content_share_permutation_test(scores, top, n_permutations=5000, seed=1)
+    count = int((res.samples >= res.observed - 1e-12).sum())
+    assert res.p_value == (1 + count) / 5001
+    assert res.p_value == pytest.approx(0.1, abs=0.015)  # 1 of the C(5, 2) = 10 assignments
+    # the observed assignment itself, summed in another order, counts as "at least as high"
+    assert count > 0
+    bottom = content_share_permutation_test(scores, ~top & (scores < 3), n_permutations=500, seed=1)
+    assert bottom.p_value == 1.0
+    again = content_share_permutation_test(scores, top, n_permutations=5000, seed=1, chunk=7)
+    np.testing.assert_array_equal(again.samples, res.samples)
+    other = content_share_permutation_test(scores, top, n_permutations=5000, seed=2)
+    assert not np.array_equal(other.samples, res.samples)
+
+
+def test_null_inputs_are_checked():
+    with pytest.raises(AnalysisInputError, match="contentful but not eligible"):
+        content_share_null_mean(np.ones(3), np.array([True, False, False]), np.array([False, True, True]))
+    with pytest.raises(AnalysisInputError, match="eligible: expected a bool mask"):
+        content_share_null_sd(np.ones(3), np.array([True, False, False]), np.ones(3))
+    with pytest.raises(AnalysisInputError, match="n_permutations"):
+        content_share_permutation_test(np.ones(3), np.array([True, False, False]), n_permutations=0)
+
+
+def test_flipped_shares_equal_a_direct_loop():
+    scores, contentful, eligible = _small_case(6, K=9, inactive=(4,))
+    res = flipped_shares(scores, contentful, eligible, top_n=5)
+    ranked = [j for j in sorted(range(9), key=lambda j: (-scores[j], j)) if eligible[j]][:5]
+    assert res.atoms.tolist() == ranked
+    for j, part, cls, flipped in zip(*res):
+        m = contentful.copy()
+        m[j] = not m[j]
+        assert flipped == pytest.approx(content_share(scores, m), rel=1e-12)
+        assert part == pytest.approx(scores[j] / scores.sum()) and cls == contentful[j]
+    assert flipped_shares(scores, contentful, eligible, top_n=100).atoms.size == 8  # the eligible ones
+
+
+def test_sample_spread_plain_numbers():
+    sp = sample_spread([0.47, 0.25, 0.46, 0.45, 0.26, 0.44])
+    assert (sp.low, sp.high) == (0.25, 0.47)
+    assert sp.midpoint == pytest.approx(0.36) and sp.frac_below_midpoint == pytest.approx(2 / 6)
+    assert (sp.gap_low, sp.gap_high) == (0.26, 0.44) and sp.gap == pytest.approx(0.18)
+    assert sp.frac_below_gap == pytest.approx(2 / 6)
+    one = sample_spread([0.3])
+    assert (one.gap, one.frac_below_midpoint, one.frac_below_gap) == (0.0, 0.0, 1.0)
+
+
+def test_bootstrap_distribution_is_seeded_and_prefix_stable():
+    abs_sums, counts, n_p, dom = _images()
+    norms = np.linspace(0.5, 2.0, 8)
+    a = bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=30, seed=7, chunk=8)
+    b = bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=30, seed=7, chunk=30)
+    np.testing.assert_array_equal(a.samples, b.samples)  # chunking does not change resample b
+    c = bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=12, seed=7)
+    np.testing.assert_array_equal(c.samples, a.samples[:12])  # a larger B extends a smaller one
+    d = bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=30, seed=8)
+    assert not np.array_equal(d.samples, a.samples)
+    clusters = np.arange(dom.size) // 3  # three consecutive images, one of each domain, drawn together
+    e1 = bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=20, seed=7, clusters=clusters, chunk=6)
+    e2 = bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=20, seed=7, clusters=clusters)
+    np.testing.assert_array_equal(e1.samples, e2.samples)
+
+
+def test_bootstrap_tracks_the_class_of_chosen_atoms():
+    rng = np.random.default_rng(1)
+    dom = np.arange(90) % 3
+    n_p = rng.integers(10, 30, 90)
+    p = np.full((8, 3), 0.3)
+    p[3:5] = [0.22, 0.3, 0.38]  # two atoms of equal CV at the median: they trade classes between resamples
+    p[5:] = [0.1, 0.3, 0.6]
+    counts = rng.binomial(n_p[:, None], p[:, dom].T)
+    abs_sums = counts * rng.uniform(0.5, 1.5, size=counts.shape)
+    norms = np.linspace(0.5, 2.0, 8)
+    res = bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=25, seed=4, chunk=10,
+                                  track=np.array([4, 0, 3]))
+    assert res.tracked.shape == (25, 3) and res.tracked.dtype == bool
+    assert 0 < res.tracked[:, 0].mean() < 1 and 0 < res.tracked[:, 2].mean() < 1
+    # brute force: the same resamples, the split of each
+    rng = np.random.default_rng(4)
+    members = [np.flatnonzero(dom == s) for s in range(3)]
+    for b in range(25):
+        idx = np.concatenate([m[rng.integers(0, m.size, size=m.size)] for m in members])
+        rates = np.stack([counts[idx][dom[idx] == s].sum(0) / n_p[idx][dom[idx] == s].sum() for s in range(3)], 1)
+        assert res.tracked[b].tolist() == cv_split(rates).contentful[[4, 0, 3]].tolist()
+    assert bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=5).tracked is None
+    fixed = np.array([True] * 4 + [False] * 4)
+    held = bootstrap_content_share(abs_sums, n_p, dom, norms, contentful=fixed, B=5, track=np.array([0, 7]))
+    assert held.tracked.tolist() == [[True, False]] * 5
+    with pytest.raises(AnalysisInputError, match="track"):
+        bootstrap_content_share(abs_sums, n_p, dom, norms, counts=counts, B=5, track=np.array([8]))
