@@ -138,12 +138,13 @@ def claim_verdict(claim: Claim, results: list[CheckResult], item_ids: set[str],
     if not present:
         verdict = NOT_EVIDENCED
         reasons.append("none of the cited evidence items is in the bundle")
+    elif any(r.blocking and r.status != "missing" for r in results):
+        # a check that ran and failed decides the claim even where another check has no value
+        verdict = FAIL
+        reasons += [say(r) for r in results if r.blocking]
     elif any(r.status == "missing" and r.check.severity == "error" for r in results):
         verdict = NOT_EVIDENCED
         reasons += [say(r) for r in results if r.status == "missing" and r.check.severity == "error"]
-    elif any(r.blocking for r in results):
-        verdict = FAIL
-        reasons += [say(r) for r in results if r.blocking]
     elif any(r.failed for r in results) or missing:
         verdict = WARNING
         reasons += [say(r) for r in results if r.failed]

@@ -58,6 +58,46 @@ claims:
       - metric: qualification.summary.auroc_abs_diff
         "<=": 1.0e-9
         source: project requirement (tool qualification)
+      - metric: qualification.summary.reliance_max_rel_error
+        "<=": 1.0e-9
+        source: project requirement (tool qualification, the score's scale, which no rank criterion sees)
+      # the median CV rule calls about half of the active atoms contentful whatever the true
+      # share: on planted problems with 25% and 75% invariant atoms it cannot reach 0.9, and
+      # the dossier shows that limitation as warnings rather than hiding it
+      - metric: qualification.summary.cv_precision_invariant25
+        ">=": 0.9
+        severity: warning
+        source: project requirement (tool qualification, unequal class proportions)
+      - metric: qualification.summary.cv_recall_invariant25
+        ">=": 0.9
+        severity: warning
+        source: project requirement (tool qualification, unequal class proportions)
+      - metric: qualification.summary.cv_precision_invariant75
+        ">=": 0.9
+        severity: warning
+        source: project requirement (tool qualification, unequal class proportions)
+      - metric: qualification.summary.cv_recall_invariant75
+        ">=": 0.9
+        severity: warning
+        source: project requirement (tool qualification, unequal class proportions)
+      # a planted problem qualifies an analysis only if a wrong analysis fails on it: a
+      # warning when one does not, since the criterion above it could not have failed
+      - metric: qualification.summary.cv_precision_std_rule
+        "<=": 0.9
+        severity: warning
+        source: project requirement (tool qualification, a split on the std alone is rejected)
+      - metric: qualification.summary.cv_precision_maxmin_rule
+        "<=": 0.9
+        severity: warning
+        source: project requirement (tool qualification, a split on max/min is rejected)
+      - metric: qualification.summary.reliance_spearman_headless
+        "<=": 0.9
+        severity: warning
+        source: project requirement (tool qualification, a score that ignores the head is rejected)
+      - metric: qualification.summary.ooms_support_precision_unconstrained
+        "<=": 0.9
+        severity: warning
+        source: project requirement (tool qualification, a fit without sign constraints is rejected)
 
   - id: CLM-DATA
     title: Data are representative, correctly labelled and independently split
@@ -98,6 +138,20 @@ claims:
       - metric: ksvd.fit.variance_explained
         ">=": 0.90
         source: paper (VE > 0.90)
+      # the absolute VE alone cannot fail at this embedding size: rank-k PCA on the same
+      # held-out tokens is the baseline, and the dictionary must explain most of what it leaves
+      - metric: ksvd.fit.ve_gain_over_pca
+        ">=": 0.5
+        source: >-
+          project requirement (the dictionary explains at least half of the variance that
+          rank-k PCA, fitted on the same training tokens, leaves unexplained)
+      - metric: ksvd.fit.ve_min_domain
+        ">=": 0.90
+        source: paper (VE > 0.90), required of every domain's held-out tokens
+      - metric: codes.summary.ve_min_odd_band
+        ">=": 0.90
+        severity: warning
+        source: project requirement (VE > 0.90 in every ODD distance band of the coded split)
 
   - id: CLM-CS
     title: Atoms separate into content and style
@@ -133,18 +187,44 @@ claims:
         source: >-
           project requirement (ablation: fed only the stylistic atoms' reconstruction, the head
           loses at least 10% of its accuracy; otherwise the ablation does not single out content)
+      # the controls: a share or an ablation result means something only against what
+      # random class labels of the same sizes give, measured in the same run
+      - metric: reliance.split.content_share_p
+        "<=": 0.05
+        source: >-
+          project requirement (the content share exceeds what random class labels of the same
+          sizes give: one-sided permutation test)
+      - metric: ablation.reliance.content_only_percentile
+        "<=": 5
+        source: >-
+          project requirement (ablation control: the contentful atoms alone lose less accuracy
+          than 95% of random atom subsets of their size)
+      - metric: ablation.reliance.style_only_percentile
+        ">=": 95
+        source: >-
+          project requirement (ablation control: the stylistic atoms alone lose more accuracy
+          than 95% of random atom subsets of their size)
 
   - id: CLM-OOMS
     title: Out-of-model-scope inputs are detected at run time
     statement: >-
       A sparse, sign-constrained monitor over atom activations separates in-scope
-      (runway in view) from out-of-scope crops with high AUROC using few atoms.
+      (runway in view) from out-of-scope crops with high AUROC using few atoms, and the
+      atoms it selects are enriched in contentful ones beyond their base rate.
     objectives: [EXP-05, EXP-06, EXP-07, HF-03, HF-05, DA-02, IMP-08]
     evidence: [ooms.frontier, ooms.comparison, ooms.monitor]
     checks:
       - metric: ooms.frontier.auroc_at_lambda_ref
         ">=": 0.95
         source: paper (AUROC 0.96 +- 0.01 at lambda = 300)
+      - metric: ooms.frontier.content_enrichment_p_at_lambda_ref
+        "<=": 0.05
+        source: >-
+          paper (78% +- 8% of the atoms selected at the reference penalty are contentful,
+          against a base rate of 50%): one-sided hypergeometric test against the base rate
+      - metric: ooms.monitor.n_selected
+        ">=": 1
+        source: project requirement (an exported monitor tests at least one atom)
 
   - id: CLM-SEED
     title: Evidence is stable across retraining seeds

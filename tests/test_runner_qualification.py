@@ -25,10 +25,11 @@ def _run(tmp_path, name="qualification", run_seed=None, **section):
 
 
 def _verdict(item):
-    """The CLM-TQ verdict and its failed check names, as the dossier and the gate compute them."""
+    """The CLM-TQ verdict and its failed error-severity check names, as the dossier and the gate
+    compute them (the warnings on the median rule's limitation are tested on their own)."""
     verdicts, _ = claim_verdicts(load_trace(), {ITEM: item["metrics"]})
     (v,) = [v for v in verdicts if v.claim.id == "CLM-TQ"]
-    return v.verdict, sorted(r.check.metric_name for r in v.results if r.failed)
+    return v.verdict, sorted(r.check.metric_name for r in v.results if r.blocking)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def default_run(tmp_path_factory):
 
 def test_every_analysis_passes_its_check_at_the_defaults(default_run):
     ctx, item = default_run
-    assert _verdict(item) == (PASS, [])
+    assert _verdict(item) == (WARNING, [])  # every criterion met; the median rule's limitation warns
     m = {k: v["value"] for k, v in item["metrics"].items()}
     # the planted answers come back, on problems that the controls (wrong analyses) miss
     assert m["cv_precision"] > 0.93 and m["cv_recall"] > 0.93
@@ -79,19 +80,14 @@ def test_the_median_rule_limitation_is_measured_and_stated(default_run):
 
 
 def test_warning_checks_on_the_limitation_show_it_without_failing_the_claim(default_run):
-    """The checks proposed for claims.yaml: warning severity, so the dossier shows the limitation."""
+    """The built-in claims check the limitation at warning severity: the dossier shows it, the gate passes."""
     _, item = default_run
-    base = load_trace()
-    extra = "".join(f'      - metric: qualification.summary.{m}\n        ">=": 0.9\n        severity: warning\n'
-                    f'        source: project requirement (tool qualification)\n' for m in LIMITATIONS)
-    anchor = '        "<=": 1.0e-9\n        source: project requirement (tool qualification)\n'
-    assert base.claims_text.count(anchor) == 1
-    trace = trace_from_texts(base.catalogue_text, base.claims_text.replace(anchor, anchor + extra))
-    verdicts, _ = claim_verdicts(trace, {ITEM: item["metrics"]})
+    verdicts, _ = claim_verdicts(load_trace(), {ITEM: item["metrics"]})
     (v,) = [v for v in verdicts if v.claim.id == "CLM-TQ"]
     assert v.verdict == WARNING
     assert sorted(r.check.metric_name for r in v.results if r.failed) == ["cv_precision_invariant25",
                                                                           "cv_recall_invariant75"]
+    assert all(r.check.severity == "warning" for r in v.results if r.failed)
 
 
 def test_claim_checks_are_the_acceptance_criteria():
@@ -106,7 +102,7 @@ def test_claim_checks_are_the_acceptance_criteria():
     directions = {**CRITERIA, **LIMITATIONS}
     assert all(c.metric_name in {*directions, *CONTROLS, "reliance_max_rel_error"}
                for c in claim.checks if c.severity == "warning")
-    assert all(c.source == "project requirement (tool qualification)" for c in claim.checks)
+    assert all(c.source.startswith("project requirement (tool qualification") for c in claim.checks)
 
 
 def _no_verdict(item):
@@ -128,7 +124,7 @@ def test_a_custom_claims_file_changes_the_verdict_not_the_item(tmp_path, default
         '- metric: qualification.summary.ksvd_ve_gap\n        "<=": -1.0'))
     verdicts, _ = claim_verdicts(strict, {ITEM: item["metrics"]})
     (v,) = [v for v in verdicts if v.claim.id == "CLM-TQ"]
-    assert v.verdict == FAIL and [r.check.metric_name for r in v.results if r.failed] == ["ksvd_ve_gap"]
+    assert v.verdict == FAIL and [r.check.metric_name for r in v.results if r.blocking] == ["ksvd_ve_gap"]
     assert any("<= -1 required by CLM-TQ" in s for s in v.reasons)
 
 

@@ -18,8 +18,10 @@ def bundle(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("summary")
     items = [make_item("ksvd.fit", {"variance_explained": 0.5}, claims=["CLM-DICT"], objectives=["EXP-03"]),
              make_item("content_style.split", {"stable_fraction": 0.5}, claims=["CLM-CS"], objectives=["HF-01"]),
-             make_item("reliance.split", {"content_share": 0.8}, claims=["CLM-REL"], objectives=["HF-01"]),
-             make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5}, claims=["CLM-REL"], objectives=["HF-01"])]
+             make_item("reliance.split", {"content_share": 0.8, "content_share_p": 0.001}, claims=["CLM-REL"],
+                       objectives=["HF-01"]),
+             make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5, "content_only_percentile": 0.0,
+                                             "style_only_percentile": 100.0}, claims=["CLM-REL"], objectives=["HF-01"])]
     root = bundle_from(tmp, items)
     assert main(["render", str(root), "--no-pdf"]) == 0
     return root

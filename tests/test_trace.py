@@ -62,7 +62,9 @@ def test_user_catalogue_file(tmp_path):
 
 def test_claim_verdicts():
     t = load_trace()
-    metrics = {"ksvd.fit": {"variance_explained": {"value": 0.95}}, "embeddings.pool": {}, "codes.summary": {},
+    metrics = {"ksvd.fit": {"variance_explained": {"value": 0.95}, "ve_gain_over_pca": {"value": 0.8},
+                            "ve_min_domain": {"value": 0.93}},
+               "embeddings.pool": {}, "codes.summary": {"ve_min_odd_band": {"value": 0.92}},
                "reliance.split": {"content_share": {"value": 0.5}},
                "ablation.reliance": {"rel_mae_content": {"value": 0.05}, "rel_mae_style": {"value": 0.5}},
                "seeds.stability": {"content_share_std": {"value": 0.2}},

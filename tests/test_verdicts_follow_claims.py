@@ -47,11 +47,13 @@ def bundle(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("custom_claims")
     trace = custom_trace()
     items = [
-        make_item("ksvd.fit", {"variance_explained": 0.986, "n_heldout_tokens": 5000}, claims=["CLM-DICT"],
+        make_item("ksvd.fit", {"variance_explained": 0.986, "ve_gain_over_pca": 0.8, "ve_min_domain": 0.95,
+                               "n_heldout_tokens": 5000}, claims=["CLM-DICT"],
                   objectives=["EXP-03"], summary="On 5000 held-out tokens the dictionary explains 0.986 of the variance."),
-        make_item("reliance.split", {"content_share": 0.5, "n_images": 400}, claims=["CLM-REL"], objectives=["HF-01"],
+        make_item("reliance.split", {"content_share": 0.5, "content_share_p": 0.01, "n_images": 400}, claims=["CLM-REL"], objectives=["HF-01"],
                   summary="The head places a share 0.500 of its reliance on the contentful atoms."),
-        make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5}, claims=["CLM-REL"],
+        make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5, "content_only_percentile": 1.0,
+                                         "style_only_percentile": 99.0}, claims=["CLM-REL"],
                   objectives=["HF-01"]),
     ]
     root = write_bundle(tmp / "bundle", items, {it["id"]: tmp for it in items}, trace, "0" * 64, 0)
@@ -89,7 +91,8 @@ def test_dossier_follows_the_custom_claims(bundle):
     assert esc(VE_SENTENCE) in _item_section(html, "ksvd.fit")
     assert esc(REL_SENTENCE) in _item_section(html, "reliance.split")
     # the built-in thresholds appear nowhere, and no runner phrasing of a verdict either
-    assert not re.search(r"variance_explained &gt;= 0\.9(?![0-9])|&gt;= 0\.9 required by CLM-DICT", html)
+    # the VE check's old threshold nowhere (CLM-DICT's per-domain check keeps its own 0.90)
+    assert not re.search(r"variance_explained &gt;= 0\.9(?![0-9])|variance_explained = 0\.986, &gt;= 0\.9 required", html)
     assert "&gt;= 0.75" not in html
     for phrase in OLD_PHRASES:
         assert phrase not in html, phrase

@@ -60,6 +60,7 @@ CRITERIA: dict[str, bool] = {
     "ooms_kkt_violation": False,
     "ooms_success": True,
     "auroc_abs_diff": False,
+    "reliance_max_rel_error": False,
 }
 
 #: the CV split on planted shares of invariant atoms other than one half (percent in the
@@ -427,7 +428,7 @@ class QualificationRunner(Runner):
                               f"removed",
              f"Spearman {m['reliance_spearman']:.4f} with the ablation effects; relative error of the scores "
              f"{m['reliance_max_rel_error']:.1e} against ||W d_j|| E|x_j| known by construction",
-             "reliance_spearman"],
+             "reliance_spearman, reliance_max_rel_error"],
             ["OOMS L1 logistic fit", f"{cfg.ooms_support} of {cfg.ooms_features} binary features raise the label, "
                                      f"{cfg.ooms_negative} lower it",
              f"support precision {m['ooms_support_precision']:.3f}, recall {m['ooms_support_recall']:.3f}; KKT "
