@@ -59,7 +59,7 @@ sys.path.insert(0, str(REPO))
 from evidence.bundle.items import build_item, figure_entry  # noqa: E402
 from evidence.bundle.store import write_bundle  # noqa: E402
 from evidence.runners.base import PRINT_DPI, write_figure  # noqa: E402
-from evidence.trace import load_trace  # noqa: E402
+from evidence.assurance.trace import load_trace  # noqa: E402
 
 TARGET_S = 4.0
 HUGE_TARGET_S = 15.0

@@ -5,7 +5,7 @@
 # has them; `source` says where each one comes from. This file (or a gate policy) is the
 # only place a threshold is stated: runners report measurements, and every verdict and its
 # sentence in the dossier, `summary`, `gate` and `argument` is worded from these checks
-# (evidence/verdicts.py), so editing a threshold here changes all of them.
+# (evidence/assurance/verdicts.py), so editing a threshold here changes all of them.
 goal:
   id: G-1
   statement: >-

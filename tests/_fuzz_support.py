@@ -27,7 +27,7 @@ from conftest import PROV, SVG, make_item
 from evidence.bundle.items import figure_entry
 from evidence.bundle.store import compute_bundle_id, write_bundle
 from evidence.cli import main
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 #: ``config_sha256_without_seed`` shared by the two seeds (diff and aggregate need one experiment)
 SAME_CONFIG = "c" * 64

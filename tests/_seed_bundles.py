@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from evidence.bundle.store import write_bundle
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 from conftest import make_item
 

@@ -10,7 +10,7 @@ import pytest
 
 from evidence.bundle.items import build_item, figure_entry
 from evidence.bundle.store import write_bundle
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 PROV = {"seed": 0, "config_sha256": "0" * 64, "inputs": {}, "code_version": "test",
         "software": {"python": "3"}, "started": "2026-01-01T00:00:00+00:00",

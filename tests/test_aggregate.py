@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from evidence.aggregate import aggregate_runs
+from evidence.study.aggregate import aggregate_runs
 from evidence.bundle.store import check_bundle
 from evidence.cli import main
 from evidence.errors import BundleError, PolicyError
-from evidence.gate import run_gate
-from evidence.policy import parse_checks
+from evidence.assurance.gate import run_gate
+from evidence.assurance.policy import parse_checks
 from evidence.runners.ooms import SWEEP_ATOMS, SWEEP_AUROC, SWEEP_LAMBDA, SWEEP_TABLE
 
 from _seed_bundles import seed_bundle
@@ -130,7 +130,7 @@ TINY = {
 
 
 def test_run_seeds_shares_the_data_stage_and_resumes(tmp_path, monkeypatch, one_thread):
-    from evidence import pipeline
+    from evidence.pipeline import stages as pipeline
     from evidence.config import config_from_dict
     from evidence.runners.data import DataRunner
 

@@ -17,7 +17,7 @@ from evidence.artifacts.pool import Pool, read_pool, write_pool
 from evidence.errors import ArtifactError, UserError
 from evidence.runners import base, registry
 from evidence.runners.base import declares_metric
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 from conftest import stage_context
 
@@ -27,7 +27,7 @@ KNOWN_GAPS: set[str] = set()
 
 def _declared() -> dict[str, tuple[str, ...]]:
     """Item id -> metrics of every registered runner, plus what the aggregate step emits itself."""
-    from evidence.aggregate import AGGREGATE_EMITS
+    from evidence.study.aggregate import AGGREGATE_EMITS
 
     out: dict[str, tuple[str, ...]] = {}
     sources = [(name, cls.emits) for name, cls in registry().items()] + [("aggregate", AGGREGATE_EMITS)]

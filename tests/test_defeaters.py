@@ -2,10 +2,10 @@
 
 import pytest
 
-from evidence.defeaters import (MAJOR, MIN_SAMPLE, MINOR, compute_defeaters, headline, margin, relative_margin,
+from evidence.assurance.defeaters import (MAJOR, MIN_SAMPLE, MINOR, compute_defeaters, headline, margin, relative_margin,
                                 sample_size)
-from evidence.policy import evaluate
-from evidence.trace import load_trace
+from evidence.assurance.policy import evaluate
+from evidence.assurance.trace import load_trace
 
 
 @pytest.fixture(scope="module")
@@ -160,7 +160,7 @@ def test_seed_fails_where_mean_passes(trace):
     d = [x for x in run(trace, ends) if x.claim_id == "CLM-DICT"]
     assert [x.kind for x in d] == ["seed fails"] and "min is 0.85" in d[0].message
     # a check on the spread across seeds (aggregate: std) says nothing about any one seed
-    from evidence.policy import parse_checks
+    from evidence.assurance.policy import parse_checks
     wide = {"ksvd.fit": {"variance_explained": m(0.97, aggregate={**agg([0.89, 1.0, 1.0]), "std": 0.95})}}
     std = parse_checks([{"metric": "ksvd.fit.variance_explained", ">=": 0.9, "aggregate": "std"}], "policy")
     assert compute_defeaters(trace, wide, tags(trace), evaluate(std, wide)) == []
@@ -205,7 +205,7 @@ def test_fragile_split_without_the_split_check(trace):
 
 def test_fragile_split_follows_the_claims_file(trace):
     """The split is fragile where its claim's check says so, at the claims file's threshold."""
-    from evidence.trace import trace_from_texts
+    from evidence.assurance.trace import trace_from_texts
 
     metrics = {"reliance.split": {"content_share": m(0.95)}, "content_style.split": {"stable_fraction": m(0.7)}}
     lax = trace_from_texts(trace.catalogue_text, trace.claims_text.replace(
@@ -219,7 +219,7 @@ def test_fragile_split_follows_the_claims_file(trace):
 def test_runners_follow_the_interval_and_sample_names():
     """docs/bundle-format.md, Metric names: every interval end has its partner and its
     metric; the sample-size names the summary reads are declared by at least one runner."""
-    from evidence.defeaters import INTERVAL_SUFFIXES, SAMPLE_ORDER
+    from evidence.assurance.defeaters import INTERVAL_SUFFIXES, SAMPLE_ORDER
     from evidence.runners import registry
 
     declared = {}

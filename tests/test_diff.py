@@ -8,16 +8,17 @@ import numpy as np
 import pytest
 
 from evidence.cli import main
-from evidence.diff import diff_bundles, to_json
+from evidence.study.diff import diff_bundles, to_json
 
 from _seed_bundles import seed_bundle
 
 
 @pytest.fixture
 def two(tmp_path):
-    a = seed_bundle(tmp_path, 0, {"ksvd.fit": {"variance_explained": 0.95, "n_atoms": 192},
+    controls = {"ve_gain_over_pca": 0.8, "ve_min_domain": 0.93}  # CLM-DICT's other checks, met in both
+    a = seed_bundle(tmp_path, 0, {"ksvd.fit": {"variance_explained": 0.95, "n_atoms": 192, **controls},
                                   "training.accuracy": {"median_ratio_to_baseline": 0.2}})
-    b = seed_bundle(tmp_path, 1, {"ksvd.fit": {"variance_explained": 0.85, "n_atoms": 192}})
+    b = seed_bundle(tmp_path, 1, {"ksvd.fit": {"variance_explained": 0.85, "n_atoms": 192, **controls}})
     return a, b
 
 
@@ -59,8 +60,10 @@ def test_unchanged_verdicts_exit_0(tmp_path, capsys):
 
 def test_three_bundles_mean_std_n_exact(tmp_path, capsys):
     vals = [0.90, 0.92, 0.97]
-    paths = [str(seed_bundle(tmp_path, s, {"ksvd.fit": {"variance_explained": v}})) for s, v in enumerate(vals)]
-    paths.append(str(seed_bundle(tmp_path, 3, {"ksvd.fit": {"variance_explained": None}})))
+    controls = {"ve_gain_over_pca": 0.8, "ve_min_domain": 0.93}
+    paths = [str(seed_bundle(tmp_path, s, {"ksvd.fit": {"variance_explained": v, **controls}}))
+             for s, v in enumerate(vals)]
+    paths.append(str(seed_bundle(tmp_path, 3, {"ksvd.fit": {"variance_explained": None, **controls}})))
     (m,) = to_json(diff_bundles(paths))["metrics"]
     mean = sum(vals) / 3
     std = (sum((v - mean) ** 2 for v in vals) / 2) ** 0.5  # sample std, by hand

@@ -5,7 +5,7 @@ import pytest
 from conftest import bundle_from, make_item
 from evidence.cli import main
 from evidence.errors import PolicyError
-from evidence.policy import Check, evaluate, load_policy, parse_checks
+from evidence.assurance.policy import Check, evaluate, load_policy, parse_checks
 
 # (comparator, threshold) -> expected pass for value below / at / above the threshold
 TRUTH = {">=": (False, True, True), ">": (False, False, True), "<=": (True, True, False),

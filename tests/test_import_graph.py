@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
-from evidence.codehash import import_graph
+from evidence.pipeline.codehash import import_graph
 
 #: numerics: arrays in, arrays out; they import no runner, no presentation and no orchestration
 NUMERICS = ("evidence.sparse", "evidence.analysis", "evidence.model")
-ABOVE_NUMERICS = ("evidence.runners", "evidence.render", "evidence.cli", "evidence.pipeline", "evidence.aggregate",
-                  "evidence.gate", "evidence.diff", "evidence.summary", "evidence.bundle", "evidence.config")
+ABOVE_NUMERICS = ("evidence.runners", "evidence.render", "evidence.cli", "evidence.pipeline", "evidence.study",
+                  "evidence.assurance", "evidence.bundle", "evidence.config")
+#: package -> the packages it must never import (docs/architecture.md, Layers): runners report
+#: numbers and never judge them; the assessment reads evidence and never runs an analysis
+FORBIDDEN = {
+    "evidence.runners": ("evidence.assurance", "evidence.render", "evidence.cli", "evidence.study"),
+    "evidence.assurance": ("evidence.runners", "evidence.render", "evidence.cli", "evidence.study",
+                           "evidence.pipeline", *NUMERICS),
+    "evidence.artifacts": ("evidence.runners", "evidence.assurance", "evidence.render", "evidence.cli",
+                           "evidence.study", "evidence.pipeline"),
+}
 
 
 def _cycles(graph: dict[str, frozenset[str]]) -> list[list[str]]:
@@ -60,11 +69,18 @@ def test_the_cycle_finder_finds_a_planted_cycle():
 
 def test_no_import_cycle_counting_function_level_imports():
     graph = import_graph()
-    assert len(graph) > 100 and "evidence.pipeline" in graph
+    assert len(graph) > 100 and "evidence.pipeline.stages" in graph and "evidence.assurance.verdicts" in graph
     assert _cycles(graph) == []
 
 
 def test_numerics_import_nothing_above_them():
     bad = [(m, d) for m, deps in import_graph().items() if m.startswith(NUMERICS)
            for d in deps if d.startswith(ABOVE_NUMERICS)]
+    assert bad == []
+
+
+def test_packages_keep_to_their_layer():
+    graph = import_graph()
+    bad = [(m, d) for m, deps in graph.items() for pkg, banned in FORBIDDEN.items()
+           if m == pkg or m.startswith(pkg + ".") for d in deps if d.startswith(banned)]
     assert bad == []

@@ -5,7 +5,7 @@ import pytest
 from evidence.cli import main
 from evidence.config import config_from_dict
 from evidence.errors import UserError
-from evidence.pipeline import run_pipeline
+from evidence.pipeline.stages import run_pipeline
 from evidence.runners.base import Runner, metric, register
 
 CALLS = {"n": 0, "fail": False}

@@ -18,10 +18,10 @@ import pytest
 from scipy.stats import rankdata
 
 from evidence.analysis import content_style, ooms, qualification, reliance, roc
-from evidence.policy import passes
+from evidence.assurance.policy import passes
 from evidence.runners import qualification as runner
 from evidence.sparse import KSVD
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 
 def _checks() -> dict[str, list]:

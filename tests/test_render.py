@@ -57,7 +57,7 @@ def test_verdicts_in_html(rendered):
     assert report.overall == "fail"  # CLM-REL: 0.6 < 0.75
     sentence = ("reliance.split.content_share = 0.6, &gt;= 0.75 required by CLM-REL (paper (content share 0.82 "
                 "+- 0.05)): NOT met")
-    # in the claim's checks table, and beside the item's summary (evidence/verdicts.py words both)
+    # in the claim's checks table, and beside the item's summary (evidence/assurance/verdicts.py words both)
     assert html.count(sentence) >= 2
 
 

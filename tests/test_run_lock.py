@@ -12,8 +12,8 @@ import pytest
 from evidence.cli import main
 from evidence.config import config_from_dict
 from evidence.errors import UserError
-from evidence.pipeline import run_pipeline
-from evidence.runlock import LOCK_FILE, acquire, release
+from evidence.pipeline.stages import run_pipeline
+from evidence.pipeline.runlock import LOCK_FILE, acquire, release
 from evidence.runners.base import Runner, register
 
 SEEN = {}

@@ -10,7 +10,7 @@ from evidence.bundle.items import validate_item
 from evidence.data.dataset import stage_crop_dataset
 from evidence.model import load_trained
 from evidence.runners.ablation import AblationRunner
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 from evidence.training.loop import predict
 from evidence.training.metrics import keypoint_errors_px, mae_px, median_px
 

@@ -21,7 +21,7 @@ from evidence.runners.codes import CodesRunner
 from evidence.runners.data import DataRunner
 from evidence.sparse import (StreamingEncoder, matching_pursuit, planted_problem, random_dictionary,
                              variance_explained)
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 from conftest import stage_context
 

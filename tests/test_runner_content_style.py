@@ -14,7 +14,7 @@ from evidence.artifacts.codes import write_atom_stats
 from evidence.artifacts.npzio import write_npz
 from evidence.errors import ArtifactError, ConfigError, UserError
 from evidence.runners.content_style import ContentStyleConfig, ContentStyleRunner, per_image_tables
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 
 def _run(tmp_path, codes_dir, **section):
@@ -26,7 +26,7 @@ def _run(tmp_path, codes_dir, **section):
 
 
 def assert_no_verdict(item):
-    """The summary states the measurement, never whether it meets a claim (evidence/verdicts.py does)."""
+    """The summary states the measurement, never whether it meets a claim (evidence/assurance/verdicts.py does)."""
     for phrase in ("meet", "requirement", "required", "CLM-", "0.80"):
         assert phrase not in item["summary"], phrase
 

@@ -17,7 +17,7 @@ from evidence.errors import ConfigError, UserError
 from evidence.fsutil import load_json
 from evidence.runners.base import StageContext
 from evidence.runners.data import DataRunner
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 PROV = {"seed": 0, "config_sha256": "0" * 64, "code_version": "test", "software": {"python": "3"},
         "started": "2026-01-01T00:00:00+00:00", "finished": "2026-01-01T00:00:01+00:00"}

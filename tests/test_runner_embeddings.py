@@ -10,7 +10,7 @@ from evidence.model import build_model, load_trained
 from evidence.runners.base import StageContext
 from evidence.runners.data import DataRunner
 from evidence.runners.embeddings import EmbeddingsRunner
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 PROV = {"seed": 0, "config_sha256": "0" * 64, "code_version": "t", "software": {}, "started": "", "finished": ""}
 

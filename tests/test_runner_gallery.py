@@ -12,7 +12,7 @@ from evidence.artifacts.codes import read_atom_stats
 from evidence.bundle.items import validate_item
 from evidence.errors import UserError
 from evidence.runners.gallery import GalleryRunner, ReviewsError, load_reviews
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 import _tiny_pipeline as tp
 from conftest import stage_context
@@ -133,7 +133,7 @@ def pipeline(tmp_path_factory):
 def _run(tmp_path, dirs, gallery=None):
     cfg = tp.config({"gallery": gallery or {}}, stages=("gallery",))
     runner = GalleryRunner()
-    from evidence.pipeline import hash_inputs
+    from evidence.pipeline.stages import hash_inputs
 
     ctx = stage_context(tmp_path, "gallery", cfg, upstream=dirs, inputs=hash_inputs(runner, cfg))
     ctx.out_dir.mkdir(parents=True, exist_ok=True)

@@ -77,7 +77,7 @@ def test_runner_fits_saves_and_emits_fit_quality(tmp_path):
     oracle = variance_explained(P.Z[held], P.D, matching_pursuit(P.Z[held], P.D, k))
     assert oracle - 0.05 <= m["variance_explained"] <= oracle + 0.01
     assert m["variance_explained"] > 0.9 and f"explains {m['variance_explained']:.3f} of the variance" in item["summary"]
-    for phrase in ("meet", "threshold", "CLM-"):  # the verdict is the claims file's (evidence/verdicts.py)
+    for phrase in ("meet", "threshold", "CLM-"):  # the verdict is the claims file's (evidence/assurance/verdicts.py)
         assert phrase not in item["summary"], phrase
     assert not re.search(r"(?<![\d.])0\.90?(?!\d)", item["summary"])  # CLM-DICT's 0.90 (a VE of 0.903 may be)
     (ve_table,) = [t for t in item["tables"] if t["title"] == "Variance explained"]

@@ -34,7 +34,7 @@ from evidence.model import build_model, load_trained
 from evidence.runners.data import DataRunner
 from evidence.runners.ooms import ENRICHMENT_TABLE, OomsRunner
 from evidence.sparse import matching_pursuit
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 from _tiny_pipeline import D_MODEL, MODEL_CONFIG, save_model
 from conftest import stage_context
@@ -373,18 +373,18 @@ def test_rows_without_an_inverse_crop_are_counted_not_hidden(tmp_path, pipeline)
 
 def test_the_runner_reads_no_trace_and_states_no_claim_threshold(tmp_path, pipeline, monkeypatch):
     """The trace is not in the stage's cache key, so the runner must not read it: the verdict on the
-    headline AUROC is worded at render time from the bundle's claims file (evidence/verdicts.py)."""
-    import evidence.pipeline
-    import evidence.trace
-    from evidence.codehash import import_graph
+    headline AUROC is worded at render time from the bundle's claims file (evidence/assurance/verdicts.py)."""
+    import evidence.pipeline.stages
+    import evidence.assurance.trace
+    from evidence.pipeline.codehash import import_graph
 
-    assert not {"evidence.pipeline", "evidence.trace", "evidence.policy"} & import_graph()["evidence.runners.ooms"]
+    assert not {"evidence.pipeline.stages", "evidence.assurance.trace", "evidence.assurance.policy"} & import_graph()["evidence.runners.ooms"]
 
     def refuse(*a, **k):
         raise AssertionError("the ooms runner read the trace")
 
-    monkeypatch.setattr(evidence.pipeline, "config_trace", refuse)
-    monkeypatch.setattr(evidence.trace, "load_trace", refuse)
+    monkeypatch.setattr(evidence.pipeline.stages, "config_trace", refuse)
+    monkeypatch.setattr(evidence.assurance.trace, "load_trace", refuse)
     ctx = _run(tmp_path, pipeline, name="no_trace")
     summary = {it["id"]: it["summary"] for it in ctx.items}["ooms.frontier"]
     assert "claim" not in summary and "0.95" not in summary and ": met" not in summary and "asks" not in summary

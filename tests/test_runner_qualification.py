@@ -7,8 +7,8 @@ import pytest
 from evidence.analysis import content_style
 from evidence.errors import ConfigError
 from evidence.runners.qualification import CONTROLS, CRITERIA, LIMITATIONS, QualificationRunner
-from evidence.trace import load_trace, trace_from_texts
-from evidence.verdicts import FAIL, PASS, WARNING, claim_verdicts
+from evidence.assurance.trace import load_trace, trace_from_texts
+from evidence.assurance.verdicts import FAIL, PASS, WARNING, claim_verdicts
 
 from conftest import stage_context
 
@@ -115,7 +115,7 @@ def _no_verdict(item):
 
 def test_a_custom_claims_file_changes_the_verdict_not_the_item(tmp_path, default_run):
     """A stricter criterion in claims.yaml fails the claim on the same item, which needs no re-run."""
-    from evidence.trace import trace_from_texts
+    from evidence.assurance.trace import trace_from_texts
 
     _, item = default_run
     base = load_trace()

@@ -13,7 +13,7 @@ from evidence.errors import ArtifactError
 from evidence.model import build_model
 from evidence.runners.content_style import ContentStyleRunner
 from evidence.runners.reliance import RelianceConfig, RelianceRunner
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 
 DIM = 8
 #: the head reads the first four features only: W d_j = the first four entries of d_j
@@ -175,7 +175,7 @@ def test_permutation_and_flip_settings_are_bounded():
 
 
 def _no_verdict(summary):
-    """The summary states the measurement, never whether it meets a claim (evidence/verdicts.py does)."""
+    """The summary states the measurement, never whether it meets a claim (evidence/assurance/verdicts.py does)."""
     import re
 
     for phrase in ("meet", "CLM-", "asks for", "verdict"):
@@ -196,8 +196,8 @@ def test_head_reading_style_atoms_only_is_stated_as_measured(tmp_path, upstream)
     assert m["content_share"] == pytest.approx(0.0, abs=1e-12)
     assert "1.000 on the 6 stylistic atoms" in item["summary"]
     _no_verdict(item["summary"])
-    # the verdict is the claims file's, worded by evidence.verdicts
-    from evidence.verdicts import check_verdicts
+    # the verdict is the claims file's, worded by evidence.assurance.verdicts
+    from evidence.assurance.verdicts import check_verdicts
 
     (v,) = [v for v in check_verdicts(load_trace(), {"reliance.split": item["metrics"]})
             if v.check.metric == "reliance.split.content_share"]
@@ -219,8 +219,8 @@ def test_interval_straddling_the_threshold_is_a_defeater_not_runner_text(tmp_pat
     assert f"interval {m['content_share_ci_low']:.3f} to {m['content_share_ci_high']:.3f}" in item["summary"]
     _no_verdict(item["summary"])
     # the dossier says the interval reaches across the claim's threshold, when the check passes
-    from evidence.defeaters import compute_defeaters
-    from evidence.policy import evaluate
+    from evidence.assurance.defeaters import compute_defeaters
+    from evidence.assurance.policy import evaluate
 
     trace = load_trace()
     metrics = {"reliance.split": item["metrics"]}
@@ -241,8 +241,8 @@ def test_a_passing_share_that_one_atom_decides_is_a_defeater_not_runner_text(tmp
     assert m["content_share"] == pytest.approx(0.8, abs=1e-3)
     assert m["content_share_loo_min"] < 0.75 < m["content_share"] <= m["content_share_loo_max"]
     _no_verdict(item["summary"])
-    from evidence.defeaters import compute_defeaters
-    from evidence.policy import evaluate
+    from evidence.assurance.defeaters import compute_defeaters
+    from evidence.assurance.policy import evaluate
 
     trace = load_trace()
     metrics = {"reliance.split": item["metrics"]}

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from evidence import codehash
-from evidence.codehash import _imported, code_digest, module_closure
+from evidence.pipeline import codehash
+from evidence.pipeline.codehash import _imported, code_digest, module_closure
 
 
 def test_closure_holds_what_a_runner_imports_and_nothing_of_presentation():
@@ -14,7 +14,7 @@ def test_closure_holds_what_a_runner_imports_and_nothing_of_presentation():
     assert "evidence.sparse.ksvd" in ksvd and "evidence.runners.ksvd" in ksvd
     assert "evidence.sparse.ksvd" not in training and "evidence.training.loop" in training
     for closure in (ksvd, training, module_closure("evidence.runners.data")):
-        assert not any(m.startswith(("evidence.render", "evidence.cli", "evidence.diff", "evidence.aggregate"))
+        assert not any(m.startswith(("evidence.render", "evidence.cli", "evidence.study.diff", "evidence.study.aggregate"))
                        for m in closure)
         assert "evidence" in closure  # the package's __init__ (its version) runs first
 
@@ -59,7 +59,7 @@ def test_the_runway_table_is_part_of_the_data_stage_code(edited):
 
 
 def test_stage_keys_ignore_the_commit(monkeypatch):
-    from evidence import pipeline
+    from evidence.pipeline import stages as pipeline
     from evidence.config import config_from_dict
     from evidence.runners import registry
 

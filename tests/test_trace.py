@@ -1,8 +1,8 @@
 import pytest
 
 from evidence.errors import TraceError
-from evidence.trace import load_trace, trace_from_texts
-from evidence.verdicts import FAIL, NOT_EVIDENCED, PASS, WARNING, claim_verdicts
+from evidence.assurance.trace import load_trace, trace_from_texts
+from evidence.assurance.verdicts import FAIL, NOT_EVIDENCED, PASS, WARNING, claim_verdicts
 
 PAPER_CITED = ["EXP-05", "EXP-06", "EXP-07", "HF-01", "HF-03", "HF-05"]
 LISTED = PAPER_CITED + ["DA-02", "DA-03", "DM-01", "DM-02-SL", "DM-04", "DM-06", "DM-07", "DM-08", "LM-01",

@@ -12,7 +12,7 @@ import yaml
 
 from evidence.cli import main
 from evidence.errors import TraceError
-from evidence.trace import trace_from_texts
+from evidence.assurance.trace import trace_from_texts
 
 
 def _shipped(name: str) -> dict:

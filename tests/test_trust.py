@@ -273,7 +273,7 @@ def test_figures_that_cannot_be_shown_are_refused_by_name(tmp_path, capsys):
 
 def test_builtin_trace_names_cannot_leave_the_shipped_files():
     from evidence.errors import TraceError
-    from evidence.trace import read_trace_file
+    from evidence.assurance.trace import read_trace_file
 
     text, origin = read_trace_file("builtin:claims.yaml")
     assert "claims" in text and origin == "builtin:claims.yaml"

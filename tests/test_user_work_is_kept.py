@@ -10,7 +10,7 @@ import pytest
 
 from evidence.cli import main
 from evidence.config import load_config
-from evidence.pipeline import run_pipeline, run_seeds
+from evidence.pipeline.stages import run_pipeline, run_seeds
 
 
 def _config(tmp_path, stages=("provenance",)) -> Path:

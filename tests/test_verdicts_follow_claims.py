@@ -19,7 +19,7 @@ import yaml
 from conftest import make_item
 from evidence.bundle.store import write_bundle
 from evidence.cli import main
-from evidence.trace import load_trace, trace_from_texts
+from evidence.assurance.trace import load_trace, trace_from_texts
 
 RUNNERS = Path(__file__).resolve().parents[1] / "evidence" / "runners"
 VE_OLD = '- metric: ksvd.fit.variance_explained\n        ">=": 0.90\n        source: paper (VE > 0.90)'

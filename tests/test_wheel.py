@@ -11,7 +11,7 @@ SCRIPT = r"""
 import sys, evidence
 from pathlib import Path
 assert not evidence.__file__.startswith(sys.argv[2]), evidence.__file__
-from evidence.trace import load_trace
+from evidence.assurance.trace import load_trace
 from evidence.bundle.items import build_item
 from evidence.bundle.store import write_bundle
 from evidence.render import render_bundle

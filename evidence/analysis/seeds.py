@@ -1,7 +1,7 @@
 """Numerics across retraining seeds: spread of a metric, and atom matching between dictionaries.
 
 Pure functions (arrays in, arrays / dataclasses out). The aggregation of bundles that
-uses them is :mod:`evidence.aggregate`; the fields they fill are described in
+uses them is :mod:`evidence.study.aggregate`; the fields they fill are described in
 docs/bundle-format.md, "Aggregate bundles".
 
 Two dictionaries learned from different seeds have no common atom order and each atom

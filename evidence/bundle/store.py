@@ -29,7 +29,7 @@ from ..errors import BundleError, UserError
 from ..escape import shown
 from ..fsutil import (load_json, make_temp_dir, parse_json_bytes, replace_dir, safe_join, sha256_bytes, sha256_file,
                       write_json_atomic, write_text_atomic)
-from ..trace import Trace, trace_from_texts
+from ..assurance.trace import Trace, trace_from_texts
 from .items import SCHEMA_VERSION, figure_files, schema_errors, validate_item
 from .lock import manifest_lock
 

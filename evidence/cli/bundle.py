@@ -70,7 +70,7 @@ def _cmd_render(a) -> int:
 
 
 def _cmd_gate(a) -> int:
-    from ..gate import JUNIT_NAME, run_gate
+    from ..assurance.gate import JUNIT_NAME, run_gate
 
     target = Path(a.junit) if a.junit else Path(a.bundle) / JUNIT_NAME
     if a.junit and _inside(target, Path(a.bundle)) and target.absolute() != (Path(a.bundle) / JUNIT_NAME).absolute():
@@ -151,7 +151,7 @@ def _inside(path: Path, folder: Path) -> bool:
     return p == f or f in p.parents
 
 
-#: the start of a report written by ``gate`` (see evidence.gate.junit_xml)
+#: the start of a report written by ``gate`` (see evidence.assurance.gate.junit_xml)
 _GATE_JUNIT = re.compile(rb'^(<\?xml[^>]*\?>\s*)?<testsuites\b[^>]*\bname="evidence\.gate"')
 
 

@@ -23,7 +23,7 @@ def add_commands(sub) -> None:
 
 
 def _cmd_diff(a) -> int:
-    from ..diff import diff_bundles, format_json, format_markdown, format_text
+    from ..study.diff import diff_bundles, format_json, format_markdown, format_text
 
     if not 1 <= a.precision <= 17:
         raise UserError(f"--precision {a.precision}: expected 1 to 17 significant digits")

@@ -36,12 +36,12 @@ def add_commands(sub) -> None:
 
 def _cmd_run(a) -> int:
     from ..config import load_config
-    from ..pipeline import run_pipeline
+    from ..pipeline.stages import run_pipeline
 
     cfg = load_config(a.config)
     check_output_path(a.out, "--out", want_dir=True)
     if a.seeds:
-        from ..pipeline import run_seeds
+        from ..pipeline.stages import run_seeds
 
         agg, runs = run_seeds(cfg, a.seeds, a.out, force=a.force, render=not a.no_render, pdf=not a.no_pdf,
                               quiet=a.quiet)
@@ -52,7 +52,7 @@ def _cmd_run(a) -> int:
         print(f"{agg}  (aggregate of {len(runs)} seeds)")
         return 0
     if a.seed is not None:
-        from ..pipeline import with_seed
+        from ..pipeline.stages import with_seed
 
         cfg = with_seed(cfg, a.seed)
     bundle, statuses = run_pipeline(cfg, a.out, force=a.force, render=not a.no_render, pdf=not a.no_pdf,
@@ -81,7 +81,7 @@ def _cmd_config(a) -> int:
 def _check_plan(cfg) -> None:
     """What ``run`` would refuse before its first stage: the trace files, stage names, order,
     repeats and input files."""
-    from ..pipeline import config_trace, plan
+    from ..pipeline.stages import config_trace, plan
 
     try:
         config_trace(cfg)

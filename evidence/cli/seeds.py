@@ -25,7 +25,7 @@ def add_commands(sub) -> None:
 
 
 def _cmd_aggregate(a) -> int:
-    from ..aggregate import aggregate_runs
+    from ..study.aggregate import aggregate_runs
 
     check_output_path(a.out, "--out", want_dir=True)
     rep = aggregate_runs(a.runs, a.out, allow_config_mismatch=a.allow_config_mismatch, force=a.force,

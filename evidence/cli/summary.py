@@ -22,7 +22,7 @@ def add_commands(sub) -> None:
 
 
 def _cmd_summary(a) -> int:
-    from ..summary import summarise, to_markdown, to_text
+    from ..assurance.summary import summarise, to_markdown, to_text
 
     s = summarise(a.bundle, a.policy, no_verify=a.no_verify, trust=trust_of(a))
     sys.stdout.write(to_markdown(s, a.dossier_url) if a.md else to_text(s))

@@ -71,7 +71,7 @@ def _topological(names: set[str], reg) -> list[str]:
 def cmd_train(a) -> int:
     from ..config import load_config
     from ..fsutil import load_json
-    from ..pipeline import run_pipeline
+    from ..pipeline.stages import run_pipeline
     from .common import check_output_path
 
     cfg = load_config(a.config)

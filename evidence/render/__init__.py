@@ -203,7 +203,7 @@ OWNER_FILE = "owner.json"
 
 def render_owner(scratch: Path) -> dict | None:
     """The live render that owns scratch folder ``scratch`` ({pid, host}), or None (killed, or unknown)."""
-    from ..runlock import pid_alive
+    from ..pipeline.runlock import pid_alive
 
     try:
         owner = json.loads((scratch / OWNER_FILE).read_text())

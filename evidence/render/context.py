@@ -15,12 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from ..bundle.store import Bundle
-from ..defeaters import (MARGIN_FRACTION, MIN_SAMPLE, SPLIT_ITEM, Defeater, compute_defeaters, headline,
-                         relative_margin, sample_size)
-from ..defeaters import margin as margin_of
+from ..assurance.defeaters import (MARGIN_FRACTION, MIN_SAMPLE, SPLIT_ITEM, Defeater, compute_defeaters, headline,
+                                   relative_margin, sample_size)
+from ..assurance.defeaters import margin as margin_of
 from ..fsutil import safe_join
-from ..policy import CheckResult
-from ..verdicts import CheckVerdict, ClaimVerdict, by_item, claim_verdicts, explain, overall_verdict
+from ..assurance.policy import CheckResult
+from ..assurance.verdicts import CheckVerdict, ClaimVerdict, by_item, claim_verdicts, explain, overall_verdict
 from .gsn import Argument, build_argument, claim_goal_id, claim_svg, overview_svg, print_overlay
 
 
@@ -272,7 +272,7 @@ def assess(bundle: Bundle, checks=None) -> tuple[list[ClaimVerdict], list[CheckR
 
 
 def verdict_view(cv: CheckVerdict) -> dict:
-    """One check's verdict for the templates: its sentence (:mod:`evidence.verdicts`), status and severity."""
+    """One check's verdict for the templates: its sentence (:mod:`evidence.assurance.verdicts`), status and severity."""
     return {"sentence": cv.sentence, "verdict": cv.verdict, "status": cv.result.status,
             "severity": cv.check.severity, "claims": list(cv.claims)}
 
@@ -331,7 +331,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
     by_metric: dict[str, list[CheckResult]] = {}
     for r in results:
         by_metric.setdefault(r.check.metric, []).append(r)
-    # every check's verdict and sentence (evidence.verdicts): beside each item's summary, in the
+    # every check's verdict and sentence (evidence.assurance.verdicts): beside each item's summary, in the
     # claim sections and the executive summary alike
     item_checks = by_item(explain(trace, results))
 

@@ -12,7 +12,7 @@ A claim none of whose evidence items is present is ``undeveloped``.
 :func:`gsn2x_mapping` is that model in the YAML form the gsn2x tool reads (element id
 -> ``text``, ``supportedBy``, ``inContextOf``, ``undeveloped``, ``challenges``,
 ``url``, ``classes``); a claim goal's text ends with its verdict and the sentence of each
-of its checks (:mod:`evidence.verdicts`). :func:`overview_svg` and :func:`claim_svg` lay it out as SVG
+of its checks (:mod:`evidence.assurance.verdicts`). :func:`overview_svg` and :func:`claim_svg` lay it out as SVG
 text with a small top-down tree layout of our own (no graphviz): one diagram for the
 top level and one per claim. Diagrams are at most ``MAX_WIDTH`` user units wide and
 are drawn at ``PT_PER_UNIT`` points per unit, so that ``FONT`` (10 units) prints at
@@ -66,7 +66,7 @@ class Element:
     undeveloped: bool = False
     url: str = ""  #: dossier anchor
     severity: str = ""  #: of a counter-goal: major or minor
-    #: of a claim goal: its checks' verdict sentences (evidence.verdicts), in the YAML text only
+    #: of a claim goal: its checks' verdict sentences (evidence.assurance.verdicts), in the YAML text only
     checks: list[str] = field(default_factory=list)
 
 
@@ -91,8 +91,8 @@ def build_argument(trace, verdicts, defeaters, item_titles: dict[str, str], item
                    odd: str) -> Argument:
     """The GSN model of ``trace``'s argument for one bundle.
 
-    ``verdicts``: :class:`evidence.verdicts.ClaimVerdict` list; ``defeaters``:
-    :class:`evidence.defeaters.Defeater` list; ``item_titles`` / ``item_numbers``: the
+    ``verdicts``: :class:`evidence.assurance.verdicts.ClaimVerdict` list; ``defeaters``:
+    :class:`evidence.assurance.defeaters.Defeater` list; ``item_titles`` / ``item_numbers``: the
     bundle's items (title, dossier number E<n>); ``odd``: one sentence on the ODD.
     """
     top = trace.goal["id"] if trace.goal["id"].startswith("G") else "G0"

@@ -313,7 +313,7 @@ def _summary(cfg, acc, v, n_img, n_tok, n_c, n_s, share_c, share_s, cmp, n_unuse
             f"atoms; from the {n_c} contentful atoms only it is {c:.2f} px ({v.rel_content:+.0%} against all "
             f"atoms) and from the {n_s} stylistic atoms only {s:.2f} px ({v.rel_style:+.0%}). ")
     # the comparison only: whether content-only stays close enough, and style-only loses enough, is the
-    # claims file's checks on rel_mae_content / rel_mae_style (evidence/verdicts.py words the verdict)
+    # claims file's checks on rel_mae_content / rel_mae_style (evidence/assurance/verdicts.py words the verdict)
     found = {
         "content": f"The content-only reconstruction loses less than the style-only one ({v.rel_content:+.0%} "
                    f"against {v.rel_style:+.0%}).",

@@ -9,7 +9,7 @@ A runner is a :class:`Runner` subclass with a ``name``, registered with
   carry. Emitting anything else is an error, and a contract test checks every item and
   metric that ``requirements_trace/claims.yaml`` cites against these declarations.
 
-The pipeline (:mod:`evidence.pipeline`) gives ``run`` a :class:`StageContext`. The
+The pipeline (:mod:`evidence.pipeline.stages`) gives ``run`` a :class:`StageContext`. The
 runner reads upstream artifacts through their owner module's reader (package
 :mod:`evidence.artifacts`), calls pure numerics, writes its own artifacts under
 ``ctx.out_dir`` (``ctx.save_json``, ``ctx.save_npz``) and emits evidence items with
@@ -18,7 +18,7 @@ supports is said in ``claims.yaml`` alone, never by the runner, and so is whethe
 number meets a claim: a summary states the measurement (value, interval, sample size)
 and the method states the config that ran, never a claim's threshold; the dossier puts
 the verdict sentence of every check on the item's metrics beside the summary
-(:mod:`evidence.verdicts`). A runner's config holds no threshold of a claim (a key that
+(:mod:`evidence.assurance.verdicts`). A runner's config holds no threshold of a claim (a key that
 once did is listed in the section's ``REMOVED_KEYS``, see :func:`threshold_key_removed`).
 
 A stage re-runs only when its cache key changes: the runner name and ``version``, its
@@ -252,7 +252,7 @@ def threshold_key_removed(metric_address: str) -> str:
 
     A section lists such keys in ``REMOVED_KEYS`` (see :mod:`evidence.config`): runners state
     measurements; the thresholds they are judged against, and the verdict sentences, come
-    from the claims file or the gate policy alone (:mod:`evidence.verdicts`).
+    from the claims file or the gate policy alone (:mod:`evidence.assurance.verdicts`).
     """
     return (f"thresholds live in claims.yaml, as a claim's check on {metric_address} (a config points at its "
             f"own claims file with trace.claims), or in a gate policy (evidence gate --policy); the runner "

@@ -264,7 +264,7 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
                   float(c.agreement[j]), bool(near[j])] for j in range(K)]
 
     n_unstable = n_act - int(stable.sum())
-    # the measurement only: whether it is enough is the claims file's check (evidence/verdicts.py)
+    # the measurement only: whether it is enough is the claims file's check (evidence/assurance/verdicts.py)
     stability = (f"{n_unstable} active atom(s) keep their class in fewer than {c.min_agreement:.0%} of the "
                  f"resamples, at {n_img} images (as few as {min_img} in one domain).")
     summary = (

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from ..provenance import platform_facts, software_versions
+from ..pipeline.provenance import platform_facts, software_versions
 from .base import Runner, metric, register, table
 
 

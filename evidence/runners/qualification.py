@@ -6,7 +6,7 @@ calibrates those instruments first: each one is fed a small synthetic problem wh
 answer is known by construction, and the item reports how well the answer comes back, as
 numbers. The acceptance criteria are checks in ``claims.yaml`` (claim CLM-TQ in the
 built-in file) on those numbers, evaluated by the gate policy like every other check
-(:mod:`evidence.policy`, :mod:`evidence.verdicts`): the runner states no threshold and no
+(:mod:`evidence.assurance.policy`, :mod:`evidence.assurance.verdicts`): the runner states no threshold and no
 pass or fail. The idea follows tool qualification as DO-330
 describes it (a tool whose output is not verified must itself be verified); it is a
 calibration in that spirit, not a claim of DO-330 compliance.

@@ -4,7 +4,7 @@ the GSN argument, ``gate``'s JUnit report and ``summary``).
 
 Runners state measurements only (value, interval, sample size, method); thresholds live in
 ``claims.yaml`` (inside a bundle ``trace/claims.yaml``) or a gate policy, and are evaluated
-by :func:`evidence.policy.evaluate`. This module attributes each check to its claims and
+by :func:`evidence.assurance.policy.evaluate`. This module attributes each check to its claims and
 words the outcome, so that a custom claims file changes every statement of it at once.
 
 Verdict of a check (:class:`CheckVerdict`): ``met``, ``not met`` or ``not evaluated`` (the
@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
-from .escape import shown
+from ..escape import shown
 from .policy import Check, CheckResult, evaluate
 from .trace import Claim, Trace
 
@@ -88,7 +88,7 @@ class CheckVerdict:
 
 
 def explain(trace: Trace, results: Iterable[CheckResult]) -> list[CheckVerdict]:
-    """``results`` (of :func:`evidence.policy.evaluate`) with their claims and sentences."""
+    """``results`` (of :func:`evidence.assurance.policy.evaluate`) with their claims and sentences."""
     return [CheckVerdict(r, claims_of_check(trace, r.check)) for r in results]
 
 

@@ -29,16 +29,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .bundle.store import check_bundle_replaceable, now_iso, write_bundle
-from .config import Config, sha256_of_data
-from .devices import resolve_device
-from .errors import UserError
-from .fsutil import load_json, replace_dir, sha256_file, write_json_atomic
+from ..bundle.store import check_bundle_replaceable, now_iso, write_bundle
+from ..config import Config, sha256_of_data
+from ..devices import resolve_device
+from ..errors import UserError
+from ..fsutil import load_json, replace_dir, sha256_file, write_json_atomic
 from .codehash import code_digest
 from .provenance import code_version, software_versions
 from .runlock import LOCK_FILE, run_lock
-from .runners.base import Runner, StageContext, registry
-from .trace import Trace, load_trace
+from ..runners.base import Runner, StageContext, registry
+from ..assurance.trace import Trace, load_trace
 
 STAGE_FILE = "stage.json"
 
@@ -123,7 +123,7 @@ def stage_key(runner: Runner, config: Config, device: str, upstream_keys: dict[s
 
 def with_seed(config: Config, seed: int) -> Config:
     """``config`` with ``run.seed`` replaced (same source file, so relative paths still resolve)."""
-    from .config import MAX_SEED
+    from ..config import MAX_SEED
 
     if not 0 <= int(seed) <= MAX_SEED:
         raise UserError(f"--seed {seed}: expected an integer in [0, {MAX_SEED}]")
@@ -230,7 +230,7 @@ def _run_locked(config: Config, out: Path, force: bool, render: bool, pdf: bool,
         bundle = assemble(config, trace, out, names, force=force, timings=timings)
         log(f"bundle: {bundle}")
     if render:
-        from .render import render_bundle
+        from ..render import render_bundle
 
         rep = render_bundle(bundle, pdf=pdf, force=True)
         for url, why in rep.refused:
@@ -265,7 +265,7 @@ def _run_stage(runner: Runner, config: Config, trace: Trace, out: Path, key: str
     ids = []
     for item in ctx.items:
         item["provenance"]["finished"] = finished
-        from .bundle.items import validate_item
+        from ..bundle.items import validate_item
 
         validate_item(item, source=f"stage {runner.name}: item {item['id']!r}",
                       objectives=trace.objectives, claims=trace.claims)
@@ -282,7 +282,7 @@ def _run_stage(runner: Runner, config: Config, trace: Trace, out: Path, key: str
 
 def _bundle_is_current(dest: Path, config: Config, trace: Trace, stage_names: list[str]) -> bool:
     """Whether ``dest`` is a verified bundle of exactly these stages, config and trace."""
-    from .bundle.store import TRACE_CATALOGUE, TRACE_CLAIMS, check_bundle
+    from ..bundle.store import TRACE_CATALOGUE, TRACE_CLAIMS, check_bundle
 
     if not (dest / "manifest.json").is_file():
         return False
@@ -353,8 +353,8 @@ def planned_keys(config: Config, runners: list[Runner], device: str) -> dict[str
 
 def _seed_finished(config: Config, run_dir: Path, keys: dict[str, str], render: bool, pdf: bool) -> bool:
     """Whether ``run_dir`` holds a finished run of ``config``: same keys, a verifying bundle (rendered if asked)."""
-    from .bundle.store import read_manifest, verify_bundle
-    from .errors import BundleError
+    from ..bundle.store import read_manifest, verify_bundle
+    from ..errors import BundleError
 
     run_file, bundle = run_dir / "run.json", run_dir / "bundle"
     try:
@@ -429,7 +429,7 @@ def run_seeds(config: Config, seeds: list[int], out: str | Path, force: bool = F
     if (out / "run.json").is_file():
         raise UserError(f"{out}: holds a single run (run.json); --seeds writes one folder per seed under OUT "
                         f"(OUT/seed-N); choose another --out")
-    from .config import MAX_SEED
+    from ..config import MAX_SEED
 
     bad = [s for s in seeds if not 0 <= int(s) <= MAX_SEED]
     if bad:  # before the first seed's hours of training, not after
@@ -459,7 +459,7 @@ def run_seeds(config: Config, seeds: list[int], out: str | Path, force: bool = F
                         log(f"seed {seed}: stage {name!r} shared with seed {seeds[0]}")
         _, statuses = run_pipeline(cfg, run_dir, force=force, render=render, pdf=pdf, quiet=quiet)
         done.append(SeedRun(seed, run_dir, False, statuses))
-    from .aggregate import aggregate_runs
+    from ..study.aggregate import aggregate_runs
 
     agg = out / "aggregate"
     check_bundle_replaceable(agg, force)

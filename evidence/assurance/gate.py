@@ -12,10 +12,10 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .bundle.store import write_recorded
-from .bundle.trust import SignatureStatus, Trust, open_bundle, trust_from_entries
-from .escape import for_xml
-from .fsutil import write_bytes_atomic
+from ..bundle.store import write_recorded
+from ..bundle.trust import SignatureStatus, Trust, open_bundle, trust_from_entries
+from ..escape import for_xml
+from ..fsutil import write_bytes_atomic
 from .policy import CheckResult, Policy, load_policy_file
 from .verdicts import CheckVerdict, check_sentence, check_verdicts
 
@@ -28,7 +28,7 @@ class GateOutcome:
     junit: Path | None
     unverified: list[str] = field(default_factory=list)  #: manifest mismatches passed with no_verify
     signature: SignatureStatus = field(default_factory=lambda: SignatureStatus("unsigned"))
-    #: ``results`` with the claims each speaks for and its sentence (evidence.verdicts), same order
+    #: ``results`` with the claims each speaks for and its sentence (evidence.assurance.verdicts), same order
     verdicts: list[CheckVerdict] = field(default_factory=list)
 
     def sentence(self, r: CheckResult) -> str:
@@ -53,7 +53,7 @@ def junit_xml(results: list[CheckResult], suite: str = "evidence.gate", unverifi
               signature: SignatureStatus | None = None, verdicts: list[CheckVerdict] | None = None) -> bytes:
     """JUnit XML with one ``<testcase>`` per check; failed error checks are ``<failure>``.
 
-    ``verdicts``: the same results explained (:func:`evidence.verdicts.explain`): each
+    ``verdicts``: the same results explained (:func:`evidence.assurance.verdicts.explain`): each
     test case's message is its verdict sentence, as the dossier and ``summary`` print it,
     and a ``claims`` property names the claims it speaks for (without: the check's own
     claim, else the gate policy).

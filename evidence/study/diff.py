@@ -8,7 +8,7 @@ row per metric grouped by item. Only metrics that differ are shown unless ``show
 
 Exit code of the command: 0 when no claim verdict differs, 1 when one does; unreadable
 input (a bundle that does not verify, another format version) is an error (exit 2).
-Bundles are read only through :func:`evidence.aggregate.load_sources`, so diff verifies
+Bundles are read only through :func:`evidence.study.aggregate.load_sources`, so diff verifies
 them first like render and gate.
 """
 
@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 from .aggregate import Source, load_sources
-from .analysis.seeds import spread
-from .bundle.trust import Trust
-from .escape import shown
-from .verdicts import claim_verdicts
+from ..analysis.seeds import spread
+from ..bundle.trust import Trust
+from ..escape import shown
+from ..assurance.verdicts import claim_verdicts
 
 ABSENT = "absent"  #: verdict shown for a claim a bundle's claims file does not have
 #: with three or more bundles, the headline numbers in the layout of the paper's tables:
@@ -86,7 +86,7 @@ def diff_bundles(paths: Sequence[str], no_verify: bool = False, trust: Trust | N
     Two inputs that are one bundle (the same id, or the same items) are refused.
     """
     if len(paths) < 2:
-        from .errors import UserError
+        from ..errors import UserError
 
         raise UserError(f"diff needs at least two bundles, got {len(paths)}")
     sources = load_sources(paths, no_verify, action="diff", trust=trust)

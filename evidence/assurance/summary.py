@@ -1,7 +1,7 @@
 """A short summary of a bundle for pull requests and CI logs (``evidence summary``).
 
 Per claim its verdict; every failing and warning check with the measured value, the
-threshold, the claims it speaks for and its verdict sentence (:mod:`evidence.verdicts`, the
+threshold, the claims it speaks for and its verdict sentence (:mod:`evidence.assurance.verdicts`, the
 sentence the dossier and ``gate`` print); links into the dossier's sections (``dossier.html#claim-...``, the
 anchors the dossier template gives each claim). Markdown for a pull-request comment
 or a CI job summary, or plain text for a terminal.
@@ -12,8 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .bundle.trust import SignatureStatus, Trust, open_bundle
-from .escape import shown
+from ..bundle.trust import SignatureStatus, Trust, open_bundle
+from ..escape import shown
 from .gate import with_policy_trust
 from .policy import CheckResult, load_policy_file
 from .verdicts import CheckVerdict, ClaimVerdict, claim_verdicts, overall_verdict

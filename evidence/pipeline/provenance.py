@@ -9,7 +9,7 @@ import subprocess
 from functools import lru_cache
 from pathlib import Path
 
-from . import __version__
+from .. import __version__
 
 #: distributions whose versions are recorded (import name differs for some)
 TRACKED = ("torch", "numpy", "scipy", "opencv-python-headless", "jinja2", "matplotlib", "weasyprint",

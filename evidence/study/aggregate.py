@@ -24,12 +24,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .bundle.items import SCHEMA_VERSION, build_item, figure_files
-from .bundle.store import MANIFEST, Bundle, check_bundle_replaceable, write_bundle
-from .bundle.trust import Trust, distinct_inputs, open_bundle
-from .errors import BundleError, UserError
-from .fsutil import load_json, make_temp_dir
-from .runners.ooms import FRONTIER_ITEM, SWEEP_ATOMS, SWEEP_AUROC, SWEEP_LAMBDA, SWEEP_TABLE
+from ..bundle.items import SCHEMA_VERSION, build_item, figure_files
+from ..bundle.store import MANIFEST, Bundle, check_bundle_replaceable, write_bundle
+from ..bundle.trust import Trust, distinct_inputs, open_bundle
+from ..errors import BundleError, UserError
+from ..fsutil import load_json, make_temp_dir
+from ..runners.ooms import FRONTIER_ITEM, SWEEP_ATOMS, SWEEP_AUROC, SWEEP_LAMBDA, SWEEP_TABLE
 
 #: runner name of the items the aggregate step computes itself
 RUNNER = "seeds"
@@ -224,7 +224,7 @@ def aggregate_runs(paths: Sequence[str | Path], out: str | Path, allow_config_mi
     for n in notes:
         log(f"aggregate: {n}")
     if render:
-        from .render import render_bundle
+        from ..render import render_bundle
 
         rep = render_bundle(out, pdf=pdf, force=True, trust=None)  # the aggregate is unsigned until signed
         log(f"dossier: {rep.html}" + (f" and {rep.pdf}" if rep.pdf else "") + f" (overall: {rep.overall})")
@@ -246,7 +246,7 @@ def _provenance(sources: list[Source]) -> dict:
 
 
 def _aggregate_item(iid: str, sources: list[Source], staging: Path, prov: dict, notes: list[str]) -> dict:
-    from .analysis.seeds import spread
+    from ..analysis.seeds import spread
 
     per = [(s.seed, s.bundle.items.get(iid)) for s in sources]
     present = [(seed, it) for seed, it in per if it is not None]
@@ -325,7 +325,7 @@ def _sweep(item: dict | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | Non
 
 
 def _frontier_overlay(per, staging: Path, notes: list[str]) -> dict | None:
-    from .runners.base import pyplot
+    from ..runners.base import pyplot
 
     sweeps = [(seed, _sweep(it)) for seed, it in per]
     if any(sw is None for _, sw in sweeps):
@@ -355,7 +355,7 @@ def _frontier_overlay(per, staging: Path, notes: list[str]) -> dict | None:
 
 
 def _save_figure(fig, staging: Path, rel: str, caption: str) -> dict:
-    from .runners.base import StageContext
+    from ..runners.base import StageContext
 
     # the stage helper gives the same bytes for the same figure (fixed SVG ids, no date)
     ctx = StageContext(runner=RUNNER, config=None, seed=0, out_dir=staging,  # type: ignore[arg-type]
@@ -372,7 +372,7 @@ def _shared_features(sources: list[Source]) -> tuple[list[np.ndarray] | None, st
     Tokens are identified by (image row id, patch, CLS or not): the seeds share their data
     and crops, so their pools hold the same tokens. (None, why) when a pool is missing.
     """
-    from .artifacts.pool import read_pool
+    from ..artifacts.pool import read_pool
 
     dirs = [s.run_dir / "stages" / "embeddings" for s in sources]  # type: ignore[operator]
     if not all((d / "pool.npz").is_file() for d in dirs):
@@ -419,8 +419,8 @@ def _stale_stages(source: Source, stages: Sequence[str]) -> list[str]:
 
 def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, str | None]:
     """(dictionaries, labels or None, why not) read from the run folders' stages."""
-    from .artifacts.classes import read_classes
-    from .artifacts.dictionary import read_dictionary
+    from ..artifacts.classes import read_classes
+    from ..artifacts.dictionary import read_dictionary
 
     bare = [str(s.path) for s in sources if s.run_dir is None]
     if bare:
@@ -454,8 +454,8 @@ def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, str | N
 
 def _stability_item(sources: list[Source], items: list[dict], staging: Path, prov: dict,
                     notes: list[str]) -> dict | None:
-    from .analysis.seeds import PARTNER_THRESHOLD, dictionary_stability
-    from .runners.base import metric, table
+    from ..analysis.seeds import PARTNER_THRESHOLD, dictionary_stability
+    from ..runners.base import metric, table
 
     dicts, labels, why = _stability_inputs(sources)
     if why:
@@ -568,7 +568,7 @@ def _stability_item(sources: list[Source], items: list[dict], staging: Path, pro
 
 
 def _stability_figure(stab, aligned, seeds: list[int], staging: Path) -> dict:
-    from .runners.base import pyplot
+    from ..runners.base import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.4))

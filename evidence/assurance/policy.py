@@ -14,7 +14,7 @@ statistic its ``aggregate`` key names, the mean without one (and its message say
 for a ``>=`` / ``>`` threshold and ``max`` for ``<=`` / ``<``. A statistic that one seed
 could not contribute to (null there) gives status missing.
 
-Pure logic: no file writes here (see :mod:`evidence.gate` for the CLI side).
+Pure logic: no file writes here (see :mod:`evidence.assurance.gate` for the CLI side).
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
-from .config import read_yaml_text
-from .errors import PolicyError
-from .escape import shown
-from .safeload import compose_yaml, load_yaml
+from ..config import read_yaml_text
+from ..errors import PolicyError
+from ..escape import shown
+from ..safeload import compose_yaml, load_yaml
 
 COMPARATORS = {
     ">=": operator.ge,
@@ -79,7 +79,7 @@ class CheckResult:
     check: Check
     value: float | None
     status: str
-    message: str  #: the check alone: value, bound and status (claims and sentences: evidence.verdicts)
+    message: str  #: the check alone: value, bound and status (claims and sentences: evidence.assurance.verdicts)
     unit: str = ""  #: the metric entry's unit
     detail: str = ""  #: how the value was taken on an aggregate bundle ("(mean over 3 seeds)"), else empty
     reason: str = ""  #: why a missing check could not be evaluated

@@ -24,7 +24,7 @@ ROOT_PACKAGE = "evidence"
 DATA_SUFFIXES = (".json", ".csv", ".txt", ".yaml")
 
 
-_PACKAGE_DIR = Path(__file__).resolve().parent
+_PACKAGE_DIR = Path(__file__).resolve().parent.parent
 
 
 def _source(module: str) -> Path | None:

@@ -13,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .errors import TraceError, UserError
+from ..errors import TraceError, UserError
 from .policy import Check, parse_checks
 
 BUILTIN_PREFIX = "builtin:"
@@ -75,13 +75,13 @@ def read_trace_file(ref: str, base: Path | None = None) -> tuple[str, str]:
     p = Path(ref).expanduser()
     if not p.is_absolute() and base is not None:
         p = base / p
-    from .config import read_yaml_text
+    from ..config import read_yaml_text
 
     return read_yaml_text(p, "trace file", TraceError), str(p)
 
 
 def _yaml(text: str, origin: str) -> Any:
-    from .safeload import load_yaml
+    from ..safeload import load_yaml
 
     return load_yaml(text, origin, TraceError)
 

@@ -39,8 +39,8 @@ Rules (one function each, ``RULES`` in order):
 
 Only passing checks are examined by the margin, interval and seed rules: a failing
 check already fails its claim. Every comparison with a threshold goes through
-:func:`evidence.policy.passes` and every statement of a check's verdict through
-:func:`evidence.verdicts.check_sentence`. Pure logic: no file I/O.
+:func:`evidence.assurance.policy.passes` and every statement of a check's verdict through
+:func:`evidence.assurance.verdicts.check_sentence`. Pure logic: no file I/O.
 """
 
 from __future__ import annotations
@@ -311,8 +311,8 @@ def compute_defeaters(trace: Trace, metrics: Mapping[str, Mapping[str, Any]],
 
     ``metrics``: item id -> metric name -> entry (a bundle's ``metrics``);
     ``item_objectives``: item id -> objective ids it is tagged to; ``results``: the
-    check results (:func:`evidence.policy.evaluate`), attributed to claims as in
-    :func:`evidence.verdicts.claim_verdicts`.
+    check results (:func:`evidence.assurance.policy.evaluate`), attributed to claims as in
+    :func:`evidence.assurance.verdicts.claim_verdicts`.
     """
     out: list[Defeater] = []
     declared = tuple(trace.default_checks())
