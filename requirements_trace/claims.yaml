@@ -6,6 +6,8 @@
 # only place a threshold is stated: runners report measurements, and every verdict and its
 # sentence in the dossier, `summary`, `gate` and `argument` is worded from these checks
 # (evidence/assurance/verdicts.py), so editing a threshold here changes all of them.
+# `control` names the metric, measured in the same run, that a number is read against
+# (what it would be by chance or by a simple baseline); the verdict's sentence quotes it.
 goal:
   id: G-1
   statement: >-
@@ -138,6 +140,7 @@ claims:
       - metric: ksvd.fit.variance_explained
         ">=": 0.90
         source: paper (VE > 0.90)
+        control: ksvd.fit.ve_pca_k
       # the absolute VE alone cannot fail at this embedding size: rank-k PCA on the same
       # held-out tokens is the baseline, and the dictionary must explain most of what it leaves
       - metric: ksvd.fit.ve_gain_over_pca
@@ -177,16 +180,19 @@ claims:
       - metric: reliance.split.content_share
         ">=": 0.75
         source: paper (content share 0.82 +- 0.05)
+        control: reliance.split.content_share_null_mean
       - metric: ablation.reliance.rel_mae_content
         "<=": 0.10
         source: >-
           project requirement (ablation: the head fed only the contentful atoms' reconstruction
           stays within 10% of its MAE on the full reconstruction)
+        control: ablation.reliance.rel_mae_random_q50
       - metric: ablation.reliance.rel_mae_style
         ">=": 0.10
         source: >-
           project requirement (ablation: fed only the stylistic atoms' reconstruction, the head
           loses at least 10% of its accuracy; otherwise the ablation does not single out content)
+        control: ablation.reliance.rel_mae_random_style_size_q50
       # the controls: a share or an ablation result means something only against what
       # random class labels of the same sizes give, measured in the same run
       - metric: reliance.split.content_share_p
@@ -217,6 +223,7 @@ claims:
       - metric: ooms.frontier.auroc_at_lambda_ref
         ">=": 0.95
         source: paper (AUROC 0.96 +- 0.01 at lambda = 300)
+        control: ooms.comparison.auroc_mahalanobis
       - metric: ooms.frontier.content_enrichment_p_at_lambda_ref
         "<=": 0.05
         source: >-

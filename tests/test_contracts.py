@@ -52,6 +52,11 @@ def test_every_cited_item_and_checked_metric_has_a_runner():
                 problems.append(f"{claim.id}: check on {check.metric!r}: item emitted by no runner")
             elif not declares_metric(declared[check.item_id], check.metric.split(".", 2)[-1]):
                 problems.append(f"{claim.id}: check on {check.metric!r}: the runner does not declare that metric")
+            if check.control is not None:
+                ctrl_item, ctrl_name = check.control.rsplit(".", 1)
+                if ctrl_item not in declared or not declares_metric(declared[ctrl_item], ctrl_name):
+                    problems.append(f"{claim.id}: control {check.control!r} of {check.metric!r}: no runner "
+                                    f"declares that metric")
     assert not problems, "\n".join(problems)
 
 

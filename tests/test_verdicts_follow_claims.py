@@ -30,8 +30,10 @@ REL_NEW = '- metric: reliance.split.content_share\n        ">=": 0.10\n        s
 OLD_PHRASES = ("meets the project's requirement", "does NOT meet", "that claim CLM-REL asks for",
                "the paper's threshold", "The claim's check asks", "This meets")
 
-VE_SENTENCE = "ksvd.fit.variance_explained = 0.986, >= 0.999 required by CLM-DICT (reviewer (stricter VE)): NOT met"
-REL_SENTENCE = "reliance.split.content_share = 0.5, >= 0.1 required by CLM-REL (reviewer (lenient share)): met"
+VE_SENTENCE = ("ksvd.fit.variance_explained = 0.986, >= 0.999 required by CLM-DICT (reviewer (stricter VE)): NOT met; "
+               "against its control ksvd.fit.ve_pca_k = 0.917")
+REL_SENTENCE = ("reliance.split.content_share = 0.5, >= 0.1 required by CLM-REL (reviewer (lenient share)): met; "
+                "against its control reliance.split.content_share_null_mean = 0.45")
 
 
 def custom_trace():
@@ -47,10 +49,11 @@ def bundle(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("custom_claims")
     trace = custom_trace()
     items = [
-        make_item("ksvd.fit", {"variance_explained": 0.986, "ve_gain_over_pca": 0.8, "ve_min_domain": 0.95,
+        make_item("ksvd.fit", {"variance_explained": 0.986, "ve_gain_over_pca": 0.8, "ve_min_domain": 0.95, "ve_pca_k": 0.917,
                                "n_heldout_tokens": 5000}, claims=["CLM-DICT"],
                   objectives=["EXP-03"], summary="On 5000 held-out tokens the dictionary explains 0.986 of the variance."),
-        make_item("reliance.split", {"content_share": 0.5, "content_share_p": 0.01, "n_images": 400}, claims=["CLM-REL"], objectives=["HF-01"],
+        make_item("reliance.split", {"content_share": 0.5, "content_share_p": 0.01, "content_share_null_mean": 0.45,
+                                       "n_images": 400}, claims=["CLM-REL"], objectives=["HF-01"],
                   summary="The head places a share 0.500 of its reliance on the contentful atoms."),
         make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5, "content_only_percentile": 1.0,
                                          "style_only_percentile": 99.0}, claims=["CLM-REL"],
@@ -130,6 +133,7 @@ def test_gate_junit_follows_the_custom_claims(bundle, tmp_path, capsys):
     ve = cases["ksvd.fit.variance_explained >= 0.999"]
     props = {p.get("name"): p.get("value") for p in ve.find("properties")}
     assert props["threshold"] == "0.999" and props["verdict"] == "not met" and props["claims"] == "CLM-DICT"
+    assert props["control"] == "ksvd.fit.ve_pca_k" and props["control_value"] == "0.917"
     assert ve.find("failure").get("message") == VE_SENTENCE
     rel = cases["reliance.split.content_share >= 0.1"]
     assert rel.find("failure") is None and rel.find("system-out").text == REL_SENTENCE
@@ -168,3 +172,25 @@ def test_one_comparator_table():
     for path in sorted(RUNNERS.glob("*.py")):
         src = path.read_text()
         assert "operator.ge" not in src and '">=": value' not in src, path.name
+
+
+def test_a_check_quotes_its_control_from_the_same_bundle():
+    """claims.yaml's `control` puts the chance / baseline value beside the number in every sentence."""
+    from evidence.assurance.policy import evaluate, parse_checks
+    from evidence.assurance.verdicts import check_sentence
+
+    (check,) = parse_checks([{"metric": "ksvd.fit.variance_explained", ">=": 0.9, "control": "ksvd.fit.ve_pca_k"}],
+                            "test")
+    metrics = {"ksvd.fit": {"variance_explained": {"value": 0.986}, "ve_pca_k": {"value": 0.917}}}
+    (r,) = evaluate([check], metrics)
+    assert r.status == "pass" and r.control_value == 0.917
+    assert check_sentence(r, ["CLM-DICT"]).endswith(": met; against its control ksvd.fit.ve_pca_k = 0.917")
+    del metrics["ksvd.fit"]["ve_pca_k"]
+    (r,) = evaluate([check], metrics)
+    assert check_sentence(r, ["CLM-DICT"]).endswith("; its control ksvd.fit.ve_pca_k is not in the bundle")
+    # the built-in claims name a control for the headline numbers, and every one is emitted (test_contracts)
+    controls = {c.metric: c.control for c in load_trace().default_checks() if c.control}
+    assert controls["ksvd.fit.variance_explained"] == "ksvd.fit.ve_pca_k"
+    assert controls["reliance.split.content_share"] == "reliance.split.content_share_null_mean"
+    with pytest.raises(Exception, match=r"control: expected '<item-id>.<metric>'"):
+        parse_checks([{"metric": "a.b", ">=": 1, "control": "nodot"}], "test")

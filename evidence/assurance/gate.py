@@ -97,6 +97,10 @@ def junit_xml(results: list[CheckResult], suite: str = "evidence.gate", unverifi
                        ("status", r.status), ("verdict", v.verdict), ("claims", ", ".join(v.claims)),
                        ("source", c.source)):
             ET.SubElement(props, "property", name=k, value=x(val))
+        if c.control is not None:  # the chance / baseline value the number is read against
+            ET.SubElement(props, "property", name="control", value=x(c.control))
+            ET.SubElement(props, "property", name="control_value",
+                          value="" if r.control_value is None else repr(r.control_value))
         if r.blocking:
             f = ET.SubElement(tc, "failure", message=x(message), type=r.status)
             f.text = x(message)

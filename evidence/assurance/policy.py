@@ -6,6 +6,13 @@ A check compares the metric ``<item-id>.<metric>`` with a threshold::
       ">=": 0.90
       severity: warning     # default: error
       aggregate: min        # on an aggregate bundle: mean (default), min, max or std
+      control: ksvd.fit.ve_pca_k   # optional: what the number would be by chance or by a baseline
+
+``control`` names the metric, measured in the same run, that the checked number should
+be read against (rank-k PCA beside the dictionary's VE, the content share random labels
+give beside the measured share); every sentence stating the check's verdict quotes it.
+It decides nothing: a comparison with the control is a check of its own (a gain, a
+p-value, a percentile).
 
 On an aggregate bundle (several retraining seeds, docs/bundle-format.md) a metric entry
 carries ``aggregate`` = {mean, std, min, max, n, n_seeds, values}; a check compares the
@@ -42,7 +49,7 @@ COMPARATORS = {
 SEVERITIES = ("error", "warning")
 #: statistics across seeds a check may address on an aggregate bundle
 AGGREGATES = ("mean", "min", "max", "std")
-_CHECK_KEYS = {"metric", "severity", "source", "aggregate", *COMPARATORS}
+_CHECK_KEYS = {"metric", "severity", "source", "aggregate", "control", *COMPARATORS}
 
 
 @dataclass(frozen=True)
@@ -57,6 +64,7 @@ class Check:
     claim: str | None = None  #: claim that declared it (default policy)
     origin: str = ""  #: file:line of the declaration
     aggregate: str | None = None  #: statistic across seeds (AGGREGATES); None = mean on an aggregate bundle
+    control: str | None = None  #: ``<item-id>.<metric>`` of the chance or baseline value, same run
 
     @property
     def item_id(self) -> str:
@@ -83,6 +91,7 @@ class CheckResult:
     unit: str = ""  #: the metric entry's unit
     detail: str = ""  #: how the value was taken on an aggregate bundle ("(mean over 3 seeds)"), else empty
     reason: str = ""  #: why a missing check could not be evaluated
+    control_value: float | None = None  #: the value of ``check.control`` (None: absent or null)
 
     @property
     def failed(self) -> bool:
@@ -92,6 +101,11 @@ class CheckResult:
     def blocking(self) -> bool:
         """True when this result fails the gate (a failed error-severity check)."""
         return self.failed and self.check.severity == "error"
+
+
+def _address(x: Any) -> bool:
+    """Whether ``x`` reads as ``<item-id>.<metric>``."""
+    return isinstance(x, str) and "." in x and not x.startswith(".") and not x.endswith(".")
 
 
 def _fmt(x: Any) -> str:
@@ -118,10 +132,14 @@ def parse_checks(entries: Any, where: str, claim: str | None = None,
         unknown = set(map(str, e)) - _CHECK_KEYS
         if unknown:
             raise PolicyError(f"{at}: unknown key(s) {sorted(unknown)}; expected 'metric', one of "
-                              f"{list(COMPARATORS)}, 'severity', 'source', 'aggregate'")
+                              f"{list(COMPARATORS)}, 'severity', 'source', 'aggregate', 'control'")
         metric_ = e.get("metric")
-        if not isinstance(metric_, str) or "." not in metric_ or metric_.startswith(".") or metric_.endswith("."):
+        if not _address(metric_):
             raise PolicyError(f"{at}.metric: expected '<item-id>.<metric>', got {metric_!r}")
+        control = e.get("control")
+        if control is not None and not _address(control):
+            raise PolicyError(f"{at}.control: expected '<item-id>.<metric>' of the chance or baseline value, "
+                              f"got {control!r}")
         ops = [k for k in e if k in COMPARATORS]
         if len(ops) != 1:
             raise PolicyError(f"{at}: expected exactly one comparator of {list(COMPARATORS)}, got {len(ops)}")
@@ -135,7 +153,7 @@ def parse_checks(entries: Any, where: str, claim: str | None = None,
         if agg is not None and agg not in AGGREGATES:
             raise PolicyError(f"{at}.aggregate: expected one of {', '.join(AGGREGATES)}, got {agg!r}")
         out.append(Check(metric=metric_, op=ops[0], threshold=float(thr), severity=sev,
-                         source=str(e.get("source", "")), claim=claim, aggregate=agg,
+                         source=str(e.get("source", "")), claim=claim, aggregate=agg, control=control,
                          origin=f"{where}[{i}]" + (f" line {lines[i]}" if lines and i < len(lines) else "")))
     return out
 
@@ -226,15 +244,31 @@ def evaluate(checks: Iterable[Check], metrics: Mapping[str, Mapping[str, Any]]) 
             continue
         value, what, why_null = _checked_value(c, entry)
         unit = entry.get("unit") or ""
+        ctrl = _control_value(c, metrics)
         if value is None:
             results.append(CheckResult(c, None, "missing", f"{c.metric}{what}: {why_null}; threshold {c.op} {thr}",
-                                       unit=unit, detail=what, reason=why_null))
+                                       unit=unit, detail=what, reason=why_null, control_value=ctrl))
             continue
         ok = passes(c.op, value, c.threshold)
         u = f" {shown(unit)}" if unit else ""  # the bundle's text, in a one-line message
         msg = f"{shown(c.metric)}{what} = {_fmt(value)}{u}, required {c.op} {thr}{u}: {'pass' if ok else 'FAIL'}"
-        results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg, unit=unit, detail=what))
+        results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg, unit=unit, detail=what,
+                                   control_value=ctrl))
     return results
+
+
+def _control_value(c: Check, metrics: Mapping[str, Mapping[str, Any]]) -> float | None:
+    """The value of ``c.control`` taken the way ``c`` takes its own (its statistic across seeds)."""
+    if c.control is None:
+        return None
+    item_id, name = c.control.rsplit(".", 1)
+    entry = (metrics.get(item_id) or {}).get(name)
+    if not isinstance(entry, Mapping):
+        return None
+    value, _, _ = _checked_value(c, entry)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite_float(value):
+        return None
+    return float(value)
 
 
 def _finite_float(x: int | float) -> bool:

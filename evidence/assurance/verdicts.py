@@ -61,10 +61,26 @@ def check_sentence(r: CheckResult, claims: Iterable[str] = ()) -> str:
     agg = f" [{c.aggregate}]" if c.aggregate else ""
     bound = f"{c.op} {_fmt(c.threshold)}{u} required by {who}{source}"
     if r.status == "missing":
-        return f"{shown(c.metric)}{agg}{r.detail}: not evaluated ({shown(r.reason or 'no value')}); {bound}"
+        return (f"{shown(c.metric)}{agg}{r.detail}: not evaluated ({shown(r.reason or 'no value')}); {bound}"
+                f"{control_phrase(r)}")
     word = "met" if r.status == "pass" else "NOT met" + (" (WARNING: does not fail the gate)"
                                                          if c.severity == "warning" else "")
-    return f"{shown(c.metric)}{agg}{r.detail} = {_fmt(r.value)}{u}, {bound}: {word}"
+    return f"{shown(c.metric)}{agg}{r.detail} = {_fmt(r.value)}{u}, {bound}: {word}{control_phrase(r)}"
+
+
+def control_phrase(r: CheckResult) -> str:
+    """``"; against its control <metric> = v"`` for a check that names a control, else empty.
+
+    The control is the chance or baseline value measured in the same run; it is quoted,
+    never compared here (a comparison with it is a check of its own).
+    """
+    c = r.check
+    if c.control is None:
+        return ""
+    if r.control_value is None:
+        return f"; its control {shown(c.control)} is not in the bundle"
+    u = f" {shown(r.unit)}" if r.unit else ""
+    return f"; against its control {shown(c.control)} = {_fmt(r.control_value)}{u}"
 
 
 @dataclass(frozen=True)
