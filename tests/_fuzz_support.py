@@ -25,7 +25,8 @@ import yaml
 
 from conftest import PROV, SVG, make_item
 from evidence.bundle.items import figure_entry
-from evidence.bundle.store import compute_bundle_id, write_bundle
+from evidence.bundle.manifest import compute_bundle_id
+from evidence.bundle.store import write_bundle
 from evidence.cli import main
 from evidence.assurance.trace import load_trace
 

@@ -8,7 +8,8 @@ import pytest
 from conftest import PROV, bundle_from, make_item, svg_figure
 from evidence.bundle.items import build_item, validate_item
 from evidence.bundle.pack import pack_bundle
-from evidence.bundle.store import read_bundle, verify_bundle, write_bundle
+from evidence.bundle.manifest import verify_bundle
+from evidence.bundle.store import read_bundle, write_bundle
 from evidence.cli import main
 from evidence.errors import BundleError, UserError
 

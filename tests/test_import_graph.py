@@ -84,3 +84,17 @@ def test_packages_keep_to_their_layer():
     bad = [(m, d) for m, deps in graph.items() for pkg, banned in FORBIDDEN.items()
            if m == pkg or m.startswith(pkg + ".") for d in deps if d.startswith(banned)]
     assert bad == []
+
+
+def test_runner_modules_import_no_other_runner_module():
+    """A registered runner reads others' results through artifacts, never their module: what two runners
+    share lives in a module that registers no runner (``image_resampling``, ``reliance_inputs``, ``base``)."""
+    from evidence.runners import registry
+
+    # tests register runners of their own; the package's are those defined in evidence.runners
+    runner_modules = {cls.__module__ for cls in registry().values() if cls.__module__.startswith("evidence.runners.")}
+    assert {"evidence.runners.reliance", "evidence.runners.content_style",
+            "evidence.runners.gallery"} <= runner_modules
+    graph = import_graph()
+    bad = sorted((m, d) for m in runner_modules for d in graph[m] if d in runner_modules)
+    assert bad == []

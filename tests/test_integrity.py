@@ -7,7 +7,7 @@ import pytest
 
 from conftest import bundle_from, make_item
 from evidence import render as render_mod
-from evidence.bundle.store import add_to_manifest, verify_bundle
+from evidence.bundle.manifest import add_to_manifest, verify_bundle
 from evidence.bundle.trust import open_bundle
 from evidence.cli import main
 from evidence.errors import BundleError

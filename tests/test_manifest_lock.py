@@ -7,7 +7,8 @@ import threading
 import pytest
 
 from conftest import bundle_from, make_item
-from evidence.bundle.store import add_to_manifest, manifest_lock, read_manifest, verify_bundle
+from evidence.bundle.lock import manifest_lock
+from evidence.bundle.manifest import add_to_manifest, read_manifest, verify_bundle
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the lock is an flock (fork used here)")
 

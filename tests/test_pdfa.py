@@ -9,7 +9,7 @@ import pytest
 
 from conftest import bundle_from, make_item, svg_figure
 from evidence.bundle.signing import DERIVED_FILES, SIGNATURE
-from evidence.bundle.store import read_manifest
+from evidence.bundle.manifest import read_manifest
 from evidence.cli import main
 from evidence.render.pdfa import verify_pdf
 
@@ -117,7 +117,7 @@ def test_verify_pdf_a_forged_manifest_breaks_the_signature(signed_render, tmp_pa
     att["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True).encode() + b"\n"
     problems, _ = verify_pdf(_pdf(tmp_path, att), None)
     assert any(p.startswith("bundle_id: the attached manifest says") for p in problems)  # the id is not updated
-    from evidence.bundle.store import compute_bundle_id
+    from evidence.bundle.manifest import compute_bundle_id
 
     manifest["bundle_id"] = compute_bundle_id(manifest["files"])
     att["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True).encode() + b"\n"

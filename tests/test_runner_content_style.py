@@ -13,7 +13,8 @@ from evidence.artifacts.classes import AtomClasses, read_classes, write_classes
 from evidence.artifacts.codes import write_atom_stats
 from evidence.artifacts.npzio import write_npz
 from evidence.errors import ArtifactError, ConfigError, UserError
-from evidence.runners.content_style import ContentStyleConfig, ContentStyleRunner, per_image_tables
+from evidence.runners.content_style import ContentStyleConfig, ContentStyleRunner
+from evidence.runners.image_resampling import per_image_tables
 from evidence.assurance.trace import load_trace
 
 

@@ -7,7 +7,7 @@ import stat
 from conftest import bundle_from, make_item, svg_figure
 from evidence.bundle.signing import SIGNATURE, check_bundle_signature, evidence_manifest_bytes, fingerprint, \
     load_public_key
-from evidence.bundle.store import add_to_manifest, read_manifest
+from evidence.bundle.manifest import add_to_manifest, read_manifest
 from evidence.cli import main
 
 

@@ -59,7 +59,7 @@ def test_the_runway_table_is_part_of_the_data_stage_code(edited):
 
 
 def test_stage_keys_ignore_the_commit(monkeypatch):
-    from evidence.pipeline import stages as pipeline
+    from evidence.pipeline import stage_keys as pipeline
     from evidence.config import config_from_dict
     from evidence.runners import registry
 

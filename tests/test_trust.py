@@ -14,7 +14,7 @@ import pytest
 
 from conftest import bundle_from, make_item, svg_figure
 from evidence.bundle.signing import fingerprint, load_public_key
-from evidence.bundle.store import MANIFEST, compute_bundle_id, read_manifest, verify_bundle
+from evidence.bundle.manifest import MANIFEST, compute_bundle_id, read_manifest, verify_bundle
 from evidence.bundle.trust import TRUSTED_KEYS_ENV
 from evidence.cli import main
 from evidence.fsutil import sha256_file
@@ -286,7 +286,7 @@ def test_builtin_trace_names_cannot_leave_the_shipped_files():
 def test_a_failed_manifest_update_leaves_no_unrecorded_report_or_signature(tmp_path, keys, capsys, monkeypatch):
     import errno
 
-    from evidence.bundle import store
+    from evidence.bundle import manifest
 
     root = _bundle(tmp_path)
     ok = tmp_path / "ok.yaml"
@@ -297,7 +297,7 @@ def test_a_failed_manifest_update_leaves_no_unrecorded_report_or_signature(tmp_p
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(store, "add_to_manifest", full)
+    monkeypatch.setattr(manifest, "add_to_manifest", full)
     ok.write_text('checks:\n  - metric: ksvd.fit.variance_explained\n    ">=": 0.5\n    source: other\n')
     assert _run(capsys, "gate", root, "--policy", ok)[0] == 2
     assert (root / "junit.xml").read_bytes() == before and verify_bundle(root) == []

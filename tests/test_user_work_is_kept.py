@@ -10,7 +10,8 @@ import pytest
 
 from evidence.cli import main
 from evidence.config import load_config
-from evidence.pipeline.stages import run_pipeline, run_seeds
+from evidence.pipeline.seed_runs import run_seeds
+from evidence.pipeline.stages import run_pipeline
 
 
 def _config(tmp_path, stages=("provenance",)) -> Path:

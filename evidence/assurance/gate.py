@@ -12,7 +12,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..bundle.store import write_recorded
+from ..bundle.manifest import write_recorded
 from ..bundle.trust import SignatureStatus, Trust, open_bundle, trust_from_entries
 from ..escape import for_xml
 from ..fsutil import write_bytes_atomic

@@ -10,7 +10,7 @@ from pathlib import Path
 from ..errors import BundleError, UserError
 from ..fsutil import sha256_bytes, write_bytes_atomic
 from ..safeload import loads_json_strict
-from .store import MANIFEST
+from .manifest import MANIFEST
 from .trust import Trust, open_bundle
 
 

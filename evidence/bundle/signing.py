@@ -26,8 +26,9 @@ from pathlib import Path
 
 from ..errors import BundleError, UserError
 from ..fsutil import _UMASK, WriteError, dumps_json, load_json, sha256_bytes
-from .store import (DERIVED_FILES, MANIFEST, SIGNATURE, check_bundle, manifest_lock, read_manifest,
-                    write_recorded)
+from .lock import manifest_lock
+from .manifest import DERIVED_FILES, MANIFEST, SIGNATURE, read_manifest, write_recorded
+from .store import check_bundle
 
 ALGORITHM = "ed25519"
 SIGNATURE_FORMAT = "evidence-signature/1"

@@ -7,7 +7,7 @@ The contract is docs/bundle-format.md, Trust and the threat model.
 ``sign`` all go through it, and ``verify`` reports what it finds. It checks, in order:
 
 1. the files against the manifest, the bundle id against the files, and that nothing
-   but regular files is there (:func:`evidence.bundle.store.verify_bundle`);
+   but regular files is there (:func:`evidence.bundle.manifest.verify_bundle`);
 2. the signature, whenever ``signature.json`` is present, against the key it names:
    a bundle changed after signing (even with its manifest re-hashed) is refused,
    naming the signer and, where the signature records them, the files that changed;
@@ -32,7 +32,8 @@ from ..errors import BundleError, UserError
 from ..escape import shown
 from ..safeload import read_regular_bytes
 from .signing import SignatureCheck, check_signature, evidence_manifest, evidence_manifest_bytes, read_signature
-from .store import SIGNATURE, Bundle, read_bundle, read_manifest, verify_bundle
+from .manifest import SIGNATURE, read_manifest, verify_bundle
+from .store import Bundle, read_bundle
 
 #: environment variable naming a file of trusted public keys (PEM blocks and/or fingerprints)
 TRUSTED_KEYS_ENV = "EVIDENCE_TRUSTED_KEYS"

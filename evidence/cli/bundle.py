@@ -133,7 +133,7 @@ def _cmd_verify(a) -> int:
 
 def _cmd_pack(a) -> int:
     from ..bundle.pack import pack_bundle
-    from ..bundle.store import read_manifest
+    from ..bundle.manifest import read_manifest
 
     out = Path(a.out) if a.out else Path(f"{read_manifest(Path(a.bundle))['bundle_id']}.tar.gz")
     if _inside(out, Path(a.bundle)):

@@ -41,7 +41,7 @@ def _cmd_run(a) -> int:
     cfg = load_config(a.config)
     check_output_path(a.out, "--out", want_dir=True)
     if a.seeds:
-        from ..pipeline.stages import run_seeds
+        from ..pipeline.seed_runs import run_seeds
 
         agg, runs = run_seeds(cfg, a.seeds, a.out, force=a.force, render=not a.no_render, pdf=not a.no_pdf,
                               quiet=a.quiet)
@@ -52,7 +52,7 @@ def _cmd_run(a) -> int:
         print(f"{agg}  (aggregate of {len(runs)} seeds)")
         return 0
     if a.seed is not None:
-        from ..pipeline.stages import with_seed
+        from ..pipeline.seed_runs import with_seed
 
         cfg = with_seed(cfg, a.seed)
     bundle, statuses = run_pipeline(cfg, a.out, force=a.force, render=not a.no_render, pdf=not a.no_pdf,
@@ -81,7 +81,8 @@ def _cmd_config(a) -> int:
 def _check_plan(cfg) -> None:
     """What ``run`` would refuse before its first stage: the trace files, stage names, order,
     repeats and input files."""
-    from ..pipeline.stages import config_trace, plan
+    from ..pipeline.stage_keys import plan
+    from ..pipeline.stages import config_trace
 
     try:
         config_trace(cfg)

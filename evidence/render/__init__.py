@@ -21,7 +21,8 @@ from pathlib import Path
 
 import jinja2
 
-from ..bundle.store import MANIFEST, RENDER_TMP_PREFIX, manifest_lock, read_manifest
+from ..bundle.lock import manifest_lock
+from ..bundle.manifest import MANIFEST, RENDER_TMP_PREFIX, read_manifest
 from ..bundle.trust import SignatureStatus, Trust, open_bundle, signature_status
 from ..errors import UserError
 from ..fsutil import (WriteError, atomic_path, make_temp_dir, sha256_file, write_bytes_atomic, write_json_atomic,
@@ -276,7 +277,7 @@ def _commit(root: Path, scratch: Path, new: dict[str, Path], remove: list[str]) 
     The moves take microseconds; SIGINT / SIGTERM are held back during them (delivered
     right after), and if a move fails the previous files and manifest are put back, so
     the bundle verifies before and after, never in between. The manifest lock
-    (:func:`~evidence.bundle.store.manifest_lock`) is held throughout, so a ``gate`` or
+    (:func:`~evidence.bundle.lock.manifest_lock`) is held throughout, so a ``gate`` or
     ``sign`` of the same bundle at the same time waits rather than lose its entry.
     """
     with manifest_lock(root):

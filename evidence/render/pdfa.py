@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ..bundle.items import schema_errors
 from ..bundle.signing import SIGNATURE, SignatureCheck, check_signature, evidence_manifest, evidence_manifest_bytes
-from ..bundle.store import MANIFEST, compute_bundle_id
+from ..bundle.manifest import MANIFEST, compute_bundle_id
 from ..errors import UserError
 from ..escape import shown
 from ..fsutil import sha256_bytes

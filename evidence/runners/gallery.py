@@ -39,7 +39,7 @@ from ..artifacts.codes import read_codes
 from ..errors import ArtifactError, ConfigError, UserError
 from ..sections import config_section
 from .base import Runner, metric, pyplot, register, table
-from .reliance import read_reliance_inputs
+from .reliance_inputs import read_reliance_inputs
 
 DISPOSITIONS = ("accepted", "rejected", "unclear")
 _REVIEW_KEYS = {"disposition", "reviewer", "date", "comment"}

@@ -22,13 +22,13 @@ from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
 
-from ..artifacts.classes import AtomClasses, read_classes
-from ..artifacts.codes import AtomStats, read_atom_stats, read_codes
-from ..artifacts.dictionary import read_dictionary
+from ..artifacts.classes import AtomClasses
+from ..artifacts.codes import AtomStats, read_codes
 from ..errors import ArtifactError
 from ..sections import config_section
 from .base import Runner, metric, pyplot, register, table, threshold_key_removed
-from .content_style import bootstrap_rng, check_consistent, per_image_tables, resample_description
+from .image_resampling import bootstrap_rng, check_consistent, image_clusters, per_image_tables, resample_description
+from .reliance_inputs import read_reliance_inputs
 
 if TYPE_CHECKING:
     from ..analysis.reliance import PermutationTest
@@ -61,52 +61,6 @@ class RelianceConfig:
 
     #: a threshold on the content share is a claim's check, never the runner's (evidence.config)
     REMOVED_KEYS = {"share_required": threshold_key_removed("reliance.split.content_share")}
-
-
-def head_weights(model_path) -> np.ndarray:
-    """The keypoint head's ``W`` [4, d] float64 from a trained ``model.pt``."""
-    from ..model import load_trained
-
-    model, _ = load_trained(model_path, map_location="cpu")
-    return model.head.W.detach().cpu().double().numpy()
-
-
-def check_shapes(W: np.ndarray, D: np.ndarray, stats: AtomStats, classes: AtomClasses) -> None:
-    """ArtifactError when the head, dictionary, statistics and classes do not belong together."""
-    if W.shape[1] != D.shape[0]:
-        raise ArtifactError(f"the trained head works on d = {W.shape[1]} features but the ksvd dictionary atoms "
-                            f"have d = {D.shape[0]}: the dictionary was not fitted on this model's tokens")
-    if not D.shape[1] == stats.n_atoms == classes.n_atoms:
-        raise ArtifactError(f"atom counts disagree: dictionary K = {D.shape[1]}, codes statistics K = "
-                            f"{stats.n_atoms}, content_style classes K = {classes.n_atoms}; re-run the stages "
-                            f"after ksvd")
-    if classes.stats_split != stats.stats_split or classes.domains.tolist() != stats.domains.tolist():
-        raise ArtifactError(f"content_style classified atoms on split {classes.stats_split!r} with domains "
-                            f"{classes.domains.tolist()}, the codes statistics are on {stats.stats_split!r} with "
-                            f"{stats.domains.tolist()}; re-run content_style")
-
-
-class RelianceInputs(NamedTuple):
-    """What a reliance score needs, read from the upstream stages and checked to belong together.
-
-    W [4, d] float64 head weights; D [d, K] float64 dictionary; stats: the codes stage's
-    AtomStats; classes: the content_style stage's AtomClasses.
-    """
-
-    W: np.ndarray
-    D: np.ndarray
-    stats: AtomStats
-    classes: AtomClasses
-
-
-def read_reliance_inputs(ctx) -> RelianceInputs:
-    """Head, dictionary, statistics and classes of a run's training / ksvd / codes / content_style stages."""
-    W = head_weights(ctx.upstream("training") / "model.pt")
-    D = read_dictionary(ctx.upstream("ksvd")).astype(np.float64)
-    stats = read_atom_stats(ctx.upstream("codes"))
-    classes = read_classes(ctx.upstream("content_style"))
-    check_shapes(W, D, stats, classes)
-    return RelianceInputs(W, D, stats, classes)
 
 
 @register
@@ -151,8 +105,6 @@ class RelianceRunner(Runner):
         tables = per_image_tables(codes, stats.stats_split)
         check_consistent(stats, codes, tables, str(codes_dir))
         ctx.log(f"content share {share:.4f}; bootstrap B={cfg.n_bootstrap} over {tables.images.size} images")
-        from .content_style import image_clusters
-
         common = dict(B=cfg.n_bootstrap, level=cfg.level, clusters=image_clusters(ctx, codes, tables, cfg.resample))
         boot = bootstrap_content_share(tables.abs_sums, tables.n_patches, tables.domain, norms,
                                        counts=tables.counts, seed=bootstrap_rng(ctx.seed, cfg.seed_offset),
