@@ -130,16 +130,16 @@ TINY = {
 
 
 def test_run_seeds_shares_the_data_stage_and_resumes(tmp_path, monkeypatch, one_thread):
-    from evidence.pipeline import stages as pipeline
+    from evidence.pipeline import seed_runs, stage_keys
     from evidence.config import config_from_dict
     from evidence.runners.data import DataRunner
 
-    monkeypatch.setattr(pipeline, "code_version", lambda: "test")  # others' commits must not re-key stages
+    monkeypatch.setattr(stage_keys, "code_version", lambda: "test")  # others' commits must not re-key stages
     calls = []
     real = DataRunner.run
     monkeypatch.setattr(DataRunner, "run", lambda self, ctx: (calls.append(ctx.seed), real(self, ctx))[1])
     cfg = config_from_dict(TINY)
-    agg, runs = pipeline.run_seeds(cfg, [0, 1], tmp_path / "study", render=False, quiet=True)
+    agg, runs = seed_runs.run_seeds(cfg, [0, 1], tmp_path / "study", render=False, quiet=True)
     assert calls == [0]  # the data stage ran once, for the first seed
     s0, s1 = (tmp_path / "study" / f"seed-{s}" for s in (0, 1))
     d0, d1 = json.loads((s0 / "run.json").read_text()), json.loads((s1 / "run.json").read_text())
@@ -155,7 +155,7 @@ def test_run_seeds_shares_the_data_stage_and_resumes(tmp_path, monkeypatch, one_
     assert st["n_alignment_tokens"]["value"] > 0 and st["aligned_matched_similarity_median"]["value"] is not None
     assert b.items["data.composition"]["metrics"]["n_images"]["aggregate"]["std"] == 0  # same data
     # resumable: finished seeds are kept as they are
-    _, again = pipeline.run_seeds(cfg, [0, 1], tmp_path / "study", render=False, quiet=True)
+    _, again = seed_runs.run_seeds(cfg, [0, 1], tmp_path / "study", render=False, quiet=True)
     assert [r.skipped for r in again] == [True, True] and calls == [0]
     # a stage re-run after its bundle was assembled: its dictionary is not the bundle's evidence
     staged = s1 / "stages" / "ksvd" / "items" / "ksvd.fit.json"

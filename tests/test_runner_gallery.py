@@ -133,7 +133,7 @@ def pipeline(tmp_path_factory):
 def _run(tmp_path, dirs, gallery=None):
     cfg = tp.config({"gallery": gallery or {}}, stages=("gallery",))
     runner = GalleryRunner()
-    from evidence.pipeline.stages import hash_inputs
+    from evidence.pipeline.stage_keys import hash_inputs
 
     ctx = stage_context(tmp_path, "gallery", cfg, upstream=dirs, inputs=hash_inputs(runner, cfg))
     ctx.out_dir.mkdir(parents=True, exist_ok=True)
@@ -145,7 +145,7 @@ def _run(tmp_path, dirs, gallery=None):
 
 def test_gallery_without_reviews_awaits_review(tmp_path, pipeline, one_thread, monkeypatch):
     from evidence.analysis.reliance import reliance_scores
-    from evidence.runners.reliance import head_weights
+    from evidence.runners.reliance_inputs import head_weights
 
     monkeypatch.chdir(tmp_path)  # the default reviews.yaml (relative) is absent here
     dirs = pipeline["dirs"]
