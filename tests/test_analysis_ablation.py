@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from evidence.analysis._checks import AnalysisInputError
+from evidence.analysis import AnalysisInputError
 from evidence.analysis.ablation import (CONTENT, EITHER, NEITHER, STYLE, ablation_keypoints, ablation_verdict,
                                         linear_head_keypoints, non_cue_patches, percentile_among, random_partitions,
                                         random_split_comparison, sample_quantiles, variant_accuracy,

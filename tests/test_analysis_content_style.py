@@ -149,7 +149,7 @@ def test_cluster_bootstrap_resamples_whole_clusters_and_removes_paired_noise():
     domain turns pose-to-pose variation into apparent domain variation, drawing poses
     keeps the domains paired. Planted: two atoms used equally in every domain, whose use
     varies strongly from pose to pose."""
-    from evidence.analysis._checks import cluster_weights
+    from evidence.analysis.resampling import cluster_weights
     from evidence.analysis.content_style import bootstrap_class_agreement
 
     rng = np.random.default_rng(0)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evidence.analysis._checks import AnalysisInputError
+from evidence.analysis import AnalysisInputError
 from evidence.analysis.dictionary_controls import (gain_over_baseline, grouped_variance_explained, pca_basis,
                                                    pca_variance_explained, random_dictionary_variance_explained,
                                                    residual_energy_ratio, unexplained_fraction)

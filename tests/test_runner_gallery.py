@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from evidence.analysis._checks import AnalysisInputError
+from evidence.analysis import AnalysisInputError
 from evidence.analysis.gallery import (Window, context_window, target_box, top_atoms_by_score, upsample_nearest,
                                        window_offset, window_pixels)
 from evidence.artifacts.codes import read_atom_stats

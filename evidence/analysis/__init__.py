@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import importlib
 
+from ..validation import AnalysisInputError
+
 #: public name -> defining module (relative to this package)
 _EXPORTS = {
-    "AnalysisInputError": "_checks",
     **{n: "content_style" for n in ("CVSplit", "SplitStability", "activation_rates", "bootstrap_class_agreement",
                                     "cv_split", "domain_rates", "near_threshold", "per_image_matrix")},
     **{n: "monitors" for n in ("KNNCosineMonitor", "MahalanobisMonitor", "ledoit_wolf_shrinkage",
@@ -27,7 +28,7 @@ _EXPORTS = {
                           "detection_rate_at_retention", "roc_curve")},
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = sorted([*_EXPORTS, "AnalysisInputError"])
 
 
 def __getattr__(name: str):

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..training.metrics import keypoint_errors_px, mae_px, median_px
-from ._checks import AnalysisInputError, as_generator, as_real, check_int
+from ..validation import ANALYSIS as check, AnalysisInputError
 from .pooling import CUE_PATCH
 from .reliance import reconstruct
 
@@ -83,7 +83,7 @@ def ablation_keypoints(patches, idx, val, D, atom_masks: Mapping[str, np.ndarray
     """
     # float32 tokens stay float32 (what the model produces); anything else is widened
     dtype = np.float32 if np.asarray(patches).dtype == np.float32 else np.float64
-    P = as_real(patches, "patches", ndim=3, shape_doc="[B, N, d]", dtype=dtype)
+    P = check.real(patches, "patches", ndim=3, shape_doc="[B, N, d]", dtype=dtype)
     B, N, d = P.shape
     if not 0 <= cue_patch < N:
         raise AnalysisInputError(f"cue_patch: expected a patch index in 0..{N - 1}, got {cue_patch}")
@@ -190,11 +190,11 @@ def random_partitions(pool, n_first: int, n_splits: int, seed) -> tuple[np.ndarr
     if pool.dtype != bool or pool.ndim != 1:
         raise AnalysisInputError(f"pool: expected a bool mask [K], got {pool.dtype} {pool.shape}")
     atoms = np.flatnonzero(pool)
-    n_first = check_int(n_first, "n_first", min_value=0)
-    n_splits = check_int(n_splits, "n_splits", min_value=0)
+    n_first = check.integer(n_first, "n_first", min_value=0)
+    n_splits = check.integer(n_splits, "n_splits", min_value=0)
     if n_first > atoms.size:
         raise AnalysisInputError(f"n_first: expected at most the {atoms.size} atoms of the pool, got {n_first}")
-    rng = as_generator(seed)
+    rng = check.generator(seed)
     first = np.zeros((n_splits, pool.shape[0]), bool)
     if n_splits and atoms.size:
         drawn = rng.permuted(np.broadcast_to(atoms, (n_splits, atoms.size)), axis=1)[:, :n_first]
@@ -216,13 +216,13 @@ def linear_head_keypoints(patches, idx, val, D, masks, W, readout: Callable[[np.
     original logits. Variants are read out ``max_logits // (B N n_kp)`` at a time (at least one).
     Logits are summed in float64 and handed to ``readout`` in float32, the head's own precision.
     """
-    P = as_real(patches, "patches", ndim=3, shape_doc="[B, N, d]")
+    P = check.real(patches, "patches", ndim=3, shape_doc="[B, N, d]")
     B, N, d = P.shape
     if not 0 <= cue_patch < N:
         raise AnalysisInputError(f"cue_patch: expected a patch index in 0..{N - 1}, got {cue_patch}")
     keep = non_cue_patches(N, cue_patch)
-    D = as_real(D, "D", ndim=2, shape_doc="[d, K]")
-    W = as_real(W, "W", ndim=2, shape_doc="[n_kp, d]")
+    D = check.real(D, "D", ndim=2, shape_doc="[d, K]")
+    W = check.real(W, "W", ndim=2, shape_doc="[n_kp, d]")
     if D.shape[0] != d or W.shape[1] != d:
         raise AnalysisInputError(f"D [d, K] and W [n_kp, d]: expected d = {d} (the token width of patches), "
                                  f"got shapes {D.shape} and {W.shape}")
@@ -267,7 +267,7 @@ def variant_error_sums(keypoints, target, visible, size: float) -> tuple[np.ndar
     (sums [V] in px, n visible keypoints): sums over batches divided by the summed counts give each
     variant's MAE in crop px, the definition of :func:`variant_accuracy`.
     """
-    kp = as_real(keypoints, "keypoints", ndim=4, shape_doc="[V, M, n_kp, 2]", allow_empty=True)
+    kp = check.real(keypoints, "keypoints", ndim=4, shape_doc="[V, M, n_kp, 2]", allow_empty=True)
     tgt = np.asarray(target, dtype=np.float64)
     vis = np.asarray(visible, dtype=bool)
     if kp.shape[1:] != tgt.shape or tgt.shape[:2] != vis.shape or kp.shape[-1] != 2:
@@ -284,7 +284,7 @@ def percentile_among(value: float, samples) -> float:
     value below every sample is at 0, above every sample at 100, and a tie counts half (a value
     equal to all n samples is at 50). NaN when there are no samples.
     """
-    x = as_real(samples, "samples", ndim=1, shape_doc="[n]", allow_empty=True)
+    x = check.real(samples, "samples", ndim=1, shape_doc="[n]", allow_empty=True)
     v = float(value)
     if not np.isfinite(v):
         raise AnalysisInputError(f"value: expected a finite number, got {value!r}")
@@ -300,8 +300,8 @@ def sample_quantiles(samples, levels=RANDOM_QUANTILES) -> np.ndarray:
     position ``h = (n - 1) q``, value ``x_(floor h) + (h - floor h)(x_(floor h + 1) - x_(floor h))``.
     NaN for every level when there are no samples.
     """
-    x = as_real(samples, "samples", ndim=1, shape_doc="[n]", allow_empty=True)
-    q = as_real(levels, "levels", ndim=1, shape_doc="[L]")
+    x = check.real(samples, "samples", ndim=1, shape_doc="[n]", allow_empty=True)
+    q = check.real(levels, "levels", ndim=1, shape_doc="[L]")
     if ((q < 0) | (q > 1)).any():
         raise AnalysisInputError(f"levels: expected quantile levels in [0, 1], got {q.tolist()}")
     if x.size == 0:
@@ -322,12 +322,12 @@ def random_split_comparison(rel_content: float, rel_style: float, rel_first, rel
     the two parts of one partition are complements, not independent draws). See
     :class:`RandomSplitComparison`.
     """
-    first = as_real(rel_first, "rel_first", ndim=1, shape_doc="[R]", allow_empty=True)
-    second = as_real(rel_second, "rel_second", ndim=1, shape_doc="[R]", allow_empty=True)
+    first = check.real(rel_first, "rel_first", ndim=1, shape_doc="[R]", allow_empty=True)
+    second = check.real(rel_second, "rel_second", ndim=1, shape_doc="[R]", allow_empty=True)
     if first.shape != second.shape:
         raise AnalysisInputError(f"rel_first / rel_second: expected one value per partition each, got "
                                  f"{first.shape[0]} and {second.shape[0]}")
-    pooled = check_int(n_content, "n_content", min_value=0) == check_int(n_style, "n_style", min_value=0)
+    pooled = check.integer(n_content, "n_content", min_value=0) == check.integer(n_style, "n_style", min_value=0)
     ctrl_c, ctrl_s = (np.concatenate([first, second]),) * 2 if pooled else (first, second)
     return RandomSplitComparison(ctrl_c, ctrl_s, sample_quantiles(ctrl_c, levels), sample_quantiles(ctrl_s, levels),
                                  percentile_among(rel_content, ctrl_c), percentile_among(rel_style, ctrl_s),

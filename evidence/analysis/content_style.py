@@ -25,8 +25,8 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from ._checks import (AnalysisInputError, as_generator, as_image_table, as_per_image, as_real, check_fraction,
-                      check_int, resample_weights)
+from ..validation import ANALYSIS as check, AnalysisInputError
+from .resampling import resample_weights
 
 # class codes used internally by the bootstrap (inactive, contentful, stylistic)
 _INACTIVE, _CONTENT, _STYLE = 0, 1, 2
@@ -71,8 +71,8 @@ def activation_rates(counts, n_patches) -> np.ndarray:
     (integers >= 0, at most ``n_patches[s]``); ``n_patches`` [S]: patches per domain.
     A domain with no patches has no rate and is an error.
     """
-    c = as_real(counts, "counts", ndim=2, shape_doc="[K, S]")
-    n = as_real(n_patches, "n_patches", ndim=1, shape_doc="[S]")
+    c = check.real(counts, "counts", ndim=2, shape_doc="[K, S]")
+    n = check.real(n_patches, "n_patches", ndim=1, shape_doc="[S]")
     if c.shape[1] != n.shape[0]:
         raise AnalysisInputError(
             f"counts [K, S] and n_patches [S] disagree on S: {c.shape} and {n.shape}")
@@ -107,7 +107,7 @@ def cv_split(rates) -> CVSplit:
     active & CV >= threshold. Raises :class:`AnalysisInputError` for fewer than two
     domains, NaN or out-of-range rates, or when no atom is active.
     """
-    r = as_real(rates, "rates", ndim=2, shape_doc="[K, S]")
+    r = check.real(rates, "rates", ndim=2, shape_doc="[K, S]")
     if r.shape[1] < 2:
         raise AnalysisInputError(
             f"rates: a CV across domains needs at least two domains (columns), got shape {r.shape}")
@@ -129,8 +129,8 @@ def near_threshold(cv, threshold: float, rel: float = 0.05) -> np.ndarray:
     These are the atoms whose class a small change in the data could flip; NaN CVs
     (inactive atoms) are never near. ``near_threshold(...).sum()`` is the count to report.
     """
-    cv = as_real(cv, "cv", ndim=1, shape_doc="[K]", finite=False)
-    rel = check_fraction(rel, "rel", open_low=False)
+    cv = check.real(cv, "cv", ndim=1, shape_doc="[K]", finite=False)
+    rel = check.fraction(rel, "rel", open_low=False)
     if not np.isfinite(threshold) or threshold < 0:
         raise AnalysisInputError(f"threshold: expected a finite CV >= 0, got {threshold!r}")
     with np.errstate(invalid="ignore"):
@@ -147,10 +147,10 @@ def per_image_matrix(image_ids, atom_ids, n_images: int, n_atoms: int, values=No
     the codes should have one entry per (patch, atom) (see
     :func:`evidence.sparse.merge_duplicates`: matching pursuit may pick an atom twice).
     """
-    n_images = check_int(n_images, "n_images", min_value=1)
-    n_atoms = check_int(n_atoms, "n_atoms", min_value=1)
-    img = as_real(image_ids, "image_ids", ndim=1, shape_doc="[n_codes]", dtype=np.int64, allow_empty=True)
-    atm = as_real(atom_ids, "atom_ids", ndim=1, shape_doc="[n_codes]", dtype=np.int64, allow_empty=True)
+    n_images = check.integer(n_images, "n_images", min_value=1)
+    n_atoms = check.integer(n_atoms, "n_atoms", min_value=1)
+    img = check.real(image_ids, "image_ids", ndim=1, shape_doc="[n_codes]", dtype=np.int64, allow_empty=True)
+    atm = check.real(atom_ids, "atom_ids", ndim=1, shape_doc="[n_codes]", dtype=np.int64, allow_empty=True)
     if img.shape != atm.shape:
         raise AnalysisInputError(f"image_ids and atom_ids must have one entry per code, got {img.shape} "
                                  f"and {atm.shape}")
@@ -161,7 +161,7 @@ def per_image_matrix(image_ids, atom_ids, n_images: int, n_atoms: int, values=No
     if values is None:
         v = np.ones(img.shape[0])
     else:
-        v = as_real(values, "values", ndim=1, shape_doc="[n_codes]", allow_empty=True)
+        v = check.real(values, "values", ndim=1, shape_doc="[n_codes]", allow_empty=True)
         if v.shape != img.shape:
             raise AnalysisInputError(f"values: expected one value per code ({img.shape[0]}), got {v.shape[0]}")
     m = sp.csr_matrix((v, (img, atm)), shape=(n_images, n_atoms), dtype=np.float64)
@@ -196,8 +196,8 @@ def domain_rates(counts, n_patches, domain) -> np.ndarray:
     ``n_patches`` [n_images] (non-cue) patches per image, ``domain`` [n_images] ids
     0..S-1: rate = the domain's summed counts / the domain's summed patches.
     """
-    n_p, dom, S = as_image_table(n_patches, domain)
-    m = as_per_image(counts, "counts", n_p.shape[0])
+    n_p, dom, S = check.image_table(n_patches, domain)
+    m = check.per_image(counts, "counts", n_p.shape[0])
     sums = DomainBlocks(m, dom, S).sums(np.ones((1, n_p.size)))[0]
     return activation_rates(sums, np.bincount(dom, weights=n_p, minlength=S))
 
@@ -230,22 +230,22 @@ def bootstrap_class_agreement(counts, n_patches, domain, *, B: int = 200, seed=0
 
     With ``clusters`` [n_images] (ids), whole clusters are resampled instead (for images
     that are not independent: one camera pose rendered in every domain, the frames of one
-    approach), see :func:`evidence.analysis._checks.cluster_weights`.
+    approach), see :func:`evidence.analysis.resampling.cluster_weights`.
 
     An atom active on the full sample but inactive in a resample counts as a disagreement.
     Cost: about nnz(counts) x B multiply-adds, in chunks of ``chunk`` resamples.
     """
-    n_p, dom, S = as_image_table(n_patches, domain)
-    m = as_per_image(counts, "counts", n_p.shape[0])
-    B = check_int(B, "B", min_value=1)
-    chunk = check_int(chunk, "chunk", min_value=1)
-    min_agreement = check_fraction(min_agreement, "min_agreement")
+    n_p, dom, S = check.image_table(n_patches, domain)
+    m = check.per_image(counts, "counts", n_p.shape[0])
+    B = check.integer(B, "B", min_value=1)
+    chunk = check.integer(chunk, "chunk", min_value=1)
+    min_agreement = check.fraction(min_agreement, "min_agreement")
     if S < 2:
         raise AnalysisInputError("domain: the split needs images of at least two domains")
     blocks = DomainBlocks(m, dom, S)
     full = cv_split(domain_rates(m, n_p, dom))
     ref = _class_codes(full)
-    rng = as_generator(seed)
+    rng = check.generator(seed)
     agree = np.zeros(m.shape[1])
     thresholds = np.empty(B)
     for start in range(0, B, chunk):

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import AnalysisInputError
+from ..validation import ANALYSIS as check, AnalysisInputError
 
 #: rows per float64 block: memory stays O(block * d) beyond the inputs
 _BLOCK = 8192
@@ -81,8 +81,7 @@ def pca_basis(Z_fit, rank: int, *, centred: bool = True) -> tuple[np.ndarray, np
     than the fitting tokens span, so no direction is chosen without data.
     """
     Z = _matrix(Z_fit, "Z_fit")
-    if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or rank < 1:
-        raise AnalysisInputError(f"rank: expected an integer >= 1, got {rank!r}")
+    rank = check.integer(rank, "rank", min_value=1)
     n, d = Z.shape
     r = int(min(rank, d, n - 1 if centred else n))
     if r < 1:
@@ -137,9 +136,8 @@ def random_dictionary_variance_explained(Z_eval, n_atoms: int, k: int, seed: int
     from ..sparse import SparseInputError, random_dictionary, sparse_encode, variance_explained
 
     Z = _matrix(Z_eval, "Z_eval")
-    for name, v, lo in (("n_atoms", n_atoms, 1), ("k", k, 1)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-            raise AnalysisInputError(f"{name}: expected an integer >= {lo}, got {v!r}")
+    n_atoms = check.integer(n_atoms, "n_atoms", min_value=1)
+    k = check.integer(k, "k", min_value=1)
     if k > n_atoms:
         raise AnalysisInputError(f"k: expected at most n_atoms={n_atoms}, got {k}")
     D = random_dictionary(Z.shape[1], int(n_atoms), int(seed))
@@ -183,8 +181,7 @@ def grouped_variance_explained(Z, residual_sq, groups, n_groups: int) -> tuple[n
     """
     Z, r = _residuals(Z, residual_sq)
     g = np.asarray(groups)
-    if isinstance(n_groups, bool) or not isinstance(n_groups, (int, np.integer)) or n_groups < 1:
-        raise AnalysisInputError(f"n_groups: expected an integer >= 1, got {n_groups!r}")
+    n_groups = check.integer(n_groups, "n_groups", min_value=1)
     if g.shape != (Z.shape[0],) or g.dtype.kind not in "iu":
         raise AnalysisInputError(f"groups: expected integer group ids of shape [{Z.shape[0]}], got {g.shape} {g.dtype}")
     if g.size and (g.min() < 0 or g.max() >= n_groups):

@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._checks import AnalysisInputError
+from ..validation import ANALYSIS as check, AnalysisInputError
 
 
 class Enrichment(NamedTuple):
@@ -65,9 +65,7 @@ def hypergeom_sf_at_least(x: int, N: int, C: int, n: int) -> float:
     """
     from scipy.stats import hypergeom
 
-    for name, v in (("x", x), ("N", N), ("C", C), ("n", n)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-            raise AnalysisInputError(f"{name}: expected an integer, got {v!r}")
+    x, N, C, n = (check.integer(v, name) for name, v in (("x", x), ("N", N), ("C", C), ("n", n)))
     if N < 0 or not 0 <= C <= N or not 0 <= n <= N:
         raise AnalysisInputError(f"expected 0 <= C <= N and 0 <= n <= N, got N={N}, C={C}, n={n}")
     if x <= 0:

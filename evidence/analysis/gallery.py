@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._checks import AnalysisInputError, as_real, check_int
+from ..validation import ANALYSIS as check, AnalysisInputError
 
 
 class Window(NamedTuple):
@@ -30,9 +30,9 @@ def context_window(grid: int, patch_index: int, radius: int = 1) -> Window:
     the window is cut, not shifted, so the target patch keeps its place relative to its
     neighbours and the window can be smaller than ``2 radius + 1`` on that side.
     """
-    grid = check_int(grid, "grid", min_value=1)
-    radius = check_int(radius, "radius", min_value=0)
-    p = check_int(patch_index, "patch_index", min_value=0)
+    grid = check.integer(grid, "grid", min_value=1)
+    radius = check.integer(radius, "radius", min_value=0)
+    p = check.integer(patch_index, "patch_index", min_value=0)
     if p >= grid * grid:
         raise AnalysisInputError(f"patch_index: expected 0..{grid * grid - 1} on a {grid}x{grid} grid, got {p}")
     r, c = divmod(p, grid)
@@ -41,7 +41,7 @@ def context_window(grid: int, patch_index: int, radius: int = 1) -> Window:
 
 def window_pixels(window: Window, patch_px: int) -> tuple[slice, slice]:
     """Row and column pixel slices of ``window`` in the crop (patch side ``patch_px``)."""
-    P = check_int(patch_px, "patch_px", min_value=1)
+    P = check.integer(patch_px, "patch_px", min_value=1)
     return slice(window.row0 * P, window.row1 * P), slice(window.col0 * P, window.col1 * P)
 
 
@@ -66,7 +66,7 @@ def window_offset(window: Window, grid: int, patch_index: int, radius: int = 1) 
 
 def upsample_nearest(image, factor: int) -> np.ndarray:
     """``image`` [H, W, ...] repeated ``factor`` times along both axes (nearest neighbour, no blending)."""
-    factor = check_int(factor, "factor", min_value=1)
+    factor = check.integer(factor, "factor", min_value=1)
     a = np.asarray(image)
     if a.ndim < 2:
         raise AnalysisInputError(f"image: expected [H, W, ...], got shape {a.shape}")
@@ -79,11 +79,11 @@ def top_atoms_by_score(scores, mask, n: int) -> np.ndarray:
     ``scores`` [K] float (e.g. reliance scores); ``mask`` [K] bool (e.g. the contentful
     atoms). Highest score first, ties by lower id; fewer than ``n`` when fewer qualify.
     """
-    s = as_real(scores, "scores", ndim=1, shape_doc="[K]")
+    s = check.real(scores, "scores", ndim=1, shape_doc="[K]")
     m = np.asarray(mask)
     if m.dtype != bool or m.shape != s.shape:
         raise AnalysisInputError(f"mask: expected a bool mask of shape {s.shape}, got {m.dtype} {m.shape}")
-    n = check_int(n, "n", min_value=0)
+    n = check.integer(n, "n", min_value=0)
     ids = np.flatnonzero(m)
     order = np.lexsort((ids, -s[ids]))  # primary key: score descending; then id ascending
     return ids[order][:n]

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import expit
 
-from ._checks import AnalysisInputError
+from ..validation import AnalysisInputError
 
 
 def _check_monitor(atoms, beta, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:

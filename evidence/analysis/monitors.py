@@ -13,11 +13,11 @@ import numbers
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from ._checks import AnalysisInputError, as_real, check_fraction, check_int
+from ..validation import ANALYSIS as check, AnalysisInputError
 
 
 def _as_samples(X, name: str, d: int | None = None) -> np.ndarray:
-    X = as_real(X, name, ndim=2, shape_doc="[n, d]")
+    X = check.real(X, name, ndim=2, shape_doc="[n, d]")
     if d is not None and X.shape[1] != d:
         raise AnalysisInputError(f"{name}: the monitor was fitted on d={d} features, got shape {X.shape}")
     return X
@@ -63,7 +63,7 @@ class MahalanobisMonitor:
                                                 and not isinstance(shrinkage, bool))):
             raise AnalysisInputError(f"shrinkage: expected 'ledoit-wolf' or a number in [0, 1], got {shrinkage!r}")
         if shrinkage != "ledoit-wolf":
-            shrinkage = check_fraction(shrinkage, "shrinkage", open_low=False)
+            shrinkage = check.fraction(shrinkage, "shrinkage", open_low=False)
         self.shrinkage = shrinkage
 
     def fit(self, X) -> "MahalanobisMonitor":
@@ -109,8 +109,8 @@ class KNNCosineMonitor:
     """
 
     def __init__(self, k: int = 5, chunk: int = 2048):
-        self.k = check_int(k, "k", min_value=1)
-        self.chunk = check_int(chunk, "chunk", min_value=1)
+        self.k = check.integer(k, "k", min_value=1)
+        self.chunk = check.integer(chunk, "chunk", min_value=1)
 
     @staticmethod
     def _unit(X: np.ndarray, name: str) -> np.ndarray:
@@ -152,7 +152,7 @@ def softargmax_entropy(alpha) -> np.ndarray:
     (confident) head has low entropy, so the score is ``-mean_k H_k``: higher = more
     in-scope, between ``-log N`` and 0.
     """
-    a = as_real(alpha, "alpha", ndim=3, shape_doc="[n, N, K]")
+    a = check.real(alpha, "alpha", ndim=3, shape_doc="[n, N, K]")
     if (a < 0).any():
         raise AnalysisInputError("alpha: soft-argmax weights must be >= 0")
     sums = a.sum(1)

@@ -27,7 +27,7 @@ import scipy.sparse as sp
 from scipy.optimize import minimize
 from scipy.special import expit
 
-from ._checks import AnalysisInputError, as_labels
+from ..validation import ANALYSIS as check, AnalysisInputError
 
 SELECT_TOL = 1e-8  # beta_j above this counts as selected (reported in info)
 
@@ -115,7 +115,7 @@ def fit_constrained_l1_logreg(A, y, lam: float, init=None, *, tol: float = SELEC
     leaves the intercept-only fit.
     """
     M = _as_support(A)
-    yv = as_labels(y, "y", M.shape[0]).astype(np.float64)
+    yv = check.labels(y, "y", M.shape[0]).astype(np.float64)
     if yv.all() or not yv.any():
         raise AnalysisInputError(
             f"y: the fit needs both in-scope (1) and out-of-scope (0) samples, got {int(yv.sum())} of {yv.size} ones")

@@ -20,7 +20,7 @@ from scipy.optimize import minimize
 from scipy.special import expit
 from scipy.stats import spearmanr
 
-from ._checks import AnalysisInputError, as_generator, as_labels, as_real, check_int
+from ..validation import ANALYSIS as check, AnalysisInputError
 
 
 class PlantedRates(NamedTuple):
@@ -100,9 +100,9 @@ def planted_cv_rates(K: int, S: int, n_content: int, seed=0, *, rate_range=(0.01
     truth, so only ``n_content = K // 2`` admits a perfect recovery; other shares
     measure what the rule gets wrong.
     """
-    K = check_int(K, "K", min_value=2)
-    S = check_int(S, "S", min_value=2)
-    n_content = check_int(n_content, "n_content", min_value=0)
+    K = check.integer(K, "K", min_value=2)
+    S = check.integer(S, "S", min_value=2)
+    n_content = check.integer(n_content, "n_content", min_value=0)
     if n_content > K:
         raise AnalysisInputError(f"n_content: at most K={K} atoms can be planted, got {n_content}")
     lo, hi = rate_range
@@ -113,7 +113,7 @@ def planted_cv_rates(K: int, S: int, n_content: int, seed=0, *, rate_range=(0.01
     if not 0 <= noise <= 0.5 or not 0 <= leak_lo <= leak_hi < 1:
         raise AnalysisInputError(f"noise in [0, 0.5] and leak (or its range) in [0, 1) expected, got {noise}, "
                                  f"{leak}")
-    rng = as_generator(seed)
+    rng = check.generator(seed)
     base = np.exp(rng.uniform(np.log(lo), np.log(hi), size=K))
     content = np.zeros(K, bool)
     content[rng.permutation(K)[:n_content]] = True
@@ -135,8 +135,8 @@ def median_split(statistic, active) -> np.ndarray:
     place of the CV; ``active`` [K] bool. A control: on a well-posed planted problem a
     split on the std alone or on max/min should do worse than the CV.
     """
-    stat = as_real(statistic, "statistic", ndim=1, shape_doc="[K]", finite=False)
-    act = as_labels(active, "active", stat.shape[0])
+    stat = check.real(statistic, "statistic", ndim=1, shape_doc="[K]", finite=False)
+    act = check.labels(active, "active", stat.shape[0])
     if not act.any():
         raise AnalysisInputError("active: no atom is active, there is nothing to split")
     thr = float(np.median(stat[act]))
@@ -151,7 +151,7 @@ def dispersion(rates, kind: str) -> np.ndarray:
     NaN where it never fires). The alternatives to the CV that :func:`median_split` is
     run on.
     """
-    r = as_real(rates, "rates", ndim=2, shape_doc="[K, S]")
+    r = check.real(rates, "rates", ndim=2, shape_doc="[K, S]")
     if kind == "std":
         return r.std(1)
     if kind == "maxmin":
@@ -166,11 +166,11 @@ def sample_counts(rates, n_patches, seed=0) -> np.ndarray:
     Feeds :func:`evidence.analysis.content_style.activation_rates` so that the split is
     qualified with sampling noise, as on real data.
     """
-    r = as_real(rates, "rates", ndim=2, shape_doc="[K, S]")
-    n = as_real(n_patches, "n_patches", ndim=1, shape_doc="[S]", dtype=np.int64)
+    r = check.real(rates, "rates", ndim=2, shape_doc="[K, S]")
+    n = check.real(n_patches, "n_patches", ndim=1, shape_doc="[S]", dtype=np.int64)
     if n.shape[0] != r.shape[1]:
         raise AnalysisInputError(f"n_patches: expected one count per domain ({r.shape[1]}), got {n.shape[0]}")
-    return as_generator(seed).binomial(n[None, :], r)
+    return check.generator(seed).binomial(n[None, :], r)
 
 
 def precision_recall(pred, true) -> tuple[float, float]:
@@ -178,8 +178,8 @@ def precision_recall(pred, true) -> tuple[float, float]:
 
     Precision is NaN when nothing is predicted, recall NaN when nothing is true.
     """
-    p = as_labels(pred, "pred")
-    t = as_labels(true, "true", p.shape[0])
+    p = check.labels(pred, "pred")
+    t = check.labels(true, "true", p.shape[0])
     tp = float((p & t).sum())
     precision = tp / p.sum() if p.any() else float("nan")
     recall = tp / t.sum() if t.any() else float("nan")
@@ -212,9 +212,9 @@ def planted_reliance_problem(d: int, K: int, seed=0, *, head_scale: float = 2.0)
     the formula's arithmetic only; whether the score predicts what removing an atom
     does is :func:`planted_head_problem` with :func:`atom_ablation_effects`.
     """
-    d = check_int(d, "d", min_value=5)
-    K = check_int(K, "K", min_value=2)
-    rng = as_generator(seed)
+    d = check.integer(d, "d", min_value=5)
+    K = check.integer(K, "K", min_value=2)
+    rng = check.generator(seed)
     W, D, norms = _head_and_atoms(rng, d, K, head_scale, 0.05)
     mean_abs = rng.uniform(0.01, 1.0, size=K)
     true = norms * mean_abs
@@ -236,11 +236,11 @@ def planted_head_problem(n_images: int, grid: int, d: int, K: int, k: int, seed=
     keypoints is not planted: it follows from the head and is measured by removing
     each atom (:func:`atom_ablation_effects`).
     """
-    n_images = check_int(n_images, "n_images", min_value=1)
-    grid = check_int(grid, "grid", min_value=2)
-    d = check_int(d, "d", min_value=5)
-    K = check_int(K, "K", min_value=2)
-    k = check_int(k, "k", min_value=1)
+    n_images = check.integer(n_images, "n_images", min_value=1)
+    grid = check.integer(grid, "grid", min_value=2)
+    d = check.integer(d, "d", min_value=5)
+    K = check.integer(K, "K", min_value=2)
+    k = check.integer(k, "k", min_value=1)
     if k > K:
         raise AnalysisInputError(f"k: at most K={K} atoms per code, got {k}")
     if not 0 <= cue_patch < grid * grid:
@@ -249,7 +249,7 @@ def planted_head_problem(n_images: int, grid: int, d: int, K: int, k: int, seed=
     if not 0 < c_low <= 1 or not 0 <= rate_decades <= 6 or not 0 < m_lo <= m_hi:
         raise AnalysisInputError(f"c_low in (0, 1], rate_decades in [0, 6] and 0 < magnitude low <= high expected, "
                                  f"got {c_low}, {rate_decades}, {magnitude_range}")
-    rng = as_generator(seed)
+    rng = check.generator(seed)
     W, D, norms = _head_and_atoms(rng, d, K, head_scale, c_low)
     log_w = rng.uniform(0.0, rate_decades * np.log(10), size=K)
     magnitude = np.exp(rng.uniform(np.log(m_lo), np.log(m_hi), size=K))
@@ -287,13 +287,13 @@ def atom_ablation_effects(W, D, idx, val, n_images: int, grid: int, cue_patch: i
     logits are built in logit space (``W`` times a reconstruction is the sum of the code
     entries' ``x W d_j``), independently of :mod:`evidence.analysis.ablation`.
     """
-    W = as_real(W, "W", ndim=2, shape_doc="[4, d]")
-    D = as_real(D, "D", ndim=2, shape_doc="[d, K]")
-    n_images = check_int(n_images, "n_images", min_value=1)
-    grid = check_int(grid, "grid", min_value=2)
+    W = check.real(W, "W", ndim=2, shape_doc="[4, d]")
+    D = check.real(D, "D", ndim=2, shape_doc="[d, K]")
+    n_images = check.integer(n_images, "n_images", min_value=1)
+    grid = check.integer(grid, "grid", min_value=2)
     N = grid * grid
     idx = np.asarray(idx)
-    v = as_real(val, "val", ndim=2, shape_doc="[n_images * (N - 1), k]")
+    v = check.real(val, "val", ndim=2, shape_doc="[n_images * (N - 1), k]")
     if W.shape[1] != D.shape[0]:
         raise AnalysisInputError(f"W [4, d] and D [d, K] disagree on d: {W.shape} and {D.shape}")
     if idx.shape != v.shape or idx.shape[0] != n_images * (N - 1):
@@ -337,8 +337,8 @@ def atom_ablation_effects(W, D, idx, val, n_images: int, grid: int, cue_patch: i
 
 def spearman(a, b) -> float:
     """Spearman rank correlation of ``a`` [n] and ``b`` [n] (average ranks for ties)."""
-    x = as_real(a, "a", ndim=1, shape_doc="[n]")
-    y = as_real(b, "b", ndim=1, shape_doc="[n]")
+    x = check.real(a, "a", ndim=1, shape_doc="[n]")
+    y = check.real(b, "b", ndim=1, shape_doc="[n]")
     if x.shape != y.shape or x.size < 2:
         raise AnalysisInputError(f"a and b: expected two arrays of the same length >= 2, got {x.shape}, {y.shape}")
     return float(spearmanr(x, y).statistic)
@@ -356,14 +356,14 @@ def planted_logreg(n: int, K: int, n_true: int, seed=0, *, p_active: float = 0.1
     sign-constrained fit (``beta >= 0``) must leave the negative features at 0, where
     an unconstrained L1 fit selects them.
     """
-    n = check_int(n, "n", min_value=2)
-    K = check_int(K, "K", min_value=1)
-    n_true = check_int(n_true, "n_true", min_value=1)
-    n_negative = check_int(n_negative, "n_negative", min_value=0)
+    n = check.integer(n, "n", min_value=2)
+    K = check.integer(K, "K", min_value=1)
+    n_true = check.integer(n_true, "n_true", min_value=1)
+    n_negative = check.integer(n_negative, "n_negative", min_value=0)
     if n_true + n_negative > K:
         raise AnalysisInputError(f"n_true + n_negative: at most K={K} features carry an effect, got "
                                  f"{n_true} + {n_negative}")
-    rng = as_generator(seed)
+    rng = check.generator(seed)
     perm = rng.permutation(K)
     support = np.zeros(K, bool)
     support[perm[:n_true]] = True
@@ -387,7 +387,7 @@ def unconstrained_l1_logreg(A, y, lam: float, *, tol: float = 1e-8) -> tuple[flo
     M = np.asarray(A, dtype=np.float64)
     if M.ndim != 2:
         raise AnalysisInputError(f"A: expected [n, K], got shape {M.shape}")
-    yv = as_labels(y, "y", M.shape[0]).astype(np.float64)
+    yv = check.labels(y, "y", M.shape[0]).astype(np.float64)
     if yv.all() or not yv.any():
         raise AnalysisInputError("y: the fit needs both classes")
     n, K = M.shape
@@ -412,8 +412,8 @@ def auroc_pairwise(scores, labels) -> float:
     Independent of :func:`evidence.analysis.roc.auroc` (no ranks, no sorting); meant for
     qualification on a few thousand samples at most.
     """
-    s = as_real(scores, "scores", ndim=1, shape_doc="[n]")
-    y = as_labels(labels, "labels", s.shape[0])
+    s = check.real(scores, "scores", ndim=1, shape_doc="[n]")
+    y = check.labels(labels, "labels", s.shape[0])
     pos, neg = s[y], s[~y]
     if pos.size == 0 or neg.size == 0:
         raise AnalysisInputError("labels: the AUROC needs both classes")

@@ -17,9 +17,9 @@ from typing import NamedTuple
 import numpy as np
 
 from ..sparse import reconstruct as _sparse_reconstruct
-from ._checks import (AnalysisInputError, as_generator, as_image_table, as_per_image, as_real, check_fraction,
-                      check_int, resample_weights)
+from ..validation import ANALYSIS as check, AnalysisInputError
 from .content_style import _CONTENT, DomainBlocks, _classes
+from .resampling import resample_weights
 
 
 class ShareInterval(NamedTuple):
@@ -42,8 +42,8 @@ class ShareInterval(NamedTuple):
 
 def head_norms(W, D) -> np.ndarray:
     """``||W d_j||_2`` [K] float64 for head ``W`` [4, d] and dictionary ``D`` [d, K]."""
-    W = as_real(W, "W", ndim=2, shape_doc="[4, d]")
-    D = as_real(D, "D", ndim=2, shape_doc="[d, K]")
+    W = check.real(W, "W", ndim=2, shape_doc="[4, d]")
+    D = check.real(D, "D", ndim=2, shape_doc="[d, K]")
     if W.shape[1] != D.shape[0]:
         raise AnalysisInputError(
             f"W [4, d] and D [d, K] disagree on d: {W.shape} and {D.shape} (atoms are the columns of D)")
@@ -58,7 +58,7 @@ def reliance_scores(W, D, mean_abs) -> np.ndarray:
     (patches where the atom is unused count as 0). Units: logit change per patch.
     """
     norms = head_norms(W, D)
-    m = as_real(mean_abs, "mean_abs", ndim=1, shape_doc="[K]")
+    m = check.real(mean_abs, "mean_abs", ndim=1, shape_doc="[K]")
     if m.shape[0] != norms.shape[0]:
         raise AnalysisInputError(f"mean_abs: expected one value per atom ({norms.shape[0]}), got {m.shape[0]}")
     if (m < 0).any():
@@ -73,10 +73,10 @@ def mean_abs_per_atom(abs_sums, n_patches) -> np.ndarray:
     (non-cue) patches; ``n_patches`` [n_images]. Patches where atom ``j`` is unused count
     as zeros, which is what the reliance score needs.
     """
-    n_p = as_real(n_patches, "n_patches", ndim=1, shape_doc="[n_images]")
+    n_p = check.real(n_patches, "n_patches", ndim=1, shape_doc="[n_images]")
     if (n_p <= 0).any():
         raise AnalysisInputError("n_patches: every image needs at least one patch")
-    a = as_per_image(abs_sums, "abs_sums", n_p.shape[0])
+    a = check.per_image(abs_sums, "abs_sums", n_p.shape[0])
     return np.asarray(a.sum(0)).ravel() / n_p.sum()
 
 
@@ -86,7 +86,7 @@ def content_share(scores, contentful) -> float:
     ``scores`` [K] >= 0 (from :func:`reliance_scores`); ``contentful`` [K] bool. A zero
     total (no atom carries any score) has no share and is an error.
     """
-    s = as_real(scores, "scores", ndim=1, shape_doc="[K]")
+    s = check.real(scores, "scores", ndim=1, shape_doc="[K]")
     c = np.asarray(contentful)
     if c.dtype != bool or c.shape != s.shape:
         raise AnalysisInputError(f"contentful: expected a bool mask of shape {s.shape}, got {c.dtype} {c.shape}")
@@ -105,7 +105,7 @@ def cumulative_reliance(scores) -> tuple[np.ndarray, np.ndarray]:
     ``cumulative`` [K] float64 with ``cumulative[i]`` = share of the total score held by
     the ``i + 1`` top atoms (ends at 1).
     """
-    s = as_real(scores, "scores", ndim=1, shape_doc="[K]")
+    s = check.real(scores, "scores", ndim=1, shape_doc="[K]")
     if (s < 0).any() or s.sum() <= 0:
         raise AnalysisInputError("scores: expected reliance scores >= 0 with a positive total")
     order = np.argsort(-s, kind="stable")
@@ -171,7 +171,7 @@ class SampleSpread(NamedTuple):
 
 def _labelled_scores(scores, contentful, eligible) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Checked ``scores`` [K] (>= 0, positive total), ``contentful`` [K] and ``eligible`` [K] bool masks."""
-    s = as_real(scores, "scores", ndim=1, shape_doc="[K]")
+    s = check.real(scores, "scores", ndim=1, shape_doc="[K]")
     if (s < 0).any() or s.sum() <= 0:
         raise AnalysisInputError("scores: expected reliance scores >= 0 with a positive total")
     masks = []
@@ -231,9 +231,9 @@ def content_share_permutation_test(scores, contentful, eligible=None, *, n_permu
     Works ``chunk`` assignments at a time ([chunk, A] booleans).
     """
     s, c, e = _labelled_scores(scores, contentful, eligible)
-    n_permutations = check_int(n_permutations, "n_permutations", min_value=1)
-    chunk = check_int(chunk, "chunk", min_value=1)
-    rng = as_generator(seed)
+    n_permutations = check.integer(n_permutations, "n_permutations", min_value=1)
+    chunk = check.integer(chunk, "chunk", min_value=1)
+    rng = check.generator(seed)
     total = s.sum()
     observed = float(s[c].sum() / total)
     v = s[e] / total
@@ -255,7 +255,7 @@ def flipped_shares(scores, contentful, eligible=None, top_n: int = 10) -> FlipRa
     (fewer than ``top_n`` rows when fewer atoms are eligible).
     """
     s, c, e = _labelled_scores(scores, contentful, eligible)
-    top_n = check_int(top_n, "top_n", min_value=1)
+    top_n = check.integer(top_n, "top_n", min_value=1)
     total = s.sum()
     share = s[c].sum() / total
     order = np.argsort(-s, kind="stable")
@@ -271,7 +271,7 @@ def sample_spread(samples) -> SampleSpread:
     Descriptive only: a large share of the values on each side of the midpoint, or a gap
     that is a large part of the range, says the values gather in separate groups.
     """
-    x = np.sort(as_real(samples, "samples", ndim=1, shape_doc="[B]"))
+    x = np.sort(check.real(samples, "samples", ndim=1, shape_doc="[B]"))
     lo, hi = float(x[0]), float(x[-1])
     mid = (lo + hi) / 2
     if x.size > 1:
@@ -312,17 +312,17 @@ def bootstrap_content_share(abs_sums, n_patches, domain, norms, *, contentful=No
     if (contentful is None) == (counts is None):
         raise AnalysisInputError("give exactly one of contentful (fixed split) or counts (split recomputed "
                                  "in every resample)")
-    n_p, dom, S = as_image_table(n_patches, domain)
-    a = as_per_image(abs_sums, "abs_sums", n_p.shape[0])
-    nrm = as_real(norms, "norms", ndim=1, shape_doc="[K]")
+    n_p, dom, S = check.image_table(n_patches, domain)
+    a = check.per_image(abs_sums, "abs_sums", n_p.shape[0])
+    nrm = check.real(norms, "norms", ndim=1, shape_doc="[K]")
     if nrm.shape[0] != a.shape[1]:
         raise AnalysisInputError(f"norms: expected one value per atom ({a.shape[1]}), got {nrm.shape[0]}")
-    B = check_int(B, "B", min_value=1)
-    level = check_fraction(level, "level")
-    chunk = check_int(chunk, "chunk", min_value=1)
+    B = check.integer(B, "B", min_value=1)
+    level = check.fraction(level, "level")
+    chunk = check.integer(chunk, "chunk", min_value=1)
     abs_blocks = DomainBlocks(a, dom, S)
     if counts is not None:
-        count_blocks = DomainBlocks(as_per_image(counts, "counts", n_p.shape[0]), dom, S)
+        count_blocks = DomainBlocks(check.per_image(counts, "counts", n_p.shape[0]), dom, S)
     else:
         fixed = np.asarray(contentful)
         if fixed.dtype != bool or fixed.shape != (a.shape[1],):
@@ -349,7 +349,7 @@ def bootstrap_content_share(abs_sums, n_patches, domain, norms, *, contentful=No
                 tracked_ids.size and (tracked_ids.min() < 0 or tracked_ids.max() >= a.shape[1])):
             raise AnalysisInputError(f"track: expected a 1-D array of integer atom ids in 0..{a.shape[1] - 1}")
     estimate = float(shares(np.ones((1, n_p.size)))[0][0])
-    rng = as_generator(seed)
+    rng = check.generator(seed)
     parts = [shares(resample_weights(dom, S, min(chunk, B - s), rng, clusters)) for s in range(0, B, chunk)]
     samples = np.concatenate([p[0] for p in parts])
     lo, hi = np.quantile(samples, [(1 - level) / 2, (1 + level) / 2])

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.stats import rankdata
 
-from ._checks import AnalysisInputError, as_generator, as_labels, as_real, check_fraction, check_int
+from ..validation import ANALYSIS as check, AnalysisInputError
 
 
 class AurocInterval(NamedTuple):
@@ -37,8 +37,8 @@ class RetentionPoint(NamedTuple):
 
 
 def _scores_labels(scores, labels) -> tuple[np.ndarray, np.ndarray]:
-    s = as_real(scores, "scores", ndim=1, shape_doc="[n]")
-    y = as_labels(labels, "labels", s.shape[0])
+    s = check.real(scores, "scores", ndim=1, shape_doc="[n]")
+    y = check.labels(labels, "labels", s.shape[0])
     n_pos = int(y.sum())
     if n_pos == 0 or n_pos == y.size:
         raise AnalysisInputError(
@@ -98,10 +98,10 @@ def bootstrap_auroc_ci(scores, labels, B: int = 1000, seed=0, level: float = 0.9
     ``chunk`` is (a memory knob only). Each resample costs O(n), no sort.
     """
     s, y = _scores_labels(scores, labels)
-    B = check_int(B, "B", min_value=1)
-    level = check_fraction(level, "level")
-    chunk = check_int(chunk, "chunk", min_value=1)
-    rng = as_generator(seed)
+    B = check.integer(B, "B", min_value=1)
+    level = check.fraction(level, "level")
+    chunk = check.integer(chunk, "chunk", min_value=1)
+    rng = check.generator(seed)
     # a resample's AUROC only needs the weight drawn at each distinct score per class: with
     # the negatives' weights summed below each score it is one dot product, no sort
     values, inverse = np.unique(s, return_inverse=True)
@@ -180,9 +180,9 @@ def bootstrap_auroc_difference(scores_a, scores_b, labels, B: int = 1000, seed=0
     """
     sa, y = _scores_labels(scores_a, labels)
     sb, _ = _scores_labels(scores_b, labels)
-    B = check_int(B, "B", min_value=1)
-    level = check_fraction(level, "level")
-    rng = as_generator(seed)
+    B = check.integer(B, "B", min_value=1)
+    level = check.fraction(level, "level")
+    rng = check.generator(seed)
     ua = np.unique(sa, return_inverse=True)[1]
     ub = np.unique(sb, return_inverse=True)[1]
     Ua, Ub = int(ua.max()) + 1, int(ub.max()) + 1
@@ -229,9 +229,9 @@ def detection_rate_at_retention(scores_in, scores_out, retention: float = 0.95) 
     Ties at the threshold are kept, so the kept share can exceed ``retention``.
     ``detection_rate`` = share of ``scores_out`` strictly below the threshold.
     """
-    s_in = np.sort(as_real(scores_in, "scores_in", ndim=1, shape_doc="[n_in]"))
-    s_out = as_real(scores_out, "scores_out", ndim=1, shape_doc="[n_out]")
-    retention = check_fraction(retention, "retention")
+    s_in = np.sort(check.real(scores_in, "scores_in", ndim=1, shape_doc="[n_in]"))
+    s_out = check.real(scores_out, "scores_out", ndim=1, shape_doc="[n_out]")
+    retention = check.fraction(retention, "retention")
     # the tiny slack keeps e.g. (1 - 0.95) * 100 from rounding down to 4
     m = min(int(math.floor((1.0 - retention) * s_in.size + 1e-9)), s_in.size - 1)
     thr = float(s_in[m])

@@ -13,6 +13,10 @@ import numpy as np
 
 from ..errors import ArtifactError
 from ..fsutil import atomic_path
+from ..validation import Checks
+
+#: the shared array checks, raising the artifact layer's error
+_CHECKS = Checks(ArtifactError)
 
 #: every member gets this timestamp, so the same arrays give the same bytes
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -145,25 +149,12 @@ def read_npz(path: str | Path, what: str, required: tuple[str, ...], stage: str)
 def check_array(path: Path, name: str, a: np.ndarray, kinds: str, shape: tuple[int | None, ...],
                 finite: bool = False) -> None:
     """Check dtype kind (``numpy.dtype.kind`` letters), shape (None = any) and finiteness of one array."""
-    if a.dtype.kind not in kinds:
-        names = {"f": "float", "i": "int", "u": "unsigned int", "b": "bool", "U": "string"}
-        raise ArtifactError(f"{path}: {name}: expected dtype {'/'.join(names.get(k, k) for k in kinds)}, "
-                            f"got {a.dtype}")
-    if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
-        want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
-        raise ArtifactError(f"{path}: {name}: expected shape {want}, got {list(a.shape)}")
-    if finite and a.dtype.kind == "f":
-        bad = ~np.isfinite(a)
-        if bad.any():
-            first = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ArtifactError(f"{path}: {name}: {int(bad.sum())} non-finite value(s), first at {list(first)}")
+    _CHECKS.array(a, f"{path}: {name}", kinds, shape, finite)
 
 
 def check_index(path: Path, name: str, a: np.ndarray, n: int, of: str) -> None:
     """Check that integer array ``a`` indexes a sequence of length ``n`` (``of`` names it)."""
-    if a.size and (int(a.min()) < 0 or int(a.max()) >= n):
-        raise ArtifactError(f"{path}: {name}: expected indices in [0, {n}) into {of!r}, got range "
-                            f"[{int(a.min())}, {int(a.max())}]")
+    _CHECKS.index(a, f"{path}: {name}", n, of)
 
 
 def check_npy_file(path: Path, what: str) -> None:

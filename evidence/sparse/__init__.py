@@ -9,7 +9,7 @@ dictionary is ``[d, K]`` with unit-norm columns, and a sparse code is the pair
     >>> variance_explained(Z_new, model.dictionary_, (idx, val))
 """
 
-from ._validate import SparseInputError
+from ..validation import SparseInputError
 from .coding import (DEFAULT_CHUNK, densify, matching_pursuit, merge_duplicates, omp, reconstruct,
                      residual_sq_norms, sparse_encode, variance_explained)
 from .ksvd import KSVD

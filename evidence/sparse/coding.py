@@ -21,14 +21,11 @@ Conventions (shared by the whole :mod:`evidence.sparse` package):
 
 from __future__ import annotations
 
-import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 
+from ..validation import SPARSE as check, SparseInputError
 from . import _kernels
-from ._validate import SparseInputError, as_dictionary, as_float_matrix, check_int
+from ._parallel import default_threads, matmul, worker_pool
 
 #: rows per chunk: one GEMM C = Z_chunk @ D per chunk (chunk x K), whose rows are then
 #: split across worker threads for the k elementwise steps (numpy releases the GIL)
@@ -43,43 +40,6 @@ _BLOCK_ROWS = 8192
 _STEP_ROWS = 512
 
 CODERS = ("mp", "omp")
-
-
-_POOL_LOCK = threading.Lock()
-_POOL: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, workers, pool)
-
-
-def default_threads() -> int:
-    """Worker threads for the elementwise coding steps: the CPUs this process may use (max 8)."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - non-Linux
-        n = os.cpu_count() or 1
-    return max(1, min(8, n))
-
-
-def _pool(workers: int) -> ThreadPoolExecutor:
-    """Process-wide worker pool, re-created after a fork (a forked child has no pool threads)."""
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is None or _POOL[0] != os.getpid() or _POOL[1] != workers:
-            if _POOL is not None and _POOL[0] == os.getpid():
-                _POOL[2].shutdown(wait=False)  # idle workers of a pool of another size
-            _POOL = (os.getpid(), workers, ThreadPoolExecutor(max_workers=workers,
-                                                              thread_name_prefix="evidence-sparse"))
-        return _POOL[2]
-
-
-def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a @ b`` for float arrays through torch's BLAS (same dtype in, same out).
-
-    The sparse engine's hot loops run every dense product through torch: numpy's
-    OpenBLAS threads keep spinning after a product and then compete with torch's
-    threads and our workers for the cores (a K-SVD fit was ~30% slower on 2 cores).
-    """
-    import torch
-
-    return (torch.from_numpy(np.asarray(a)) @ torch.from_numpy(np.asarray(b))).numpy()
 
 
 class _Coder:
@@ -161,7 +121,7 @@ class _Coder:
             return
         bounds = np.linspace(0, m, parts + 1).astype(int)
         # list(): wait for every part and re-raise the first worker exception here
-        list(_pool(self.threads).map(lambda ab: run(int(ab[0]), int(ab[1])), zip(bounds[:-1], bounds[1:])))
+        list(worker_pool(self.threads).map(lambda ab: run(int(ab[0]), int(ab[1])), zip(bounds[:-1], bounds[1:])))
 
     # ------------------------------------------------------------------ matching pursuit
     def _mp_steps(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -308,11 +268,11 @@ def merge_duplicates(indices: np.ndarray, values: np.ndarray, n_atoms: int) -> t
 
 
 def _prepare(Z, D, k, name: str, chunk_size: int):
-    D = as_dictionary(D, "D")
-    Z = as_float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d", allow_empty=True)
+    D = check.dictionary(D, "D")
+    Z = check.float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d", allow_empty=True)
     K = D.shape[1]
-    k = check_int(k, "k", min_value=1, max_value=K)
-    check_int(chunk_size, "chunk_size", min_value=1)
+    k = check.integer(k, "k", min_value=1, max_value=K)
+    check.integer(chunk_size, "chunk_size", min_value=1)
     dtype = np.float64 if (Z.dtype == np.float64 and D.dtype == np.float64) else np.float32
     return Z.astype(dtype, copy=False), D, k, dtype
 
@@ -348,11 +308,9 @@ def omp(Z, D, k: int, *, chunk_size: int = DEFAULT_CHUNK) -> tuple[np.ndarray, n
 
 def sparse_encode(Z, D, k: int, coder: str = "mp", *, chunk_size: int = DEFAULT_CHUNK):
     """:func:`matching_pursuit` (``coder="mp"``) or :func:`omp` (``coder="omp"``)."""
-    if coder == "mp":
+    if check.option(coder, "coder", CODERS) == "mp":
         return matching_pursuit(Z, D, k, chunk_size=chunk_size)
-    if coder == "omp":
-        return omp(Z, D, k, chunk_size=chunk_size)
-    raise SparseInputError(f"coder: expected one of {', '.join(map(repr, CODERS))}, got {coder!r}")
+    return omp(Z, D, k, chunk_size=chunk_size)
 
 
 def _check_codes(codes, n: int | None, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:
@@ -381,7 +339,7 @@ def densify(indices, values, n_atoms: int) -> np.ndarray:
     Repeated indices within a row (not produced by this package) are summed.
     The dtype is that of ``values`` (float16 storage is widened to float32).
     """
-    n_atoms = check_int(n_atoms, "n_atoms", min_value=1)
+    n_atoms = check.integer(n_atoms, "n_atoms", min_value=1)
     indices, values = _check_codes((indices, values), None, n_atoms)
     dtype = np.float32 if values.dtype in (np.float16,) or values.dtype.kind != "f" else values.dtype
     X = np.zeros((indices.shape[0], n_atoms), dtype=dtype)
@@ -392,7 +350,7 @@ def densify(indices, values, n_atoms: int) -> np.ndarray:
 
 def reconstruct(D, indices, values, *, chunk_size: int = 8192) -> np.ndarray:
     """Reconstructions ``X D^T`` [n, d] of sparse codes against dictionary ``D`` [d, K]."""
-    D = as_float_matrix(D, "D")
+    D = check.float_matrix(D, "D")
     indices, values = _check_codes((indices, values), None, D.shape[1])
     dtype = np.float64 if (D.dtype == np.float64 and values.dtype == np.float64) else np.float32
     Dt = np.ascontiguousarray(D.T, dtype=dtype)  # [K, d]
@@ -411,8 +369,8 @@ def residual_sq_norms(Z, D, codes, *, chunk_size: int = 8192) -> np.ndarray:
     Z [n, d]; D [d, K]; codes = (indices [n, k], values [n, k]). Chunked: memory is
     O(chunk_size * d) beyond the inputs.
     """
-    D = as_float_matrix(D, "D")
-    Z = as_float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d", allow_empty=True)
+    D = check.float_matrix(D, "D")
+    Z = check.float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d", allow_empty=True)
     indices, values = _check_codes(codes, Z.shape[0], D.shape[1])
     out = np.empty(Z.shape[0], dtype=np.float64)
     for s in range(0, Z.shape[0], chunk_size):
@@ -430,8 +388,8 @@ def variance_explained(Z, D, codes, *, chunk_size: int = 8192) -> float:
     ``mean(Z)`` is the per-feature mean over the rows. Sums are accumulated in
     float64. Raises :class:`SparseInputError` if Z has zero variance (VE undefined).
     """
-    D = as_float_matrix(D, "D")
-    Z = as_float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d")
+    D = check.float_matrix(D, "D")
+    Z = check.float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d")
     n = Z.shape[0]
     if isinstance(codes, np.ndarray):
         if codes.shape != (n, D.shape[1]):

@@ -44,8 +44,9 @@ import warnings
 
 import numpy as np
 
-from ._validate import SparseInputError, as_float_matrix, check_int
-from .coding import CODERS, DEFAULT_CHUNK, _Coder, matmul, variance_explained
+from ..validation import SPARSE as check, Interval, Options, SparseInputError
+from ._parallel import default_threads, matmul, worker_pool
+from .coding import CODERS, DEFAULT_CHUNK, _Coder, variance_explained
 
 _DISTINCT_COS = 1.0 - 1e-6
 #: two atoms closer than this explain one direction twice; one of them is re-seeded
@@ -105,15 +106,11 @@ class KSVD:
 
     # ------------------------------------------------------------------ validation
     def _check_params(self) -> None:
-        check_int(self.n_atoms, "n_atoms", min_value=1)
-        check_int(self.nnz, "nnz", min_value=1, max_value=int(self.n_atoms))
-        check_int(self.batch_size, "batch_size", min_value=1)
-        check_int(self.epochs, "epochs", min_value=1)
-        check_int(self.seed, "seed", min_value=0)
-        check_int(self.atom_groups, "atom_groups", min_value=1, max_value=int(self.n_atoms))
-        check_int(self.chunk_size, "chunk_size", min_value=1)
-        if self.coder not in CODERS:
-            raise SparseInputError(f"coder: expected one of {', '.join(map(repr, CODERS))}, got {self.coder!r}")
+        K = check.integer(self.n_atoms, "n_atoms", min_value=1)
+        check.params({"nnz": Interval(int, 1, K), "batch_size": Interval(int, 1, None),
+                      "epochs": Interval(int, 1, None), "seed": Interval(int, 0, None),
+                      "atom_groups": Interval(int, 1, K), "chunk_size": Interval(int, 1, None),
+                      "coder": Options(CODERS)}, self.get_params())
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "dictionary_"):
@@ -123,7 +120,7 @@ class KSVD:
     def fit(self, Z, y=None) -> "KSVD":
         """Learn the dictionary from ``Z`` [n, d] (finite floats; float32 internally). Returns self."""
         self._check_params()
-        Z = as_float_matrix(Z, "Z", dtype=np.float32)
+        Z = check.float_matrix(Z, "Z", dtype=np.float32)
         t0 = time.perf_counter()
         n, d = Z.shape
         K, k = int(self.n_atoms), int(self.nnz)
@@ -303,7 +300,7 @@ class KSVD:
         Returns (indices [n, nnz] int64, values [n, nnz] float32).
         """
         self._check_fitted()
-        Z = as_float_matrix(Z, "Z", n_cols=self.n_features_in_, dtype=np.float32, allow_empty=True)
+        Z = check.float_matrix(Z, "Z", n_cols=self.n_features_in_, dtype=np.float32, allow_empty=True)
         return _Coder(self.dictionary_, int(self.nnz), self.coder, np.float32).encode(Z, int(self.chunk_size))
 
     def score(self, Z) -> float:
@@ -334,7 +331,6 @@ def _code_products(idx: np.ndarray, val: np.ndarray, Z: np.ndarray, K: int):
     bits for any number of threads, and memory for ``threads + 1`` partial results only.
     """
     from ._kernels import code_products
-    from .coding import _pool, default_threads
 
     Z = np.ascontiguousarray(Z, dtype=np.float32)
     idx = np.ascontiguousarray(idx)
@@ -353,7 +349,7 @@ def _code_products(idx: np.ndarray, val: np.ndarray, Z: np.ndarray, K: int):
     total = None
     for w in range(0, len(starts), threads):
         wave = starts[w:w + threads]
-        parts = list(_pool(threads).map(block, wave)) if len(wave) > 1 else [block(wave[0])]
+        parts = list(worker_pool(threads).map(block, wave)) if len(wave) > 1 else [block(wave[0])]
         for part in parts:
             if total is None:
                 total = part

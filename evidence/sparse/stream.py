@@ -31,7 +31,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ._validate import SparseInputError, as_dictionary, as_float_matrix, check_int
+from ..validation import SPARSE as check, Options, SparseInputError
 from .coding import CODERS, DEFAULT_CHUNK, _Coder
 
 _INDEX_DTYPES = ("int64", "int32", "uint16")
@@ -64,33 +64,28 @@ class StreamingEncoder:
                  index_dtype: str = "int64", value_dtype: str = "float32",
                  chunk_size: int = DEFAULT_CHUNK, block_tokens: int = 1 << 18,
                  track_fit: bool = False) -> None:
-        D = as_dictionary(dictionary, "dictionary", dtype=np.float32)
+        D = check.dictionary(dictionary, "dictionary", dtype=np.float32)
         self.d, self.K = D.shape
-        self.nnz = check_int(nnz, "nnz", min_value=1, max_value=self.K)
+        self.nnz = check.integer(nnz, "nnz", min_value=1, max_value=self.K)
         if isinstance(domains, (int, np.integer)) and not isinstance(domains, bool):
-            self.domains = [str(i) for i in range(check_int(domains, "domains", min_value=1))]
+            self.domains = [str(i) for i in range(check.integer(domains, "domains", min_value=1))]
         else:
             self.domains = [str(x) for x in domains]
             if not self.domains:
                 raise SparseInputError("domains: expected at least one domain name")
-        if coder not in CODERS:
-            raise SparseInputError(f"coder: expected one of {', '.join(map(repr, CODERS))}, got {coder!r}")
-        if top_by not in ("value", "abs"):
-            raise SparseInputError(f"top_by: expected 'value' or 'abs', got {top_by!r}")
-        if index_dtype not in _INDEX_DTYPES:
-            raise SparseInputError(f"index_dtype: expected one of {_INDEX_DTYPES}, got {index_dtype!r}")
-        if value_dtype not in _VALUE_DTYPES:
-            raise SparseInputError(f"value_dtype: expected one of {_VALUE_DTYPES}, got {value_dtype!r}")
+        check.params({"coder": Options(CODERS), "top_by": Options(("value", "abs")),
+                      "index_dtype": Options(_INDEX_DTYPES), "value_dtype": Options(_VALUE_DTYPES)},
+                     {"coder": coder, "top_by": top_by, "index_dtype": index_dtype, "value_dtype": value_dtype})
         if index_dtype == "uint16" and self.K > 65536:
             raise SparseInputError(f"index_dtype: uint16 holds at most 65536 atoms, dictionary has K={self.K}")
         self.coder = coder
-        self.top_k = check_int(top_k, "top_k", min_value=0)
+        self.top_k = check.integer(top_k, "top_k", min_value=0)
         self.top_by = top_by
         self.store_codes = bool(store_codes)
         self.index_dtype = np.dtype(index_dtype)
         self.value_dtype = np.dtype(value_dtype)
-        self.chunk_size = check_int(chunk_size, "chunk_size", min_value=1)
-        self._block_tokens = check_int(block_tokens, "block_tokens", min_value=1)
+        self.chunk_size = check.integer(chunk_size, "chunk_size", min_value=1)
+        self._block_tokens = check.integer(block_tokens, "block_tokens", min_value=1)
         self._coder = _Coder(D, self.nnz, coder, np.float32)
         self.dictionary = self._coder.D
         S, K = len(self.domains), self.K
@@ -122,7 +117,7 @@ class StreamingEncoder:
         """Add one batch: Z [n, d]; domain, image, patch: int arrays [n] (or scalars for the batch)."""
         if self._finalized:
             raise SparseInputError("StreamingEncoder.update: the stream is finalized; create a new encoder")
-        Z = as_float_matrix(Z, "Z", n_cols=self.d, cols_name="d", dtype=np.float32, allow_empty=True)
+        Z = check.float_matrix(Z, "Z", n_cols=self.d, cols_name="d", dtype=np.float32, allow_empty=True)
         n = Z.shape[0]
         ids = np.empty((3, n), dtype=np.int64)
         for r, (name, v) in enumerate((("domain", domain), ("image", image), ("patch", patch))):

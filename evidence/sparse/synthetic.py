@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validate import check_int
+from ..validation import SPARSE as check
 
 
 @dataclass
@@ -44,8 +44,8 @@ def planted_problem(n: int, d: int, K: int, k: int, *, noise_std: float = 0.01, 
     ``D`` [d, K] may be given (unit columns) to share a dictionary between draws
     (e.g. a training and a held-out set). Deterministic for a seed.
     """
-    n = check_int(n, "n", min_value=1)
-    k = check_int(k, "k", min_value=1, max_value=K)
+    n = check.integer(n, "n", min_value=1)
+    k = check.integer(k, "k", min_value=1, max_value=K)
     rng = np.random.default_rng(seed)
     if D is None:
         D = random_dictionary(d, K, int(rng.integers(2**31)))
