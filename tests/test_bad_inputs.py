@@ -24,7 +24,7 @@ import pytest
 from conftest import bundle_from, make_item, svg_figure
 from evidence.cli import main
 from evidence.data import lard
-from evidence.data.lard import format_lard_csv
+from evidence.data.lard_csv import format_lard_csv
 from evidence.errors import UserError
 
 REPO = Path(__file__).resolve().parents[1]

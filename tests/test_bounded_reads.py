@@ -30,7 +30,8 @@ import torch
 from evidence.artifacts.npzio import read_npz, write_npz
 from evidence.cli import main
 from evidence.data import imageio, lard
-from evidence.data.lard import format_lard_csv
+from evidence.data.lard_csv import format_lard_csv
+from evidence.data.lard_reader import load_lard
 from evidence.errors import ArtifactError, UserError
 
 GEOM = np.array([[212.0, 100.0], [190.0, 100.0], [150.0, 250.0], [262.0, 250.0]])
@@ -194,7 +195,7 @@ def test_reading_a_sample_checks_its_header_first(tmp_path, no_decode_of):
     big = _png_claiming(30000, 30000)
     no_decode_of(big)
     root = _lard(tmp_path / "ds", {"images/big.png": big})
-    sample = lard.load_lard(root, verify="none").samples[0]  # nothing checked at load time
+    sample = load_lard(root, verify="none").samples[0]  # nothing checked at load time
     with pytest.raises(UserError, match=r"big\.png: PNG header says 30000 x 30000 px.*metadata_s_train:2"):
         lard.read_image(sample)
     sample = lard.Sample(**{**sample.__dict__, "image": big})

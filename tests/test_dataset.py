@@ -11,7 +11,8 @@ import torch
 
 from evidence.data import lard
 from evidence.data.dataset import (IMAGENET_MEAN, IMAGENET_STD, RunwayCropDataset, denormalize, normalize)
-from evidence.data.lard import format_lard_csv, load_lard
+from evidence.data.lard_csv import format_lard_csv
+from evidence.data.lard_reader import load_lard
 
 
 def _corners(cx, cy, wf, wn, h):

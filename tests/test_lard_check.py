@@ -11,7 +11,8 @@ import numpy as np
 from evidence.data import lard
 from evidence.cli.data import add_commands, run_check
 from evidence.data.check import dataset_summary, label_flags
-from evidence.data.lard import format_lard_csv, load_lard
+from evidence.data.lard_csv import format_lard_csv
+from evidence.data.lard_reader import load_lard
 
 GEOM = np.array([[212.0, 100.0], [190.0, 100.0], [150.0, 250.0], [262.0, 250.0]])
 

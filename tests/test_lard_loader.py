@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from evidence.data import lard
-from evidence.data.lard import LardFormatError, format_lard_csv, load_lard
+from evidence.data.lard import LardFormatError
+from evidence.data.lard_csv import format_lard_csv
+from evidence.data.lard_reader import load_lard
 from evidence.errors import UserError
 
 # a perspective runway: far edge (TR, TL) high and narrow, threshold (BL, BR) low and wide

@@ -8,7 +8,7 @@ import pytest
 from evidence.data import synth
 
 from evidence.cli.data import run_check
-from evidence.data.lard import load_lard
+from evidence.data.lard_reader import load_lard
 
 
 @pytest.fixture(scope="module")

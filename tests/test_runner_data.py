@@ -12,7 +12,7 @@ from evidence.bundle.items import validate_item
 from evidence.config import config_from_dict
 from evidence.data import lard
 from evidence.data.dataset import load_stage_dataset, stage_crop_dataset, stage_crop_params
-from evidence.data.lard import format_lard_csv
+from evidence.data.lard_csv import format_lard_csv
 from evidence.errors import ConfigError, UserError
 from evidence.fsutil import load_json
 from evidence.runners.base import StageContext

@@ -11,7 +11,8 @@ import torch
 from evidence.config import config_from_dict
 from evidence.errors import ConfigError, UserError
 from evidence.model import load_trained
-from evidence.runners.training import TrainingRunner, effective_backbone_lr_mult
+from evidence.runners.training import TrainingRunner
+from evidence.runners.training_config import effective_backbone_lr_mult
 from evidence.training.synthetic import QuadDataset
 
 from conftest import stage_context

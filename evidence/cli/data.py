@@ -136,7 +136,7 @@ def run_check(path: str | Path, max_errors: int = 20, *, default_split: str = "a
     path is not a dataset). ``decode``: decode every image (else header only).
     """
     from ..data.check import dataset_summary, format_summary
-    from ..data.lard import load_lard
+    from ..data.lard_reader import load_lard
 
     out = out or sys.stdout
     err = err or sys.stderr

@@ -181,7 +181,7 @@ def load_stage_dataset(stage_dir: str | Path, verify: str = "header") -> LardDat
     Raises UserError when the dataset's CSVs changed since the stage ran.
     """
     from ..fsutil import sha256_file
-    from .lard import load_lard
+    from .lard_reader import load_lard
 
     stage_dir = Path(stage_dir)
     info = read_stage_info(stage_dir)
