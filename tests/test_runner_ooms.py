@@ -24,6 +24,7 @@ from evidence.analysis.ooms import fit_constrained_l1_logreg
 from evidence.analysis.pooling import pooled_summary
 from evidence.artifacts.classes import AtomClasses, read_classes, write_classes
 from evidence.artifacts.dictionary import write_dictionary
+from evidence.artifacts.monitor import monitor_bytes, read_monitor
 from evidence.artifacts.ooms_features import read_features, write_features
 from evidence.bundle.store import write_bundle
 from evidence.cli import main
@@ -228,6 +229,9 @@ def test_exported_monitor_reproduces_the_runner_exactly(ran, exported):
     from evidence.analysis.roc import auroc, detection_rate_at_retention
 
     doc, f = exported["doc"], ran["features"]
+    # the file is the monitor's canonical bytes and reads back through its owner unchanged
+    assert monitor_bytes(read_monitor(exported["path"])) == exported["path"].read_bytes()
+    assert read_monitor(exported["path"]).to_json() == doc and doc["source"]["item"] == "ooms.monitor"
     mon = ran["items"]["ooms.monitor"]["metrics"]
     assert doc["format_version"] == 1 and doc["k"] == NNZ and doc["n_atoms"] == K and doc["coder"] == "mp"
     assert len(doc["atoms"]) == mon["n_selected"]["value"] and doc["b"] == mon["b"]["value"]
@@ -378,7 +382,9 @@ def test_the_runner_reads_no_trace_and_states_no_claim_threshold(tmp_path, pipel
     import evidence.assurance.trace
     from evidence.pipeline.codehash import import_graph
 
-    assert not {"evidence.pipeline.stages", "evidence.assurance.trace", "evidence.assurance.policy"} & import_graph()["evidence.runners.ooms"]
+    graph = import_graph()
+    for module in ("evidence.runners.ooms", *(f"evidence.runners.ooms_{m}" for m in ("samples", "comparison", "figures"))):
+        assert not {"evidence.pipeline.stages", "evidence.assurance.trace", "evidence.assurance.policy"} & graph[module]
 
     def refuse(*a, **k):
         raise AssertionError("the ooms runner read the trace")

@@ -30,6 +30,11 @@ soft-argmax entropy against the atom monitor on the same split), ``ooms.monitor`
 monitor at the reference lambda, with what ``evidence monitor export`` needs: its atoms,
 weights, intercept, the in-scope calibration scores and, in the provenance inputs, the
 sha256 of the checkpoint and dictionary it belongs to).
+
+The samples and their features are built in :mod:`evidence.runners.ooms_samples`, the
+comparison item in :mod:`evidence.runners.ooms_comparison`, the figures in
+:mod:`evidence.runners.ooms_figures`; the exported monitor's file is
+:mod:`evidence.artifacts.monitor`.
 """
 
 from __future__ import annotations
@@ -41,7 +46,10 @@ import numpy as np
 
 from ..errors import UserError
 from ..sections import config_section
-from .base import Runner, metric, pyplot, register, table
+from .base import Runner, metric, register, table
+from .ooms_comparison import emit_comparison, fmt_ci
+from .ooms_figures import content_figure, frontier_figure
+from .ooms_samples import extract_features
 
 #: the paper's reference penalty, in the summed-BCE convention
 DEFAULT_LAMBDA_REF = 300.0
@@ -97,62 +105,6 @@ class OomsConfig:
         if self.lambda_ref is not None and self.lambda_ref_per_sample is not None:
             return ["lambda_ref_per_sample: set either lambda_ref (summed BCE) or lambda_ref_per_sample, not both"]
         return []
-
-
-def forward_features(model, x, D: np.ndarray, k: int, coder: str = "mp"):
-    """Monitor features of a batch of model-input crops ``x`` [B, 3, S, S] (normalised).
-
-    Returns ``(s float32 [B, d], idx [B, k], val [B, k], entropy_score float64 [B])``:
-    the pooled summary, its sparse code against ``D`` [d, K] and minus the mean
-    soft-argmax entropy of the head (docs/method.md, OOMS monitor).
-    """
-    import torch
-
-    from ..analysis.monitors import softargmax_entropy
-    from ..analysis.pooling import pooled_summary
-    from ..sparse import sparse_encode
-
-    with torch.inference_mode():
-        out = model(x)
-        s = pooled_summary(out.patches.float(), out.alpha.float())
-    s = s.cpu().numpy().astype(np.float32)
-    idx, val = sparse_encode(s, D, k, coder)
-    return s, idx, val, softargmax_entropy(out.alpha.double().cpu().numpy())
-
-
-def _row_groups(samples, group_by: str) -> np.ndarray:
-    """Dependence group id [n_rows] of each row (see :mod:`evidence.data.groups`)."""
-    from ..data.groups import dependence_groups
-
-    return dependence_groups(samples, group_by)
-
-
-def _grouped_split(row_group: np.ndarray, fraction: float, rng: np.random.Generator, group_by: str) -> np.ndarray:
-    """Fitting rows [n_rows] bool: whole groups in a seeded order until ``fraction`` of the rows."""
-    G = int(row_group.max()) + 1
-    if G < 4:
-        raise UserError(f"ooms.group_by: {group_by!r} makes {G} group(s) of the split's rows; the monitor needs at "
-                        f"least 4 (two to fit, two to evaluate and resample) - use more rows, or a finer "
-                        f"grouping ('pose' or 'row') if those rows are independent enough")
-    sizes = np.bincount(row_group, minlength=G)
-    order = rng.permutation(G)
-    target = fraction * row_group.size
-    taken = np.cumsum(sizes[order])
-    n_groups = int(np.clip(np.searchsorted(taken, target) + 1, 2, G - 2))
-    # the group that crosses the target goes where it leaves the split closer to the fraction
-    if n_groups > 2 and abs(taken[n_groups - 2] - target) <= abs(taken[n_groups - 1] - target):
-        n_groups -= 1
-    return np.isin(row_group, order[:n_groups])
-
-
-def _evenly(n: int, cap: int) -> np.ndarray:
-    if cap == 0 or cap >= n:
-        return np.arange(n)
-    return np.unique(np.linspace(0, n - 1, cap).round().astype(int))
-
-
-def _fmt_ci(ci) -> str:
-    return f"{ci.estimate:.3f} [{ci.low:.3f}, {ci.high:.3f}]"
 
 
 def _enrichment_metrics(e) -> dict:
@@ -238,60 +190,13 @@ class OomsRunner(Runner):
         if k > D.shape[1]:
             raise UserError(f"ksvd.nnz: k={k} exceeds the dictionary's K={D.shape[1]} atoms "
                             f"({ctx.upstream('ksvd')}); was the ksvd stage run with this config?")
-        feats = self._features(ctx, cfg, D, k, coder)
+        feats = extract_features(ctx, cfg, D, k, coder)
         write_features(ctx.out_dir, feats)
         classes, classes_note = self._classes(ctx, D.shape[1])
         fit = self._sweep(ctx, cfg, feats, classes)
         self._emit_frontier(ctx, cfg, feats, fit, classes_note)
-        self._emit_comparison(ctx, cfg, feats, fit)
+        emit_comparison(ctx, cfg, feats, fit)
         self._emit_monitor(ctx, cfg, feats, fit, k, coder)
-
-    def _features(self, ctx, cfg: OomsConfig, D, k, coder):
-        import torch
-
-        from ..artifacts.ooms_features import OomsFeatures
-        from ..data.dataset import load_stage_dataset, stage_crop_dataset
-        from ..model import load_trained
-
-        model, _ = load_trained(ctx.upstream("training") / "model.pt", map_location=ctx.device)
-        model.to(ctx.device)
-        dataset = load_stage_dataset(ctx.upstream("data"))
-        ds_in = stage_crop_dataset(ctx.upstream("data"), cfg.split, mode="bogo", dataset=dataset)
-        ds_out = stage_crop_dataset(ctx.upstream("data"), cfg.split, mode="inverse", dataset=dataset)
-        inverse_of = {s.sample_id: i for i, s in enumerate(ds_out.samples)}
-        paired = [i for i, s in enumerate(ds_in.samples) if s.sample_id in inverse_of]
-        n_no_inverse = len(ds_in) - len(paired)
-        rows = [paired[i] for i in _evenly(len(paired), cfg.max_images)]
-        if len(rows) < 4:
-            raise UserError(
-                f"ooms.split: split {cfg.split!r} has {len(rows)} row(s) with both a BOGO and an inverse crop "
-                f"({len(ds_in)} BOGO crops, {n_no_inverse} without an inverse crop, {ds_in.skipped} without a "
-                f"BOGO crop); the monitor needs at least 4 to fit and evaluate")
-        if D.shape[0] != model.head.W.shape[1]:
-            raise UserError(f"{ctx.upstream('ksvd')}: the dictionary has atoms of width {D.shape[0]}, the model's "
-                            f"tokens have width {model.head.W.shape[1]}; rerun the ksvd stage")
-        row_group = _row_groups([ds_in.samples[i] for i in rows], cfg.group_by)
-        rng = np.random.default_rng(np.random.SeedSequence([int(ctx.seed), 0x00_0005]))
-        train_row = _grouped_split(row_group, cfg.train_fraction, rng, cfg.group_by)
-
-        # one sample list, two crops per row (in scope first), forwarded in fixed batches
-        samples = [(ds, i, lab, r) for r, bi in enumerate(rows)
-                   for ds, i, lab in ((ds_in, bi, 1), (ds_out, inverse_of[ds_in.samples[bi].sample_id], 0))]
-        parts = []
-        starts = range(0, len(samples), cfg.batch_size)
-        for st in ctx.progress(starts, total=len(starts), desc=f"{cfg.split} batches (BOGO + inverse)"):
-            batch = [ds[i] for ds, i, _, _ in samples[st:st + cfg.batch_size]]
-            x = torch.stack([b["image"] for b in batch]).to(ctx.device)
-            s, idx, val, ent = forward_features(model, x, D, k, coder)
-            parts.append((s, idx, val, ent, np.array([int(b["domain"]) for b in batch])))
-        s, idx, val, ent, dom = (np.concatenate(p) for p in zip(*parts))
-        row = np.array([r for _, _, _, r in samples])
-        return OomsFeatures(
-            s=s, idx=idx.astype(np.int32), val=val.astype(np.float32), label=np.array([lab for *_, lab, _ in samples]),
-            is_train=train_row[row], row=row, domain=dom, entropy_score=ent,
-            row_ids=np.array([ds_in.samples[i].sample_id for i in rows]), row_group=row_group,
-            domains=np.array(list(ds_in.domains)),
-            n_atoms=D.shape[1], split=cfg.split, n_no_inverse=n_no_inverse, n_no_bogo=ds_in.skipped)
 
     @staticmethod
     def _classes(ctx, K: int):
@@ -356,17 +261,17 @@ class OomsRunner(Runner):
         atom_rows = [[int(ref["atoms"][i]), float(ref["beta"][i]),
                       str(labels[ref["atoms"][i]]) if labels is not None else None] for i in order]
 
-        figs = [self._fig_frontier(ctx, pts, lam_ref), self._fig_content(ctx, pts, lam_ref, n_train, classes_note)]
+        figs = [frontier_figure(ctx, pts, lam_ref), content_figure(ctx, pts, lam_ref, n_train, classes_note)]
         n_ref = int(ref["atoms"].size)
         if n_ref == 0:
             ref_text = (f"At the reference lambda = {lam_ref:g} (summed BCE; {lam_ref / n_train:.4g} per training "
                         f"sample) the monitor selects no atom at this sample size ({n_train} training samples): "
                         f"the penalty outweighs what any atom gains in log-likelihood, every evaluation sample "
-                        f"gets the same p_IMS and the AUROC is {_fmt_ci(ref['ci'])}, no better than chance.")
+                        f"gets the same p_IMS and the AUROC is {fmt_ci(ref['ci'])}, no better than chance.")
         else:
             ref_text = (f"At the reference lambda = {lam_ref:g} (summed BCE; {lam_ref / n_train:.4g} per training "
                         f"sample) the monitor selects {n_ref} atom(s) and its evaluation AUROC is "
-                        f"{_fmt_ci(ref['ci'])}.")
+                        f"{fmt_ci(ref['ci'])}.")
         e = ref["enrichment"]
         cf_text = _enrichment_text(e, n_ref, classes_note)
         summary = (f"{f.n} crops of split {f.split!r}: the BOGO (in scope) and inverse-BOGO (out of scope) crop of "
@@ -374,7 +279,7 @@ class OomsRunner(Runner):
                    f"groups split into {n_train} training and {n_eval} evaluation samples "
                    f"({f.n_no_inverse} row(s) without an inverse crop and {f.n_no_bogo} without a BOGO crop "
                    f"were left out). {ref_text} Along the sweep of {len(pts)} penalties the best "
-                   f"evaluation AUROC (chosen on the evaluation samples, so optimistic) is {_fmt_ci(best['ci'])} at lambda = {best['lam']:g} "
+                   f"evaluation AUROC (chosen on the evaluation samples, so optimistic) is {fmt_ci(best['ci'])} at lambda = {best['lam']:g} "
                    f"({best['lam'] / n_train:.4g} per sample) with {best['atoms'].size} atom(s); at the reference "
                    f"lambda {cf_text}.")
         with_atoms = [q for q in pts if q["atoms"].size]
@@ -451,162 +356,6 @@ class OomsRunner(Runner):
                     f"Content enrichment: the selected atoms' contentful share among the atoms the content/style "
                     f"split classifies, against that share over all classified atoms, with a one-sided "
                     f"hypergeometric test (P(X >= observed), scipy.stats.hypergeom)."),
-        )
-
-    def _fig_frontier(self, ctx, pts, lam_ref) -> dict:
-        plt = pyplot()
-        fig, ax = plt.subplots(figsize=(5.5, 3.6))
-        n = np.array([q["atoms"].size for q in pts])
-        a = np.array([q["ci"].estimate for q in pts])
-        lo = np.array([q["ci"].low for q in pts])
-        hi = np.array([q["ci"].high for q in pts])
-        ax.errorbar(n, a, yerr=[a - lo, hi - a], fmt="o-", color="#1f4e79", capsize=3, lw=1.2, ms=4,
-                    label="evaluation AUROC (95% bootstrap)")
-        r = [q["lam"] for q in pts].index(lam_ref)
-        ax.plot([n[r]], [a[r]], "s", color="#c0392b", ms=8, label=f"reference lambda = {lam_ref:g}")
-        ax.axhline(0.5, color="0.6", lw=0.8, ls=":")
-        ax.set_xlabel("atoms selected")
-        ax.set_ylabel("AUROC")
-        ax.set_ylim(0.4, 1.01)
-        ax.legend(fontsize=8, loc="lower right")
-        return ctx.save_figure(fig, "ooms_frontier.svg",
-                               "Evaluation AUROC of the atom monitor against the number of atoms it selects, one "
-                               "point per lambda of the sweep; bars are 95% bootstrap intervals.")
-
-    def _fig_content(self, ctx, pts, lam_ref, n_train, classes_note) -> dict:
-        plt = pyplot()
-        fig, (ax, axp) = plt.subplots(2, 1, figsize=(5.5, 4.8), sharex=True, height_ratios=(3, 2))
-        lam = np.array([q["lam"] for q in pts])
-        enr = [q["enrichment"] for q in pts]
-        cf = np.array([np.nan if e is None or e.fraction is None else e.fraction for e in enr])
-        pv = np.array([np.nan if e is None else e.p_value for e in enr])
-        pos = lam > 0  # a log axis has no place for lambda = 0
-        ax.plot(lam[pos], cf[pos], "o-", color="#2e7d32", ms=4, label="selected atoms")
-        base = next((e.base_rate for e in enr if e is not None and e.base_rate is not None), None)
-        if base is not None:
-            ax.axhline(base, color="0.45", lw=1, ls=":", label=f"base rate (all classified atoms) = {base:.2f}")
-        ax.set_xscale("log")
-        for a in (ax, axp):
-            a.axvline(lam_ref, color="#c0392b", lw=1, ls="--")
-        ax.plot([], [], color="#c0392b", lw=1, ls="--", label=f"reference lambda = {lam_ref:g}")
-        ax.set_ylabel("content fraction")
-        ax.set_ylim(-0.02, 1.02)
-        top = ax.secondary_xaxis("top", functions=(lambda v: v / n_train, lambda v: v * n_train))
-        top.set_xlabel("lambda / n_train")
-        # plain '%g' tick labels: the default log labels are mathtext, which costs seconds per figure
-        from matplotlib.ticker import FuncFormatter, NullFormatter
-
-        for a in (axp.xaxis, top.xaxis):
-            a.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
-            a.set_minor_formatter(NullFormatter())
-        ax.legend(fontsize=7)
-        # -log10 p on a linear axis: a log-scaled p axis would add mathtext tick labels
-        with np.errstate(divide="ignore"):
-            axp.plot(lam[pos], -np.log10(np.maximum(pv[pos], 1e-300)), "o-", color="#6a1b9a", ms=4)
-        axp.set_ylim(bottom=0)
-        axp.set_ylabel("-log10 enrichment p")
-        axp.set_xlabel("lambda (summed BCE)")
-        cap = ("Top: share of the selected atoms that are contentful (among those the content/style split "
-               "classifies) against lambda, and the share over all classified atoms (the base rate); no point where "
-               "no atom is selected. Bottom: -log10 of the one-sided hypergeometric p-value of that share "
-               "(P(X >= observed) for as many atoms drawn at random from the classified ones; p = 1, so 0, where "
-               "none is selected).")
-        if classes_note:
-            cap += f" Empty: {classes_note}."
-        return ctx.save_figure(fig, "ooms_content_fraction.svg", cap)
-
-    # ------------------------------------------------------------------ evidence: comparison
-    def _emit_comparison(self, ctx, cfg, f, fit) -> None:
-        from ..analysis.monitors import KNNCosineMonitor, MahalanobisMonitor
-        from ..analysis.roc import (bootstrap_auroc_ci, bootstrap_auroc_difference, detection_rate_at_retention,
-                                    roc_curve)
-
-        y = fit["y"]
-        ev = ~f.is_train
-        train_in = f.is_train & y
-        s = f.s.astype(np.float64)
-        n_in = int(train_in.sum())
-        k_nn = min(cfg.knn_k, n_in)
-        maha = MahalanobisMonitor(cfg.shrinkage).fit(s[train_in])
-        scores = {
-            "atom": ("atom monitor (lambda_ref)", fit["ref"]["p_eval"]),
-            "mahalanobis": ("Mahalanobis distance of s", maha.score(s[ev])),
-            "knn": ("k-NN cosine distance of s", KNNCosineMonitor(k_nn).fit(s[train_in]).score(s[ev])),
-            "entropy": ("soft-argmax entropy", f.entropy_score[ev]),
-        }
-        ye = y[ev]
-        rows, metrics, cis = [], {}, {}
-        plt = pyplot()
-        fig, ax = plt.subplots(figsize=(5, 4.2))
-        for key, (label, sc) in scores.items():
-            ci = bootstrap_auroc_ci(sc, ye, B=cfg.bootstrap, seed=int(ctx.seed), groups=f.sample_group()[ev])
-            det = detection_rate_at_retention(sc[ye], sc[~ye], cfg.retention)
-            cis[key] = ci
-            rows.append([label, ci.estimate, ci.low, ci.high, det.detection_rate,
-                         f"shrinkage {maha.shrinkage_:.3g}" if key == "mahalanobis" else
-                         f"k = {k_nn}" if key == "knn" else f"{int(fit['ref']['atoms'].size)} atom(s)"
-                         if key == "atom" else "no fit"])
-            metrics[f"auroc_{key}"] = metric(ci.estimate, "", True, f"evaluation AUROC, {label}")
-            metrics[f"auroc_{key}_low"] = metric(ci.low, "", True, "bootstrap 95% interval, low end")
-            metrics[f"auroc_{key}_high"] = metric(ci.high, "", True, "bootstrap 95% interval, high end")
-            metrics[f"detection_rate_{key}"] = metric(
-                det.detection_rate, "", True, f"out-of-scope share flagged at {cfg.retention:.0%} in-scope retention")
-            fpr, tpr, _ = roc_curve(sc, ye)
-            # out-of-scope flagged (x) against in-scope kept (y): the ROC with in scope as the positive class
-            ax.plot(fpr, tpr, lw=2.2 if key == "atom" else 1.3, label=f"{label}: {ci.estimate:.3f}")
-        ax.plot([0, 1], [0, 1], color="0.7", lw=0.8, ls=":")
-        ax.set_xlabel("out-of-scope samples accepted (false positive rate)")
-        ax.set_ylabel("in-scope samples accepted (true positive rate)")
-        ax.legend(fontsize=7, loc="lower right")
-        fig_entry = ctx.save_figure(fig, "ooms_roc.svg",
-                                    "ROC curves of every monitor on the same evaluation samples (in scope = positive; "
-                                    "AUROC in the legend).")
-        atom = cis["atom"]
-        verdicts = []
-        for key in ("mahalanobis", "knn", "entropy"):
-            o = cis[key]
-            name = scores[key][0]
-            # a paired bootstrap of the difference on the same draws: overlapping marginal
-            # intervals alone would not tell two monitors apart
-            d = bootstrap_auroc_difference(scores["atom"][1], scores[key][1], ye, B=cfg.bootstrap,
-                                           seed=int(ctx.seed), groups=f.sample_group()[ev])
-            metrics[f"auroc_diff_{key}"] = metric(d.estimate, "", True, f"AUROC(atom monitor) - AUROC({name})")
-            metrics[f"auroc_diff_{key}_ci_low"] = metric(d.low, "", True, "paired bootstrap 95% interval, low end")
-            metrics[f"auroc_diff_{key}_ci_high"] = metric(d.high, "", True, "paired bootstrap 95% interval, high end")
-            gap = f"difference {d.estimate:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
-            if d.low > 0:
-                verdicts.append(f"better than {name} ({o.estimate:.3f}; {gap})")
-            elif d.high < 0:
-                verdicts.append(f"worse than {name} ({o.estimate:.3f}; {gap})")
-            else:
-                verdicts.append(f"not distinguishable from {name} ({o.estimate:.3f}; {gap} includes 0)")
-        n_ref = int(fit["ref"]["atoms"].size)
-        summary = (f"On the same {int(ev.sum())} evaluation samples ({int(ye.sum())} in scope, {int((~ye).sum())} out "
-                   f"of scope; the distance monitors fitted on the {n_in} in-scope training samples) the atom monitor "
-                   f"at the reference lambda ({n_ref} atom(s)) has AUROC {_fmt_ci(atom)}: it is "
-                   + "; ".join(verdicts) + f". At {cfg.retention:.0%} in-scope retention it flags "
-                   f"{rows[0][4]:.0%} of the out-of-scope samples, against "
-                   + ", ".join(f"{r[4]:.0%} ({r[0]})" for r in rows[1:]) + ".")
-        metrics.update(n_eval=metric(int(ev.sum()), "samples"), n_train_in_scope=metric(n_in, "samples"),
-                       retention=metric(cfg.retention, ""))
-        ctx.emit(
-            id="ooms.comparison",
-            title="Out-of-model-scope monitors compared",
-            summary=summary,
-            objectives=["EXP-05", "EXP-06", "EXP-07", "DA-02", "IMP-08"],
-            metrics=metrics,
-            tables=[table("Monitors on the evaluation samples",
-                          ["monitor", "AUROC", "95% low", "95% high",
-                           f"out-of-scope detected at {cfg.retention:.0%} retention", "setting"], rows,
-                          note="Scores oriented so that higher means more in scope (distances and entropy negated); "
-                               "the threshold keeps the given share of the in-scope evaluation samples.")],
-            figures=[fig_entry],
-            method=(f"docs/method.md, OOMS monitor (baseline monitors). Mahalanobis distance with "
-                    f"{'Ledoit-Wolf' if cfg.shrinkage == 'ledoit-wolf' else 'fixed'} shrinkage and the mean cosine "
-                    f"distance to the {k_nn} nearest neighbours (k = min(ooms.knn_k, in-scope training samples)), "
-                    f"both of the pooled summary s and fitted on in-scope training samples only; the entropy of the "
-                    f"head's soft-argmax weights needs no fit. Same AUROC and bootstrap ({cfg.bootstrap} "
-                    f"resamples) for all."),
         )
 
     # ------------------------------------------------------------------ evidence: the exportable monitor
