@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from evidence.study.aggregate import aggregate_runs
+from evidence.study.aggregate import ACROSS_SEEDS_TABLE, aggregate_runs, per_seed_only
 from evidence.bundle.store import check_bundle
 from evidence.cli import main
 from evidence.errors import BundleError, PolicyError
@@ -51,7 +51,7 @@ def test_aggregate_of_bundles(tmp_path, seeds):
     assert (cs["aggregate"]["min"], cs["aggregate"]["max"], cs["aggregate"]["n"]) == (0.70, 0.90, 3)
     assert cs["aggregate"]["values"] == SHARES
     table = b.items["reliance.split"]["tables"][0]
-    assert table["title"] == "Across seeds" and table["columns"][-3:] == ["seed 0", "seed 1", "seed 2"]
+    assert table["title"] == ACROSS_SEEDS_TABLE and table["columns"][-3:] == ["seed 0", "seed 1", "seed 2"]
     ve_cls = b.items["ksvd.fit"]["metrics"]["ve_cls"]
     assert ve_cls["value"] is None and ve_cls["aggregate"]["n"] == 2  # null in one seed: no mean
     assert "null in at least one seed" in b.items["ksvd.fit"]["summary"]
@@ -64,6 +64,56 @@ def test_aggregate_of_bundles(tmp_path, seeds):
     assert render_bundle(rep.bundle, pdf=False, force=True).html.is_file()
     again = aggregate_runs(seeds, tmp_path / "agg2", render=False, log=lambda m: None)
     assert (again.bundle / fig["path"]).read_bytes() == (rep.bundle / fig["path"]).read_bytes()  # same bytes
+
+
+def test_identifiers_are_listed_per_seed_never_averaged(tmp_path):
+    """The top atom is an atom id of each seed's own dictionary: the mean of 5, 17 and 40
+    (20.67) is no atom, so neither the item, its table, a check nor the dossier shows one."""
+    top = [5, 17, 40]
+    runs = [seed_bundle(tmp_path, s, {"reliance.split": {"content_share": share, "top_atom": t}},
+                        units={"reliance.split": {"top_atom": "atom id"}}) for s, (share, t) in enumerate(zip(SHARES, top))]
+    rep = aggregate_runs(runs, tmp_path / "agg", render=False, log=lambda m: None)
+    problems, b = check_bundle(rep.bundle)
+    assert not problems  # the schema's aggregate block holds null statistics
+    it = b.items["reliance.split"]
+    entry = it["metrics"]["top_atom"]
+    assert entry["value"] is None and entry["unit"] == "atom id"
+    assert entry["aggregate"] == {"mean": None, "std": None, "min": None, "max": None, "n": 3, "n_seeds": 3,
+                                  "values": top, "per_seed": True}
+    assert it["metrics"]["content_share"]["value"] == pytest.approx(np.mean(SHARES))  # quantities still averaged
+    (across,) = [t for t in it["tables"] if t["title"] == ACROSS_SEEDS_TABLE]
+    (row,) = [r for r in across["rows"] if r[0] == "top_atom"]
+    assert row == ["top_atom", None, None, None, None, 3, *top]
+    assert "top_atom (atom id)" in it["summary"] and "not averaged" in it["summary"]
+    assert "null in at least one seed" not in it["summary"]
+    p = tmp_path / "policy.yaml"
+    p.write_text('checks:\n  - metric: reliance.split.top_atom\n    ">=": 0\n')
+    (check,) = run_gate(rep.bundle, str(p), tmp_path / "j.xml").results
+    assert check.value is None and check.status != "pass"  # no mean to judge
+    from evidence.render import render_bundle
+
+    html = render_bundle(rep.bundle, pdf=False, force=True).html.read_text("utf-8")
+    mean, std = np.mean(top), np.std(top, ddof=1)
+    assert f"{mean:.4g}" not in html and f"{std:.4g}" not in html  # 20.67, 17.79
+
+
+def test_per_seed_only_reads_the_unit():
+    assert per_seed_only({"value": 3, "unit": "atom id"}) and per_seed_only({"value": 3, "unit": "lambda index"})
+    assert not any(per_seed_only({"value": 3, "unit": u}) for u in ("atoms", "", "px", "ids of nothing"))
+    assert not per_seed_only({"value": 3})
+
+
+def test_stage_artifacts_are_found_through_their_owners(tmp_path):
+    """The stages aggregate reads are the runners that write the files, at the pipeline's paths."""
+    from evidence.artifacts import classes, dictionary, pool
+    from evidence.artifacts.layout import artifact_file, stage_dir
+    from evidence.runners.base import registry
+
+    assert artifact_file(tmp_path, dictionary.STAGE, dictionary.FILENAME) == tmp_path / "stages/ksvd/dictionary.npy"
+    assert stage_dir(tmp_path, classes.STAGE) == tmp_path / "stages" / "content_style"
+    runners = registry()
+    for owner in (classes, dictionary, pool):
+        assert owner.STAGE in runners
 
 
 def _policy(tmp_path, agg: str | None) -> str:

@@ -1,10 +1,10 @@
-"""How runners' figures are saved (evidence.runners.base.write_figure): SVG with its data
-layers rasterized and its text kept as text, an opaque PNG copy of it for the PDF, the same
-bytes for the same figure."""
+"""How figures are saved (evidence.artifacts.figures.write_figure, the one writer of runners and the
+seeds aggregate): SVG with its data
+layers rasterized and its text kept as text, an opaque PNG copy of it in the bundle, the same
+bytes for the same figure; the PDF draws the SVG itself (vector, its text searchable)."""
 
 import base64
 import re
-import shutil
 import struct
 import subprocess
 
@@ -15,7 +15,8 @@ from PIL import Image
 
 from evidence.bundle.items import figure_entry, validate_item
 from evidence.errors import BundleError
-from evidence.runners.base import PRINT_DPI, SVG_RASTER_DPI, print_rendition_path, pyplot, write_figure
+from evidence.artifacts.figures import (PRINT_DPI, SVG_RASTER_DPI, print_rendition_path, pyplot, save_figure,
+                                       write_figure)
 
 
 def _figure():
@@ -53,6 +54,19 @@ def test_same_figure_same_bytes(tmp_path):
     write_figure(_figure(), tmp_path / "a.png", "f.png")
     write_figure(_figure(), tmp_path / "b.png", "f.png")
     assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+
+
+def test_a_stage_and_the_aggregate_write_the_same_figure_alike(tmp_path, make_context):
+    """StageContext.save_figure is the shared writer: same figure and name, same entry and bytes."""
+    from evidence.runners import base
+
+    assert base.write_figure is write_figure and base.pyplot is pyplot  # the runners' API is kept
+    ctx = make_context("ksvd")
+    staged = ctx.save_figure(_figure(), "seeds/f.svg", "cap")
+    shared = save_figure(_figure(), tmp_path / "agg", "seeds/f.svg", "cap")
+    assert staged == shared and staged["print"]["path"] == "figures/seeds/f.print.png"
+    for rel in (staged["path"], staged["print"]["path"]):
+        assert (ctx.out_dir / rel).read_bytes() == (tmp_path / "agg" / rel).read_bytes()
 
 
 def test_svg_figure_gets_an_opaque_print_copy_of_its_size(tmp_path):
@@ -97,7 +111,7 @@ def test_figure_entry_records_the_print_copy_and_the_schema_checks_it(tmp_path):
         figure_entry(tmp_path, "figures/f.svg", "cap", print_path="figures/none.png", print_dpi=PRINT_DPI)
 
 
-def test_bundle_carries_the_print_copy_and_the_pdf_shows_it(tmp_path):
+def test_the_pdf_shows_the_svg_itself_with_its_text_searchable(tmp_path):
     import pypdf
 
     from conftest import bundle_from, make_item
@@ -114,17 +128,25 @@ def test_bundle_carries_the_print_copy_and_the_pdf_shows_it(tmp_path):
     html = (root / "dossier.html").read_text()
     srcs = re.findall(r'<img src="([^"]{0,40})', html)
     assert srcs and all(s.startswith("data:image/svg+xml;base64,") for s in srcs)  # the HTML keeps the SVG
-    reader = pypdf.PdfReader(root / "dossier.pdf")
-    images = {im.name: im.image for p in reader.pages for im in p.images}
-    src = Image.open(stage / "figures" / "f.print.png")
-    assert any(im.size == src.size and np.array_equal(np.asarray(im.convert("RGB")), np.asarray(src))
-               for im in images.values())  # the very pixels of the copy
-    if shutil.which("pdfimages"):  # poppler: on paper it is as large as the SVG, PRINT_DPI pixels per inch
-        listed = subprocess.run(["pdfimages", "-list", str(root / "dossier.pdf")], capture_output=True, text=True,
-                                check=True).stdout.splitlines()[2:]
-        ppi = [(int(r.split()[3]), float(r.split()[12])) for r in listed]
-        assert (src.width, PRINT_DPI) in [(w, round(p)) for w, p in ppi]
-    # PDF/A: no image asks the viewer to interpolate
+    pdf = root / "dossier.pdf"
+    reader = pypdf.PdfReader(pdf)
+    images = [im.image for p in reader.pages for im in p.images]
+    copy = Image.open(stage / "figures" / "f.print.png")
+    assert not any(im.size == copy.size for im in images)  # not the raster copy: the SVG is drawn
+    # the SVG's text is the PDF's text: its axis label and legend are found by a search
+    text = subprocess.run(["pdftotext", "-layout", str(pdf), "-"], capture_output=True, text=True,
+                          check=True).stdout
+    words = text.split()
+    assert "epoch" in words and "curve" in words
+    # its data layer is the one image the SVG embeds, at SVG_RASTER_DPI pixels per inch on paper
+    svg_png = base64.b64decode(re.sub(r"\s", "", re.search(r'base64,([^"]+)"', (root / "figures" / "f.svg")
+                                                            .read_text()).group(1)))
+    data_width = struct.unpack(">I", svg_png[16:20])[0]
+    listed = subprocess.run(["pdfimages", "-list", str(pdf)], capture_output=True, text=True,
+                            check=True).stdout.splitlines()[2:]
+    ppi = [(int(r.split()[3]), float(r.split()[12])) for r in listed if r.split()[2] == "image"]
+    assert (data_width, SVG_RASTER_DPI) in [(w, round(p)) for w, p in ppi], ppi
+    # PDF/A: no image asks the viewer to interpolate, the SVG's own images included
     interpolate = [o.get("/Interpolate") for o in (reader.get_object(i) for i in range(1, 3000)
                                                      if _exists(reader, i)) if hasattr(o, "get")
                    and o.get("/Subtype") == "/Image"]

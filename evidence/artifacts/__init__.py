@@ -16,4 +16,8 @@ module                 file (in the stage directory)   written by stage
 
 The trained model (``model.pt`` of the ``training`` stage) is written by
 :mod:`evidence.training.loop` and read with :func:`evidence.model.load_trained`.
+
+Where a run folder keeps each stage's folder and emitted items is :mod:`.layout` (an
+owner's ``STAGE`` and ``FILENAME`` locate its file); figures of stages and aggregate
+bundles are written by :mod:`.figures` alone.
 """

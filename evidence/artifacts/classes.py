@@ -35,6 +35,8 @@ from ..errors import ArtifactError
 from .npzio import artifact_path, check_array, read_npz, write_npz
 
 FILENAME = "classes.npz"
+#: the stage whose folder holds the file (evidence.artifacts.layout.stage_dir)
+STAGE = "content_style"
 _WHAT = "atom classes"
 _KEYS = ("cv", "active", "contentful", "agreement", "rates", "threshold", "min_agreement", "n_resamples",
          "stats_split", "domains")
@@ -97,7 +99,7 @@ def write_classes(where: str | Path, classes: AtomClasses) -> Path:
 def read_classes(where: str | Path) -> AtomClasses:
     """Read and check ``classes.npz`` (a stage directory or a ``.npz`` path); ArtifactError names the problem."""
     path = artifact_path(where, FILENAME)
-    data = read_npz(path, _WHAT, _KEYS, stage="content_style")
+    data = read_npz(path, _WHAT, _KEYS, stage=STAGE)
     _validate(path, data)
     return AtomClasses(
         cv=data["cv"].astype(np.float64), active=data["active"], contentful=data["contentful"],

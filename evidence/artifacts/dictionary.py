@@ -15,6 +15,8 @@ from ..fsutil import atomic_path
 from .npzio import check_array, check_npy_file
 
 FILENAME = "dictionary.npy"
+#: the stage whose folder holds the file (evidence.artifacts.layout.stage_dir)
+STAGE = "ksvd"
 HOLDOUT = "holdout_images.npy"
 #: how far from 1 an atom norm may be (float32 round-off of a normalised column)
 NORM_TOL = 1e-3

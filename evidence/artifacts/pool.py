@@ -27,6 +27,8 @@ from ..errors import ArtifactError
 from .npzio import artifact_path, check_array, check_index, read_npz, write_npz
 
 FILENAME = "pool.npz"
+#: the stage whose folder holds the file (evidence.artifacts.layout.stage_dir)
+STAGE = "embeddings"
 _WHAT = "dictionary pool"
 _KEYS = ("Z", "is_cls", "image", "patch", "domain", "row_ids", "domains")
 
@@ -63,7 +65,7 @@ def write_pool(where: str | Path, pool: Pool) -> Path:
 def read_pool(where: str | Path) -> Pool:
     """Read and check ``pool.npz`` (a stage directory or the file); ArtifactError names the problem."""
     path = artifact_path(where, FILENAME)
-    data = read_npz(path, _WHAT, _KEYS, stage="embeddings")
+    data = read_npz(path, _WHAT, _KEYS, stage=STAGE)
     _validate(path, data)
     data["Z"] = np.ascontiguousarray(data["Z"], dtype=np.float32)
     return Pool(**{k: data[k] for k in _KEYS})

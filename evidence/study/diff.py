@@ -8,7 +8,7 @@ row per metric grouped by item. Only metrics that differ are shown unless ``show
 
 Exit code of the command: 0 when no claim verdict differs, 1 when one does; unreadable
 input (a bundle that does not verify, another format version) is an error (exit 2).
-Bundles are read only through :func:`evidence.study.aggregate.load_sources`, so diff verifies
+Bundles are read only through :func:`evidence.study.sources.load_sources`, so diff verifies
 them first like render and gate.
 """
 
@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
-from .aggregate import Source, load_sources
+from .sources import Source, load_sources
 from ..analysis.seeds import spread
 from ..bundle.trust import Trust
 from ..escape import shown
