@@ -19,7 +19,7 @@ from scipy.stats import rankdata
 
 from evidence.analysis import content_style, ooms, qualification, reliance, roc
 from evidence.assurance.policy import passes
-from evidence.runners import qualification as runner
+from evidence.runners import qualification_problems as problems
 from evidence.sparse import KSVD
 from evidence.assurance.trace import load_trace
 
@@ -36,10 +36,10 @@ def _checks() -> dict[str, list]:
 
 def _draw(step: str) -> dict:
     """The first repeat of one planted problem, as the stage draws it at the default section."""
-    names = [n for n, _ in runner._ANALYSES]
+    names = [n for n, _ in problems.ANALYSES]
     a = names.index(step)
-    cfg = runner.QualificationConfig()
-    return runner._ANALYSES[a][1](cfg, runner._seed(cfg.seed, a, 0))
+    cfg = problems.QualificationConfig()
+    return problems.ANALYSES[a][1](cfg, problems.problem_seed(cfg.seed, a, 0))
 
 
 def _misses(value: float, metric: str) -> bool:
@@ -151,7 +151,7 @@ MUTATIONS = [
 def test_every_criterion_has_a_mutation_that_fails_it():
     covered = {m for _, _, metrics in MUTATIONS for m in metrics}
     assert set(_checks()) <= covered, sorted(set(_checks()) - covered)
-    assert set(_checks()) == set(runner.CRITERIA)
+    assert set(_checks()) == set(problems.CRITERIA)
 
 
 @pytest.mark.parametrize("step", sorted({s for _, s, _ in MUTATIONS} - {"ksvd"}))
