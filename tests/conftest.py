@@ -94,3 +94,18 @@ def keys(tmp_path):
         assert main(["keygen", "--out", str(tmp_path / "keys" / k)]) == 0
         out[k] = (tmp_path / "keys" / k, tmp_path / "keys" / f"{k}.pub")
     return out
+
+
+#: modules whose tests render PDFs, run whole pipelines or build wheels (seconds each, on 2
+#: cores most of the suite's time): marked ``slow`` so that ``-m "not slow and not fuzz"``
+#: gives a quick loop; ``make test`` and CI run everything
+SLOW_MODULES = frozenset({
+    "test_aggregate", "test_bad_inputs", "test_browser", "test_figure_format", "test_integrity", "test_pdfa",
+    "test_pipeline", "test_render", "test_render_listing", "test_wheel", "test_write_errors",
+})
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module is not None and item.module.__name__.rsplit(".", 1)[-1] in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)

@@ -26,10 +26,6 @@ from evidence.errors import ConfigError, UserError
 UNBOUNDED = {
     "data.images_per_split": "a mapping; DataConfig.validate() bounds every count to 1..100000",
     "gallery.atoms": "atom ids; GalleryConfig.validate() requires integers >= 0 (the dictionary size is not known yet)",
-    "training.backbone_lr_mult": "no upper bound declared (a multiplier of lr, which is bounded)",
-    "training.weight_decay": "no upper bound declared",
-    "training.huber_delta_px": "no upper bound declared (pixels)",
-    "training.grad_clip": "no upper bound declared (a gradient norm)",
 }
 
 NOT_A_CHOICE = "no-such-choice"

@@ -59,7 +59,9 @@ def test_synth_source(tmp_path):
     assert sum(r[2] for r in rows) == 12 and len(rows) == 12  # 4 domains x 3 splits
     ind = items["data.split_independence"]
     assert _m(ind, "airports_shared_train_test") == 0 and _m(ind, "scenarios_shared_train_test") == 0
-    assert ind["summary"].startswith("PASS")
+    # the counts, never a verdict: the independence claim's checks judge them (claims.yaml)
+    assert ind["summary"].startswith("No airport, scenario or image is shared between train and test.")
+    assert not any(w in ind["summary"] for w in ("PASS", "FAIL"))
     assert _m(items["data.labels"], "n_runways") == _m(comp, "n_runways")
     assert _m(items["data.crops"], "bogo_skipped") == 0
     figs = items["data.samples"]["figures"]
@@ -108,7 +110,8 @@ def test_lard_source_with_planted_defects(tmp_path):
     assert set(runner.input_files(cfg)) == {"csv:metadata_x_test.csv", "csv:metadata_x_train.csv"}
     ind = items["data.split_independence"]
     assert _m(ind, "airports_shared_train_test") == 1 and _m(ind, "scenarios_shared_train_test") == 0
-    assert ind["summary"].startswith("FAIL") and ["train/test", "airports", 1, "LFPO"] in ind["tables"][0]["rows"]
+    assert ind["summary"].startswith("Shared between train and test: airports_shared_train_test = 1")
+    assert ["train/test", "airports", 1, "LFPO"] in ind["tables"][0]["rows"]
     assert _m(ind, "airports_shared_train_val") is None  # no val split
     lab = items["data.labels"]
     assert _m(lab, "n_runways") == 5 and _m(lab, "runways_partly_outside") == 1

@@ -111,11 +111,13 @@ def emit_split_independence(ctx, chosen: list[Sample]) -> None:
     if applicable:
         bad = [m for m in ("airports_shared_train_test", "scenarios_shared_train_test",
                            "images_shared_train_test") if metrics[m]["value"]]
-        verdict = ("PASS: no airport, scenario or image is shared between train and test."
-                   if not bad else f"FAIL: {', '.join(bad)} non-zero.")
+        # the counts only: whether they meet the independence claim is the claims file's check
+        verdict = ("No airport, scenario or image is shared between train and test."
+                   if not bad else "Shared between train and test: " + ", ".join(
+                       f"{m} = {metrics[m]['value']}" for m in bad) + ".")
     else:
-        verdict = ("NOT APPLICABLE: the dataset has no train and test splits "
-                   f"(splits present: {', '.join(sorted(by))}); the shared counts are null.")
+        verdict = ("The dataset has no train and test splits "
+                   f"(splits present: {', '.join(sorted(by))}), so the shared counts are null.")
     counts = [[sp, len(by[sp]["airport"]), len(by[sp]["scenario"]), len(by[sp]["image"])]
               for sp in [x for x in SPLITS if x in by] + sorted(set(by) - set(SPLITS))]
     ctx.emit(
