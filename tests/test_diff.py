@@ -112,3 +112,20 @@ def test_unverified_bundle_refused_unless_no_verify(two, capsys):
     assert any("UNVERIFIED" in n for n in d.notes)
     assert main(["diff", str(a), str(tmp_path_missing := b.parent / "nope")]) == 2
     assert f"{tmp_path_missing}: not found" in capsys.readouterr().err
+
+
+def test_identifiers_are_listed_per_bundle_never_averaged(tmp_path, capsys):
+    """Atom 17 of one dictionary is not atom 17 of another: three bundles list the top atoms, no mean."""
+    from _seed_bundles import seed_bundle as sb
+
+    paths = []
+    for s, atom in enumerate((5, 17, 40)):
+        root = sb(tmp_path, s, {"reliance.split": {"top_atom": atom, "content_share": 0.5 + s / 10}},
+                  units={"reliance.split": {"top_atom": "atom id"}})
+        paths.append(str(root))
+    rows = {m["metric"]: m for m in to_json(diff_bundles(paths), show_all=True)["metrics"]}
+    assert rows["top_atom"]["per_seed"] is True and "mean" not in rows["top_atom"]
+    assert rows["content_share"]["mean"] == pytest.approx(0.6)
+    main(["diff", *paths, "--all"])
+    out = capsys.readouterr().out
+    assert "per bundle: 5, 17, 40" in out and "20.67" not in out

@@ -34,6 +34,7 @@ from ..errors import UserError
 from ..fsutil import make_temp_dir
 from ..runners.ooms import FRONTIER_ITEM, SWEEP_ATOMS, SWEEP_AUROC, SWEEP_LAMBDA, SWEEP_TABLE
 from .sources import Source, check_same_experiment, load_sources
+from .sources import PER_SEED_UNIT_WORDS, per_seed_only  # noqa: F401  (public here too)
 from .stability import AGGREGATE_EMITS, HEADLINE, RUNNER, stability_item  # noqa: F401  (the contract names)
 
 AGGREGATES = ("mean", "std", "min", "max")
@@ -41,7 +42,6 @@ AGGREGATES = ("mean", "std", "min", "max")
 ACROSS_SEEDS_TABLE = "Across seeds"
 #: last words of a unit that identifies rather than measures (an atom id, an index into a
 #: list, the option a run chose): such a metric is listed per seed, never averaged
-PER_SEED_UNIT_WORDS = ("id", "index", "choice")
 
 
 @dataclass
@@ -145,17 +145,6 @@ def _provenance(sources: list[Source]) -> dict:
         "started": min((p["started"] for p in provs), default=""),
         "finished": max((p["finished"] for p in provs), default=""),
     }
-
-
-def per_seed_only(entry: Mapping[str, Any]) -> bool:
-    """Whether metric ``entry`` names an identifier or a choice, which is listed per seed and never averaged.
-
-    True when the last word of its ``unit`` is one of :data:`PER_SEED_UNIT_WORDS`
-    (``"atom id"``: atom 17 of one seed's dictionary is not atom 17 of another's, so
-    the mean of the seeds' top atoms is no atom at all).
-    """
-    words = str(entry.get("unit") or "").split()
-    return bool(words) and words[-1].lower() in PER_SEED_UNIT_WORDS
 
 
 def _metric_entry(entries: list[dict | None]) -> tuple[dict, list]:

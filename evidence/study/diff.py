@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
-from .sources import Source, load_sources
+from .sources import Source, load_sources, per_seed_only
 from ..analysis.seeds import spread
 from ..bundle.trust import Trust
 from ..escape import shown
@@ -186,6 +186,11 @@ def _table(diff: Diff, show_all: bool, precision: int) -> tuple[list[str], list[
         body = []
         for r in rows:
             s = spread(r.values)
+            if per_seed_only({"unit": r.unit}):  # an identifier: its mean would name nothing
+                given = [v for v in r.values if v is not None]
+                body.append([r.item, r.metric, "per bundle: " + ", ".join(_num(v, precision) for v in r.values),
+                             "-", "-", f"{len(given)}/{len(r.values)}", r.unit])
+                continue
             ms = (f"{_num(s['mean'], precision)} +- {_num(s['std'], precision)}" if s["std"] is not None
                   else _num(s["mean"], precision))
             body.append([r.item, r.metric, ms, _num(s["min"], precision), _num(s["max"], precision),
@@ -268,6 +273,8 @@ def to_json(diff: Diff, show_all: bool = False) -> dict:
             a, b = r.values
             d["change"] = None if a is None or b is None else b - a
             d["change_percent"] = None if a in (None, 0) or b is None else 100 * (b - a) / abs(a)
+        elif per_seed_only({"unit": r.unit}):
+            d["per_seed"] = True  # identifiers are listed, never averaged
         else:
             d.update({k: v for k, v in spread(r.values).items() if k != "values"})
         return d

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 from ..artifacts.layout import BUNDLE_DIR, RUN_FILE
 from ..bundle.items import SCHEMA_VERSION
@@ -109,3 +109,18 @@ def check_same_experiment(sources: list[Source], allow_mismatch: bool) -> list[s
                             "(the aggregate's manifest then records the mismatch)")
     notes += [f"config mismatch allowed: {p}" for p in problems]
     return notes
+
+
+#: the last word of a unit that marks an identifier or a choice (listed per seed, never averaged)
+PER_SEED_UNIT_WORDS = ("id", "index", "choice")
+
+
+def per_seed_only(entry: Mapping[str, Any]) -> bool:
+    """Whether metric ``entry`` names an identifier or a choice, which is listed per seed and never averaged.
+
+    True when the last word of its ``unit`` is one of :data:`PER_SEED_UNIT_WORDS`
+    (``"atom id"``: atom 17 of one seed's dictionary is not atom 17 of another's, so
+    the mean of the seeds' top atoms is no atom at all).
+    """
+    words = str(entry.get("unit") or "").split()
+    return bool(words) and words[-1].lower() in PER_SEED_UNIT_WORDS
