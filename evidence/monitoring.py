@@ -201,7 +201,7 @@ def score_image_files(monitor: Monitor, monitor_path: Path, images: Sequence[Pat
     from .artifacts.dictionary import FILENAME as DICT_FILE
     from .artifacts.dictionary import read_dictionary
     from .data.imageio import check_image_file
-    from .model import load_trained
+    from .artifacts.checkpoint import read_model
 
     for p in images:
         check_image_file(p)
@@ -215,8 +215,7 @@ def score_image_files(monitor: Monitor, monitor_path: Path, images: Sequence[Pat
     check_binding(dictionary, monitor.dictionary_sha256, "dictionary", "--dictionary", monitor_path)
     if batch_size < 1:
         raise UserError(f"--batch-size: expected an integer >= 1, got {batch_size}")
-    model, mc = load_trained(checkpoint, map_location=device)
-    model.to(device)
+    model, mc = read_model(checkpoint, device)
     D = read_dictionary(dictionary)
     if D.shape[1] != monitor.n_atoms:
         raise UserError(f"{dictionary}: {D.shape[1]} atoms, the monitor {monitor_path} expects {monitor.n_atoms}")

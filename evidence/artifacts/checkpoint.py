@@ -22,7 +22,7 @@ FILENAME = "model.pt"
 def model_path(stage_dir: str | Path) -> Path:
     """``model.pt`` of a ``training`` stage folder (or the file itself when given one)."""
     p = Path(stage_dir)
-    return p if p.suffix == ".pt" else p / FILENAME
+    return p if p.suffix == ".pt" or p.is_file() else p / FILENAME
 
 
 def write_model(stage_dir: str | Path, model, model_config: Mapping[str, Any], epoch: int,

@@ -128,12 +128,11 @@ class AblationRunner(Runner):
         import torch
 
         from ..data.dataset import stage_crop_dataset
-        from ..model import load_trained
+        from ..artifacts.checkpoint import read_model
         from ..model.head import soft_argmax
         from ..sparse import sparse_encode
 
-        model, _ = load_trained(ctx.upstream("training") / "model.pt", map_location=ctx.device)
-        model.to(ctx.device).eval()
+        model, _ = read_model(ctx.upstream("training"), ctx.device)
         ds = stage_crop_dataset(ctx.upstream("data"), cfg.split, mode="bogo")
         if len(ds) == 0:
             raise UserError(f"ablation.split: split {cfg.split!r} has no images")

@@ -123,7 +123,7 @@ def _enrichment_metrics(e) -> dict:
             "content fraction / base rate at the reference lambda (1 = no enrichment; null: no classified atom "
             "selected, or no contentful atom at all)"),
         "content_enrichment_p_at_lambda_ref": metric(
-            v("p_value"), "probability", False,
+            v("p_value"), "", False,
             "one-sided hypergeometric P(X >= contentful selected) for as many atoms drawn at random from the "
             "classified ones (1 when none is selected)"),
         "n_selected_classified_at_lambda_ref": metric(v("n_selected"), "atoms",

@@ -59,10 +59,9 @@ def extract_features(ctx, cfg, D: np.ndarray, k: int, coder: str):
     from ..analysis.monitor_features import forward_features
     from ..artifacts.ooms_features import OomsFeatures
     from ..data.dataset import load_stage_dataset, stage_crop_dataset
-    from ..model import load_trained
+    from ..artifacts.checkpoint import read_model
 
-    model, _ = load_trained(ctx.upstream("training") / "model.pt", map_location=ctx.device)
-    model.to(ctx.device)
+    model, _ = read_model(ctx.upstream("training"), ctx.device)
     dataset = load_stage_dataset(ctx.upstream("data"))
     ds_in = stage_crop_dataset(ctx.upstream("data"), cfg.split, mode="bogo", dataset=dataset)
     ds_out = stage_crop_dataset(ctx.upstream("data"), cfg.split, mode="inverse", dataset=dataset)

@@ -19,11 +19,10 @@ from ..errors import ArtifactError
 
 
 def head_weights(model_path) -> np.ndarray:
-    """The keypoint head's ``W`` [4, d] float64 from a trained ``model.pt``."""
-    from ..model import load_trained
+    """The keypoint head's ``W`` [4, d] float64 from a trained ``model.pt`` (or its stage folder)."""
+    from ..artifacts.checkpoint import read_head_weights
 
-    model, _ = load_trained(model_path, map_location="cpu")
-    return model.head.W.detach().cpu().double().numpy()
+    return read_head_weights(model_path)
 
 
 def check_shapes(W: np.ndarray, D: np.ndarray, stats: AtomStats, classes: AtomClasses) -> None:
@@ -56,7 +55,7 @@ class RelianceInputs(NamedTuple):
 
 def read_reliance_inputs(ctx) -> RelianceInputs:
     """Head, dictionary, statistics and classes of a run's training / ksvd / codes / content_style stages."""
-    W = head_weights(ctx.upstream("training") / "model.pt")
+    W = head_weights(ctx.upstream("training"))
     D = read_dictionary(ctx.upstream("ksvd")).astype(np.float64)
     stats = read_atom_stats(ctx.upstream("codes"))
     classes = read_classes(ctx.upstream("content_style"))

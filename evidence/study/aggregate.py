@@ -28,7 +28,8 @@ import numpy as np
 
 from ..artifacts.figures import pyplot, save_figure
 from ..bundle.items import build_item, figure_files
-from ..bundle.store import MANIFEST, check_bundle_replaceable, write_bundle
+from ..bundle.manifest import MANIFEST
+from ..bundle.store import check_bundle_replaceable, write_bundle
 from ..bundle.trust import Trust
 from ..errors import UserError
 from ..fsutil import make_temp_dir

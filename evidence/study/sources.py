@@ -11,7 +11,8 @@ from typing import Any, Mapping, Sequence
 
 from ..artifacts.layout import BUNDLE_DIR, RUN_FILE
 from ..bundle.items import SCHEMA_VERSION
-from ..bundle.store import MANIFEST, Bundle
+from ..bundle.manifest import MANIFEST
+from ..bundle.store import Bundle
 from ..bundle.trust import Trust, distinct_inputs, open_bundle
 from ..errors import BundleError, UserError
 from ..fsutil import load_json
