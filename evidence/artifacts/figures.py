@@ -4,7 +4,7 @@ retraining seeds (:mod:`evidence.study`), so that the same figure gives the same
 wherever it is saved.
 
 :func:`save_figure` writes a matplotlib figure under ``ROOT/figures/`` and returns its
-figure entry (docs/bundle-format.md, Evidence item); :func:`write_figure` is the file writer
+figure entry of an item (its contract: docs/bundle-format.md); :func:`write_figure` is the file writer
 beneath it (SVG with rasterized data layers and a PNG copy for the PDF, or an RGB PNG).
 """
 
