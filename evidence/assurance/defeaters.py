@@ -189,41 +189,41 @@ def fragile_split(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]
     return out
 
 
+def _sibling_range(metrics, c: Check, suffixes: tuple[str, str]) -> tuple[float, float] | None:
+    """The pair of sibling metrics ``X<lo>`` / ``X<hi>`` of check ``c``'s metric, when both have values."""
+    lo_e, hi_e = (_metric(metrics, c.item_id, c.metric_name + s) for s in suffixes)
+    lo = _num(lo_e.get("value")) if lo_e else None
+    hi = _num(hi_e.get("value")) if hi_e else None
+    return None if lo is None or hi is None else (lo, hi)
+
+
+def _crosses(c: Check, lo: float, hi: float) -> bool:
+    return passes(c.op, lo, c.threshold) != passes(c.op, hi, c.threshold)
+
+
 def interval_crosses(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
     out = []
     for r in _passing(facts):
         c = r.check
-        for lo_s, hi_s in INTERVAL_SUFFIXES:
-            lo_e = _metric(metrics, c.item_id, c.metric_name + lo_s)
-            hi_e = _metric(metrics, c.item_id, c.metric_name + hi_s)
-            lo = _num(lo_e.get("value")) if lo_e else None
-            hi = _num(hi_e.get("value")) if hi_e else None
-            if lo is None or hi is None:
-                continue
-            if passes(c.op, lo, c.threshold) != passes(c.op, hi, c.threshold):
-                out.append(Defeater(facts.claim.id, "interval crosses threshold",
-                                    f"the interval [{fmt(lo)}, {fmt(hi)}] of {c.metric} reaches across "
-                                    f"the threshold {c.op} {fmt(c.threshold)}", MAJOR, c.metric))
-            break  # the first spelling found is the item's interval
+        # the first spelling found is the item's interval
+        ends = next((e for e in (_sibling_range(metrics, c, s) for s in INTERVAL_SUFFIXES) if e), None)
+        if ends and _crosses(c, *ends):
+            out.append(Defeater(facts.claim.id, "interval crosses threshold",
+                                f"the interval [{fmt(ends[0])}, {fmt(ends[1])}] of {c.metric} reaches across "
+                                f"the threshold {c.op} {fmt(c.threshold)}", MAJOR, c.metric))
     return out
 
 
 def one_atom_decides(facts: ClaimFacts, metrics, item_objectives) -> list[Defeater]:
     out = []
-    lo_s, hi_s = LOO_SUFFIXES
     for r in _passing(facts):
         c = r.check
-        lo_e = _metric(metrics, c.item_id, c.metric_name + lo_s)
-        hi_e = _metric(metrics, c.item_id, c.metric_name + hi_s)
-        lo = _num(lo_e.get("value")) if lo_e else None
-        hi = _num(hi_e.get("value")) if hi_e else None
-        if lo is None or hi is None:
-            continue
-        if passes(c.op, lo, c.threshold) != passes(c.op, hi, c.threshold):
+        ends = _sibling_range(metrics, c, LOO_SUFFIXES)
+        if ends and _crosses(c, *ends):
             out.append(Defeater(facts.claim.id, "hangs on one atom",
                                 f"{c.metric} = {fmt(r.value)} passes {c.op} {fmt(c.threshold)}, but giving one "
-                                f"of the most relied-on atoms the other class moves it within [{fmt(lo)}, "
-                                f"{fmt(hi)}]: a single atom's class decides the verdict", MAJOR, c.metric))
+                                f"of the most relied-on atoms the other class moves it within [{fmt(ends[0])}, "
+                                f"{fmt(ends[1])}]: a single atom's class decides the verdict", MAJOR, c.metric))
     return out
 
 
