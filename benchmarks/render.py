@@ -10,15 +10,20 @@ the child process and the PDF layout process it forks, less disturbed when other
 load the machine; with the layout beside the HTML, wall time can be below CPU time)
 and the ratio.
 
-Last measured (2026-12-21, the demo dossier, best of 3, load average 1.6 on 2 cores):
-7.62 s HTML + PDF against 5.08 s for dc37f07, the commit before render/fastpdf.py was
-removed (issue 21: nothing patches pydyf, WeasyPrint or Pillow any more; target within
-1.6x: 1.50x) and before the PDF carried each check's verdict sentence. An earlier
-measurement (2026-12-15, idle cores) gave 3.53 s for dc37f07's renderer; what took it
-there from 6.2 s: the patches just removed (-0.6 s), SVG figures shown from their PNG
-copy (-0.5 s), the traceability matrix, long listings and short body tables as lines of
-text (-0.7 s), metrics tables in three columns (-0.25 s), a GSN box's text as one
-element (-0.4 s) and smaller CSS costs (-0.2 s).
+Issue 21 (``--base dc37f07``, the renderer that still patched pydyf, WeasyPrint and Pillow):
+HTML + PDF of the demo dossier within ``MAX_RATIO`` (1.6x) of that commit's time, measured
+side by side; the ratio is printed. Last measured (2026-12-21, the demo dossier, best of 3,
+load average 0.8 on 2 cores), with the body's tables printed as tables and SVG figures
+drawn as SVG (vector, searchable text) again: 6.00 s against 4.43 s for dc37f07 (1.35x; a
+run minutes earlier gave 6.30 s against 4.11 s, 1.53x), and 6.01 s against 5.48 s for the
+renderer before that change (1.10x: the body's tables +0.5 s, SVG figures +0.4 s, where
+their text is laid out a letter at a time and their RGBA data layers re-encoded). Printing
+the appendix tables of up to 30 rows as tables too gave 6.97 s against 4.36 s (1.60x): they
+stay fixed-width listings. What took dc37f07 from 6.2 s to 3.53 s (2026-12-15, idle
+cores): library patches since removed (-0.6 s), SVG figures from a PNG copy (-0.5 s,
+undone), the traceability matrix, long listings and short body tables as lines of text
+(-0.7 s; the short tables undone), metrics tables in three columns (-0.25 s), a GSN box's
+text as one element (-0.4 s) and smaller CSS costs (-0.2 s).
 
 Bundles: ``--bundle PATH`` times a given bundle (e.g. ``runs/demo/bundle``; it is
 copied, never changed); ``--base-bundle PATH`` gives the baseline its own bundle (the
@@ -63,6 +68,8 @@ from evidence.assurance.trace import load_trace  # noqa: E402
 
 TARGET_S = 4.0
 HUGE_TARGET_S = 15.0
+#: issue 21: today's HTML + PDF within MAX_RATIO times the time of RATIO_BASE (``--base dc37f07``)
+RATIO_BASE, MAX_RATIO = "dc37f07", 1.6
 #: the renderer before the speed work of issue 13 (the commit it started from)
 BASE_COMMIT = "0df7242"
 PROV = {"seed": 0, "config_sha256": "0" * 64, "inputs": {}, "code_version": "bench", "software": {},
@@ -117,7 +124,7 @@ def make_bundle(tmp: Path, n_items: int = 30, n_figures: int = 20, save=write_fi
             ax.hist(rng.normal(size=2000), bins=60, alpha=0.4)
             ax.set_title(f"figure {i}")
             name = f"f{i:02d}.svg" if i % 2 else f"f{i:02d}.png"
-            rendition = save(fig, stage / "figures" / name, name)  # today's: an SVG's PNG copy for the PDF
+            rendition = save(fig, stage / "figures" / name, name)  # today's: an SVG gets a PNG copy too
             plt.close(fig)
             figs.append(figure_entry(stage, f"figures/{name}", f"Caption of figure {i}",
                                      print_path=f"figures/{rendition.name}" if rendition else None,
@@ -211,6 +218,10 @@ def compare(label: str, new_bundle: Path, base_bundle: Path | None, base_src: Pa
     if "base" in best:
         t, b = best["today"]["both"], best["base"]["both"]
         print(f"  speed-up HTML + PDF: wall {b[0] / t[0]:.2f}x, CPU {b[1] / t[1]:.2f}x")
+        ratio = t[0] / b[0]
+        verdict = (f" (issue 21 target: within {MAX_RATIO}x, {'OK' if ratio <= MAX_RATIO else 'TOO SLOW'})"
+                   if base_name.startswith(RATIO_BASE) else "")
+        print(f"  today / baseline HTML + PDF: wall {ratio:.2f}x, CPU {t[1] / b[1]:.2f}x{verdict}")
     t = best["today"]["both"]
     print(f"  target {target:.1f} s (HTML + PDF): wall {t[0]:.2f} s {'OK' if t[0] < target else 'TOO SLOW'}, "
           f"CPU {t[1]:.2f} s {'OK' if t[1] < target else 'TOO SLOW'}  (best of {repeat}; load average now "

@@ -83,6 +83,30 @@ def test_fetcher_unit(tmp_path):
     assert len(f.refused) == 5
 
 
+def test_fetcher_serves_an_svg_with_its_images_not_interpolated(tmp_path):
+    """PDF/A: each <image> of a served SVG says image-rendering="optimizeSpeed", once; nothing else changes."""
+    import xml.etree.ElementTree as ET
+
+    from evidence.render.figures import print_svg
+
+    svg = ('<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink">'
+           '<image title="a > b" image-rendering = \'auto\' width="2" xlink:href="data:image/png;base64,AA=="/>'
+           '<g><image width="3" href="x.png"></image><text x="1">image-rendering="auto"</text></g></svg>')
+    (tmp_path / "b" / "figures").mkdir(parents=True)
+    (tmp_path / "b" / "figures" / "f.svg").write_text(svg)
+    served = BundleFetcher(tmp_path / "b").fetch((tmp_path / "b" / "figures" / "f.svg").as_uri()).read()
+    assert served == print_svg(svg.encode()) == print_svg(print_svg(svg.encode()))  # the same bytes every time
+    root, before = ET.fromstring(served), ET.fromstring(svg)
+    images = root.findall(".//{http://www.w3.org/2000/svg}image")
+    assert [im.get("image-rendering") for im in images] == ["optimizeSpeed"] * 2
+    # every other attribute and all text as they were
+    assert [{k: v for k, v in im.attrib.items() if k != "image-rendering"} for im in images] == \
+        [{k: v for k, v in im.attrib.items() if k != "image-rendering"}
+         for im in before.findall(".//{http://www.w3.org/2000/svg}image")]
+    assert "".join(root.itertext()) == "".join(before.itertext()) == 'image-rendering="auto"'
+    assert print_svg(b"<svg><rect/></svg>") == b"<svg><rect/></svg>"
+
+
 def test_pdf_bookmarks_matrix_and_page_numbers(rendered):
     root, _ = rendered
     reader = pypdf.PdfReader(root / "dossier.pdf")

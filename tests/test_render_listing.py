@@ -1,4 +1,4 @@
-"""The PDF's long listings (fixed-width lines) and the forked PDF job."""
+"""The PDF's long listings (fixed-width lines), its tables, and the forked PDF job."""
 
 import os
 import signal
@@ -9,7 +9,9 @@ import pytest
 from conftest import bundle_from, make_item
 from evidence.errors import UserError
 from evidence.render import render_bundle
-from evidence.render.context import LISTING_MAX_CHARS, listing_view, matrix_listing
+from evidence.bundle.store import read_bundle
+from evidence.render import render_html
+from evidence.render.listing import LISTING_MAX_CHARS, listing_view, matrix_listing
 from evidence.render.job import FORK, ChildDied, Job, RemoteTraceback
 
 
@@ -50,6 +52,26 @@ def test_listing_wraps_long_labels_when_the_line_would_not_fit():
     # each column's label ends where its cells end (numbers right-aligned under them)
     assert head[-1].index("selected") + len("selected") == v["lines"][0].index("187") + 3
     assert listing_view(cols, [row], max_chars=40) is None  # still too wide: the table stays
+
+
+def _pdf_tags(path) -> list[str]:
+    """The structure types of the PDF's tag tree (/Table, /TR, /TD...), in document order."""
+    reader = pypdf.PdfReader(path)
+    out = []
+
+    def walk(node):
+        node = node.get_object() if hasattr(node, "get_object") else node
+        if isinstance(node, list):
+            for k in node:
+                walk(k)
+        elif isinstance(node, dict):
+            if "/S" in node:
+                out.append(str(node["/S"]))
+            if "/K" in node:
+                walk(node["/K"])
+
+    walk(reader.trailer["/Root"]["/StructTreeRoot"])
+    return out
 
 
 def test_pdf_appendix_prints_long_tables_as_listings_and_html_keeps_tables(tmp_path):
@@ -168,8 +190,7 @@ def test_cancel_kills_a_running_child():
 
 
 def test_print_stylesheet_has_its_variables_written_out(tmp_path):
-    from evidence.bundle.store import read_bundle
-    from evidence.render import inline_css_variables, render_html
+    from evidence.render import inline_css_variables
 
     css = ":root { --ink: #111; --line: 1px solid #ccc; }\np { color: var(--ink); border: var( --line ) }"
     assert inline_css_variables(css) == "\np { color: #111; border: 1px solid #ccc }"
@@ -182,16 +203,24 @@ def test_print_stylesheet_has_its_variables_written_out(tmp_path):
     assert "var(--ink)" in screen  # the HTML's stylesheet keeps them
 
 
-def test_short_body_tables_print_as_lines_when_they_fit(tmp_path):
+def test_short_body_tables_are_tables_in_the_pdf(tmp_path):
     rows = [["xplane", 1200, 4.113], ["ges", 1200, 4.559]]
-    wide = [["w" * 60, "v" * 50]]  # 112 characters: more than a body listing takes at 8 pt
     items = [make_item("ablation.reliance", {"mae_px_all": 4.6}, claims=["CLM-REL"],
-                       tables=[{"title": "MAE per domain", "columns": ["domain", "images", "MAE px"], "rows": rows},
-                               {"title": "Too wide for the body", "columns": ["a", "b"], "rows": wide}])]
+                       tables=[{"title": "MAE per domain", "columns": ["domain", "images", "MAE px"], "rows": rows}])]
     root = bundle_from(tmp_path, items)
+    bundle = read_bundle(root)
+    printed = render_html(bundle, embed=False, media="print")
+    screen = render_html(bundle, embed=True, media="screen")
+    for html in (printed, screen):  # one table, in the PDF as in the HTML
+        assert "<caption>MAE per domain</caption>" in html and "<td>xplane</td><td>1200</td><td>4.113</td>" in html
+    assert 'class="listing' not in printed.split('id="traceability"')[0]  # no listing in the body
     render_bundle(root)
-    html = (root / "dossier.html").read_text()
-    assert "<td>xplane</td>" in html and 'class="listing' not in html
-    text = "\n".join(p.extract_text(extraction_mode="layout") for p in pypdf.PdfReader(root / "dossier.pdf").pages)
-    assert "domain  images  MAE px" in text and "xplane    1200   4.113" in text and "MAE per domain" in text
-    assert "w" * 60 + "  " + "v" * 50 not in text  # the wide one stays a table (its cells wrap)
+    reader = pypdf.PdfReader(root / "dossier.pdf")
+    page = next(p for p in reader.pages if "MAE per domain" in p.extract_text())
+    runs: dict[str, float] = {}  # each text run on the page and where it starts (x, pt)
+    page.extract_text(visitor_text=lambda text, cm, tm, font, size: runs.setdefault(text.strip(), tm[4]))
+    # a cell each, in columns a third of the 510 pt text width apart (a listing is one run a line)
+    x = [runs.get(c) for c in ("xplane", "1200", "4.113")]
+    assert None not in x and 150 < x[1] - x[0] < 250 and 150 < x[2] - x[1] < 250, runs
+    assert "ges" in runs and "4.559" in runs
+    assert {"/Table", "/TR", "/TH", "/TD", "/Caption"} <= set(_pdf_tags(root / "dossier.pdf"))

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import base64
 import math
-import re
-import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +19,10 @@ from ..assurance.defeaters import margin as margin_of
 from ..fsutil import safe_join
 from ..assurance.policy import CheckResult
 from ..assurance.verdicts import CheckVerdict, ClaimVerdict, by_item, claim_verdicts, explain, overall_verdict
-from .gsn import Argument, build_argument, claim_goal_id, claim_svg, overview_svg, print_overlay
+from .gsn import Argument, build_argument, claim_goal_id
+from .gsn_print import print_overlay
+from .gsn_svg import claim_svg, overview_svg
+from .listing import listing_view, matrix_listing, table_listing
 
 
 @dataclass
@@ -30,8 +31,6 @@ class FigureView:
     caption: str
     src: str  #: data URI (HTML) or bundle-relative URL (PDF)
     number: int
-    #: dots per inch of a raster the PDF shows for an SVG figure (its ``print`` copy), else None
-    resolution: float | None = None
 
 
 def fmt_value(v: Any) -> str:
@@ -99,141 +98,6 @@ def table_view(item_id: str, table: dict, max_rows: int) -> dict:
         view["truncated"] = (f"First {fmt_value(max_rows)} of {fmt_value(len(rows))} rows shown; "
                              f"every row is in items/{item_id}.json in the bundle.")
     return view
-
-
-#: the widest line (characters) a listing may have: the A4 text width (180 mm) in 7 pt DejaVu Sans
-#: Mono (0.602 em per character), less the cell padding and a margin
-LISTING_MAX_CHARS = 116
-#: the same for the short tables of the body, printed in 8 pt
-SHORT_LISTING_MAX_CHARS = 101
-LISTING_GAP = "  "
-
-
-def _one_cell_each(text: str) -> bool:
-    """Whether every character of ``text`` takes exactly one column of a monospace font.
-
-    Not so: control and format characters (line breaks, tabs, zero-width spaces), marks
-    that combine with the previous character, and East Asian wide characters (two
-    columns, from a fallback font). A table holding any of them stays a table.
-    """
-    return all(ch.isprintable() and not unicodedata.category(ch).startswith("M")
-               and unicodedata.east_asian_width(ch) not in ("W", "F") for ch in text)
-
-
-def _is_number(cell: str) -> bool:
-    try:
-        float(cell.replace(" ", ""))  # fmt_value groups thousands with a space
-    except ValueError:
-        return False
-    return True
-
-
-def listing_view(columns: list[str], rows: list[list[str]], max_chars: int = LISTING_MAX_CHARS) -> dict | None:
-    """A table as fixed-width text lines, for the PDF's long listings; None when it does not fit.
-
-    ``columns``: n header labels; ``rows``: formatted cells (strings, as :func:`table_view`
-    makes them), at most n per row. Columns are as wide as their widest cell (header
-    included) and two spaces apart; a column whose every cell is a number (or ``null``)
-    is right-aligned. When that is wider than ``max_chars``, labels wider than their
-    column's cells are wrapped (at spaces, and after ``_``, ``/`` and ``-``) over
-    several header lines, bottom-aligned, and the columns are as wide as their widest
-    cell or label word. Returns ``{"header": str (lines joined by newlines), "lines":
-    [str], "truncated": "", "note": "", "caption": "", "short": False}`` (the last four
-    for the caller to fill in: as for a table, and ``short`` for a body table printed in
-    8 pt), or None when a line would still exceed ``max_chars`` characters or a cell
-    holds a character that is not one monospace column wide (:func:`_one_cell_each`;
-    the caller keeps the table). A PDF lays out one text run per line instead of one per
-    cell, several times faster for listings of hundreds of rows, and the columns stay
-    aligned.
-    """
-    n = len(columns)
-    labels = [str(c) for c in columns]
-    body = [[str(c) for c in r] + [""] * (n - len(r)) for r in rows]
-    if any(len(r) != n for r in body) or not all(_one_cell_each(c) for r in [labels] + body for c in r):
-        return None
-    data = [max([len(r[j]) for r in body] + [0]) for j in range(n)]
-    widths = [max(d, len(lab)) for d, lab in zip(data, labels)]
-    header_lines = [labels]
-    if _line_width(widths) > max_chars:  # labels over several lines, as narrow as their words allow
-        wrapped = [_wrap_label(lab, d) for lab, d in zip(labels, data)]
-        widths = [max([d] + [len(x) for x in w]) for d, w in zip(data, wrapped)]
-        depth = max(len(w) for w in wrapped)
-        header_lines = [[(w[i - (depth - len(w))] if i >= depth - len(w) else "") for w in wrapped]
-                        for i in range(depth)]
-    if _line_width(widths) > max_chars:
-        return None
-    numeric = [all(_is_number(r[j]) or r[j] in ("", "null") for r in body) and len(body) > 0 for j in range(n)]
-
-    def line(r: list[str]) -> str:
-        return LISTING_GAP.join(c.rjust(w) if num else c.ljust(w)
-                                for c, w, num in zip(r, widths, numeric)).rstrip()
-
-    return {"header": "\n".join(line(h) for h in header_lines), "lines": [line(r) for r in body],
-            "truncated": "", "note": "", "caption": "", "short": False}
-
-
-def _table_listing(view: dict, max_chars: int, **extra: Any) -> dict | None:
-    """:func:`listing_view` of a :func:`table_view` result, with its truncation and note (and ``extra``)."""
-    listing = listing_view(view["columns"], view["rows"], max_chars)
-    if listing:
-        listing.update(truncated=view["truncated"], note=view["note"], **extra)
-    return listing
-
-
-def _line_width(widths: list[int]) -> int:
-    return sum(widths) + len(LISTING_GAP) * (len(widths) - 1)
-
-
-def _wrap_label(label: str, width: int) -> list[str]:
-    """``label`` in lines of at most ``width`` characters, or of its longest piece if that is longer.
-
-    A label breaks at its spaces and, inside a word, after ``_``, ``/`` and ``-`` (which
-    stay on the line they end).
-    """
-    pieces = [(i > 0 and j == 0, p) for i, word in enumerate(label.split())
-              for j, p in enumerate(x for x in re.split(r"(?<=[_/-])(?=.)", word) if x)]
-    width = max([width] + [len(p) for _, p in pieces])
-    lines: list[str] = []
-    for spaced, p in pieces:
-        joined = (" " if spaced else "") + p
-        if lines and len(lines[-1]) + len(joined) <= width:
-            lines[-1] += joined
-        else:
-            lines.append(p)
-    return lines or [""]
-
-
-def matrix_listing(numbers: list[int], rows: list[dict], max_chars: int = LISTING_MAX_CHARS) -> dict | None:
-    """The traceability matrix as fixed-width text lines, for the PDF; None when it does not fit.
-
-    ``numbers``: the item column numbers (E1, E2, ...) in column order; ``rows``: the
-    matrix rows in phase order, each ``{"objective", "cells": [bool] per column, "n"}``
-    as :func:`build_context` makes them. Each objective is one line (its id, a mark
-    under each item column it is tagged to, its item count); a line naming the phase
-    opens each run of objectives of one phase, in place of a phase column. Returns
-    ``{"header": str, "lines": [{"text", "kind"}]}`` (kind ``phase``, ``gap`` for an
-    objective without evidence, or ``row``). Why: as a table the matrix is a thousand
-    cells, each laid out on its own, about 0.4 s of the demo PDF; as lines it is about fifty.
-    """
-    label = max([len("Objective")] + [len(r["objective"].id) + 1 for r in rows])  # +1: the "*" of anticipated
-    width = max([3] + [len(f"E{n}") for n in numbers])
-    count = max([1] + [len(str(r["n"])) for r in rows])
-
-    def line(head: str, cols: list[str], tail: str) -> str:
-        return (head.ljust(label) + "  " + " ".join(c.rjust(width) for c in cols) + "  " + tail.rjust(count)).rstrip()
-
-    header = line("Objective", [f"E{n}" for n in numbers], "#")
-    if len(header) > max_chars or any(not _one_cell_each(r["objective"].id) for r in rows):
-        return None
-    lines, phase = [], None
-    for r in rows:
-        o = r["objective"]
-        if o.phase != phase:
-            phase = o.phase
-            lines.append({"text": str(phase), "kind": "phase"})
-        lines.append({"text": line(o.id + ("*" if o.anticipated else ""), ["\u25cf" if c else "" for c in r["cells"]],
-                                   str(r["n"])), "kind": "gap" if r["n"] == 0 else "row"})
-    return {"header": header, "lines": lines}
 
 
 def is_long(item_id: str, n_rows: int) -> bool:
@@ -320,11 +184,12 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
     Tables show at most ``max_rows`` rows (:func:`table_view`); long tables and texts
     (:func:`is_long`) are listed in the appendix and their item links there;
     ``integrity`` is an :func:`integrity_view` (absent: the cover says the bundle was
-    not verified). With ``pdf`` the context is the PDF's: the tables (appendix and body)
-    and the file hashes that fit the page are given as fixed-width listings too
-    (:func:`listing_view`), the traceability matrix as lines (:func:`matrix_listing`),
-    figures by their PNG copy where they have one, and the GSN diagrams carry their text
-    as HTML (:func:`~.gsn.print_overlay`); all lay out several times faster in WeasyPrint.
+    not verified). With ``pdf`` the context is the PDF's: the appendix tables and the
+    file hashes that fit the page are given as fixed-width listings too (:mod:`.listing`),
+    the traceability matrix as lines (:func:`~.listing.matrix_listing`), and the GSN
+    diagrams carry their text as HTML (:func:`~.gsn_print.print_overlay`); all lay out
+    several times faster in WeasyPrint. The tables of the body stay tables, and figures
+    are shown as they are (SVG: vector, its text searchable), in the PDF as in the HTML.
     """
     trace = bundle.trace
     verdicts, results, defeaters, argument = assess(bundle, checks)
@@ -347,10 +212,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         figs = []
         for f in it["figures"]:
             fig_no += 1
-            # the PDF shows a figure's raster copy where it has one: an SVG costs the PDF
-            # renderer tens of ms each (runners/base.py write_figure), the HTML keeps it
-            shown, dpi = (f["print"]["path"], f["print"]["dpi"]) if pdf and f.get("print") else (f["path"], None)
-            figs.append(FigureView(shown, f["caption"], figure_src(bundle.root, shown, embed), fig_no, dpi))
+            figs.append(FigureView(f["path"], f["caption"], figure_src(bundle.root, f["path"], embed), fig_no))
         metrics = []
         for name, m in it["metrics"].items():
             checks_here = by_metric.get(f"{iid}.{name}", [])
@@ -371,16 +233,14 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
             if is_long(iid, len(t["rows"])):
                 view.update(anchor=f"appx-{anchor}-t{k}", item_id=iid, item_anchor=anchor, item_number=numbers[iid],
                             n_rows=fmt_value(len(t["rows"])))
-                listing = _table_listing(view, LISTING_MAX_CHARS) if pdf else None
+                # the PDF prints it as lines when they fit: the appendix holds the tables of
+                # more than LONG_TABLE_ROWS rows (up to max_rows), where a cell's 1 ms of layout adds up
+                listing = table_listing(view) if pdf else None
                 appendix.append({"kind": "table", "caption": False, **view,  # its heading names it
                                  "listing": listing})
                 tables.append({"appendix": True, **view})
             else:
-                # the PDF prints a short table as lines too when it fits: a cell costs the PDF
-                # about 0.8 ms, and the body's tables were a seventh of the demo dossier's time
-                listing = _table_listing(view, SHORT_LISTING_MAX_CHARS, caption=view["title"], short=True) \
-                    if pdf else None
-                tables.append({"appendix": False, "caption": True, **view, "listing": listing})
+                tables.append({"appendix": False, "caption": True, **view})
         text, text_link = it.get("text", ""), None
         if text and (iid in APPENDIX_ITEMS or len(text.splitlines()) > LONG_TEXT_LINES):
             text_link = {"anchor": f"appx-{anchor}-text", "n_lines": len(text.splitlines())}

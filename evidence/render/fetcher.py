@@ -2,7 +2,8 @@
 
 Only ``file:`` URLs that resolve (symlinks followed) inside the bundle, and inline
 ``data:`` URLs, are served. Everything else - http(s), ftp, ``file://`` outside the
-bundle, ``..`` escapes - is refused, recorded in ``refused`` and never opened.
+bundle, ``..`` escapes - is refused, recorded in ``refused`` and never opened. An SVG
+file is served as the PDF's copy of it (:func:`.figures.print_svg`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from pathlib import Path
 from urllib.parse import unquote, urlsplit
 
 from weasyprint.urls import URLFetcher, URLFetcherResponse
+
+from .figures import print_svg
 
 _SCHEME = re.compile(r"^([a-zA-Z][a-zA-Z0-9.+-]*):")
 
@@ -50,4 +53,7 @@ class BundleFetcher(URLFetcher):
             return self._refuse(url, "no such file in the bundle")
         self.served.append(path.relative_to(self.root).as_posix())
         mime = mimetypes.guess_type(path.name)[0] or "application/octet-stream"
-        return URLFetcherResponse(url, body=path.read_bytes(), headers={"Content-Type": mime})
+        body = path.read_bytes()
+        if mime == "image/svg+xml":
+            body = print_svg(body)
+        return URLFetcherResponse(url, body=body, headers={"Content-Type": mime})
