@@ -57,7 +57,7 @@ def test_aggregate_of_bundles(tmp_path, seeds):
     assert "null in at least one seed" in b.items["ksvd.fit"]["summary"]
     fig = b.items["ooms.frontier"]["figures"][0]
     assert fig["path"] == "figures/seeds/ooms_frontier_overlay.svg" and "faint" in fig["caption"]
-    assert fig["print"]["path"] == "figures/seeds/ooms_frontier_overlay.print.png"  # its PNG copy for the PDF
+    assert fig["print"]["path"] == "figures/seeds/ooms_frontier_overlay.print.png"  # its PNG copy (kept for readers without SVG)
     assert (rep.bundle / fig["print"]["path"]).is_file()
     from evidence.render import render_bundle
 
