@@ -3,7 +3,7 @@ import pytest
 
 from evidence.analysis import AnalysisInputError
 from evidence.analysis.content_style import (activation_rates, bootstrap_class_agreement, cv_split, domain_rates,
-                                             near_threshold, per_image_matrix)
+                                             leave_one_domain_out, near_threshold, per_image_matrix)
 from evidence.errors import UserError
 
 
@@ -172,3 +172,97 @@ def test_cluster_bootstrap_resamples_whole_clusters_and_removes_paired_noise():
     independent = bootstrap_class_agreement(counts, n_patches, domain, B=100, seed=0)
     assert paired.stable_fraction >= independent.stable_fraction
     assert np.nanmean(paired.agreement) > np.nanmean(independent.agreement)
+
+
+# ----------------------------------------------------------------------------- leave one domain out
+
+
+def _label(split, j):
+    return "contentful" if split.contentful[j] else "stylistic" if split.stylistic[j] else "inactive"
+
+
+def _brute_lodo(rates):
+    """Every left-out domain by hand: drop the column, split with cv_split, compare labels atom by atom."""
+    K, S = rates.shape
+    full = cv_split(rates)
+    labels = np.empty((K, S), dtype=object)
+    thresholds = np.full(S, np.nan)
+    for s in range(S):
+        rest = np.delete(rates, s, axis=1)
+        if rest.max() > 0:
+            sub = cv_split(rest)
+            thresholds[s] = sub.threshold
+            labels[:, s] = [_label(sub, j) for j in range(K)]
+        else:
+            labels[:, s] = "inactive"
+    changes = np.array([sum(labels[j, s] != _label(full, j) for s in range(S)) if full.active[j] else 0
+                        for j in range(K)])
+    return labels, thresholds, changes
+
+
+@pytest.mark.parametrize("seed, S", [(0, 3), (1, 4), (2, 6)])
+def test_leave_one_domain_out_matches_a_brute_force_loop(seed, S):
+    rng = np.random.default_rng(seed)
+    K = 40
+    rates = rng.uniform(0.0, 0.3, (K, S)) * rng.uniform(0.2, 1.0, (K, 1))
+    rates[rng.random((K, S)) < 0.15] = 0.0  # some atoms silent on some domains
+    rates[3] = 0.0  # never active
+    rates[5] = 0.0
+    rates[5, 1] = 0.1  # active on one domain only: no class once that domain is left out
+    res = leave_one_domain_out(rates)
+    labels, thresholds, changes = _brute_lodo(rates)
+    got = np.where(res.contentful, "contentful", np.where(res.stylistic, "stylistic", "inactive"))
+    np.testing.assert_array_equal(got, labels.astype(str))
+    np.testing.assert_allclose(res.thresholds, thresholds)
+    np.testing.assert_array_equal(res.n_changes, changes)
+    assert res.n_changes[3] == 0 and not res.changed[3].any()  # an atom inactive everywhere never "changes"
+    assert res.changed[5, 1] and not res.active[5, 1]
+    active = rates.max(1) > 0
+    assert res.stable_fraction == pytest.approx(np.mean(changes[active] == 0))
+    np.testing.assert_array_equal(res.flips, [sum(labels[j, s] != _label(res.full, j) for j in np.flatnonzero(active))
+                                              for s in range(S)])
+    np.testing.assert_array_equal(res.domain_dependent, changes > 0)
+    for s in range(S):  # the CVs are those of the remaining columns
+        np.testing.assert_allclose(res.cv[:, s], cv_split(np.delete(rates, s, 1)).cv if np.delete(rates, s, 1).max()
+                                   else np.nan, equal_nan=True)
+
+
+def test_leave_one_domain_out_one_domain_makes_atoms_look_stylistic():
+    """Planted: atoms 0-2 fire equally on three domains and never on the fourth; with all four they are
+    stylistic (CV sqrt(3)/3, above the median), without the fourth their CV is 0 and they are contentful.
+    Leaving out any other domain changes no class."""
+    a = [0.2, 0.2, 0.2, 0.0]
+    mild = [[0.20, 0.22, 0.18, 0.21], [0.10, 0.12, 0.11, 0.09], [0.30, 0.27, 0.33, 0.31],
+            [0.15, 0.16, 0.14, 0.17], [0.25, 0.24, 0.26, 0.28], [0.05, 0.06, 0.05, 0.055]]
+    specific = [[0.40, 0.0, 0.02, 0.01], [0.0, 0.5, 0.0, 0.05], [0.01, 0.0, 0.0, 0.3]]
+    rates = np.array([a, a, a, *mild, *specific])
+    res = leave_one_domain_out(rates)
+    full = res.full
+    assert full.stylistic[:3].all() and full.contentful[3:9].all() and full.stylistic[9:].all()
+    np.testing.assert_allclose(full.cv[:3], np.sqrt(3) / 3)
+    assert res.contentful[:3, 3].all() and res.cv[:3, 3] == pytest.approx(0.0)
+    assert res.stylistic[:3, :3].all()  # leaving out a domain where they fire keeps them stylistic
+    np.testing.assert_array_equal(res.changed[:3], [[False, False, False, True]] * 3)
+    # the median keeps half the active atoms in each class: three atoms entering the contentful class
+    # push the three mild atoms of largest CV on the remaining domains out of it
+    mild_cv = cv_split(rates[3:9, :3]).cv
+    pushed = 3 + np.argsort(mild_cv)[3:]
+    np.testing.assert_array_equal(np.flatnonzero(res.domain_dependent), np.sort([0, 1, 2, *pushed]))
+    assert res.stylistic[pushed, 3].all()
+    np.testing.assert_array_equal(res.flips, [0, 0, 0, 6])
+    assert not res.changed[:, :3].any() and res.n_changes.max() == 1
+    assert res.stable_fraction == pytest.approx(6 / 12)
+
+
+def test_leave_one_domain_out_with_no_atom_left_and_errors():
+    rates = np.array([[0.0, 0.0, 0.3], [0.1, 0.2, 0.1], [0.0, 0.0, 0.0]])
+    res = leave_one_domain_out(rates)
+    # without domain 2, atom 0 has no class, and atom 1, alone, sits at its own median: stylistic
+    assert not res.active[0, 2] and res.changed[0, 2] and res.full.contentful[1] and res.stylistic[1, 2]
+    assert res.n_changes.tolist() == [1, 1, 0]
+    only = leave_one_domain_out(np.array([[0.0, 0.0, 0.3], [0.0, 0.0, 0.1]]))
+    assert np.isnan(only.thresholds[2]) and not only.active[:, 2].any() and only.flips[2] == 2
+    with pytest.raises(AnalysisInputError, match="at least three domains"):
+        leave_one_domain_out(np.array([[0.1, 0.2], [0.2, 0.2]]))
+    with pytest.raises(AnalysisInputError, match=r"\[0, 1\]"):
+        leave_one_domain_out(np.array([[0.1, 0.2, 1.5]]))

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 
 from conftest import stage_context
-from planted_codes import CONTENT, INACTIVE, STYLE, planted_codes, stats_of, write_codes_stage
+from planted_codes import CONTENT, DOMAINS, INACTIVE, STYLE, planted_codes, stats_of, write_codes_stage
+from evidence.analysis.content_style import cv_split
 from evidence.artifacts.classes import AtomClasses, read_classes, write_classes
 from evidence.artifacts.codes import write_atom_stats
 from evidence.artifacts.npzio import write_npz
 from evidence.errors import ArtifactError, ConfigError, UserError
-from evidence.runners.content_style import ContentStyleConfig, ContentStyleRunner
+from evidence.runners.content_style import ContentStyleConfig, ContentStyleRunner, metric_suffixes
 from evidence.runners.image_resampling import per_image_tables
 from evidence.assurance.trace import load_trace
 
@@ -198,7 +199,8 @@ def test_malformed_classes_are_refused(tmp_path, change, message):
         write_classes(tmp_path, dataclasses.replace(_classes(), **change))
     # the reader checks the same things on a file written by hand
     c = _classes()
-    arrays = {f.name: np.asarray(getattr(c, f.name)) for f in dataclasses.fields(AtomClasses)}
+    arrays = {f.name: np.asarray(getattr(c, f.name)) for f in dataclasses.fields(AtomClasses)
+              if getattr(c, f.name) is not None}
     arrays.update(change)
     write_npz(tmp_path / "classes.npz", arrays)
     with pytest.raises(ArtifactError, match=message):
@@ -225,3 +227,149 @@ def test_method_text_describes_the_bootstrap_unit_that_ran(tmp_path, monkeypatch
     assert words in item["method"]
     other = "camera poses" if unit == "images" else "images within domains"
     assert other not in item["method"] + item["summary"]
+
+
+# ----------------------------------------------------------------------------- leave one domain out
+
+
+def _label(split, j):
+    return "contentful" if split.contentful[j] else "stylistic" if split.stylistic[j] else "inactive"
+
+
+def _oracle_lodo(rates):
+    """Class names [K, S] with each domain left out, by np.delete and cv_split, and the full-sample names."""
+    full = cv_split(rates)
+    per = np.array([[_label(cv_split(np.delete(rates, s, 1)), j) for s in range(rates.shape[1])]
+                    for j in range(rates.shape[0])])
+    return per, np.array([_label(full, j) for j in range(rates.shape[0])]), full.active
+
+
+def test_planted_split_does_not_hang_on_one_domain(planted):
+    _, _, ctx, item = planted
+    m = _values(item)
+    assert m["lodo_stable_fraction"] == 1.0 and m["n_atoms_domain_dependent"] == 0
+    assert [m[f"lodo_flips_{d}"] for d in DOMAINS] == [0, 0, 0, 0]
+    lodo = next(t for t in item["tables"] if t["title"] == "Atoms whose class depends on one domain")
+    assert lodo["rows"] == []
+    assert "12 of the 12 active atoms (100.0%) keep their class every time and 0 change it" in item["summary"]
+    c = read_classes(ctx.out_dir)
+    assert c.has_lodo and c.lodo_labels().shape == (14, 4)
+    assert (c.lodo_labels()[12:] == "inactive").all()
+
+
+@pytest.fixture(scope="module")
+def fog_dependent(tmp_path_factory):
+    """Atoms 0-2 never fire on fog: their cross-domain CV rises, so leaving another domain out changes classes."""
+    tmp = tmp_path_factory.mktemp("lodo")
+    codes = planted_codes()
+    val = codes.val.copy()
+    val[(codes.image_domain[codes.image] == 3)[:, None] & np.isin(codes.idx, [0, 1, 2])] = 0.0
+    codes = dataclasses.replace(codes, val=val)
+    write_codes_stage(tmp / "codes", codes)
+    ctx, item = _run(tmp, tmp / "codes")
+    return codes, ctx, item
+
+
+def test_leave_one_domain_out_matches_a_loop_over_the_oracle_rates(fog_dependent):
+    codes, ctx, item = fog_dependent
+    oracle = stats_of(codes)
+    rates = oracle.counts / oracle.n_tokens[None, :]
+    per, full, active = _oracle_lodo(rates)
+    changes = ((per != full[:, None]) & active[:, None]).sum(1)
+    assert changes.any() and (changes[~active] == 0).all()  # the planted change is visible at all
+    c = read_classes(ctx.out_dir)
+    np.testing.assert_array_equal(c.lodo_labels(), per)
+    m = _values(item)
+    assert m["n_atoms_domain_dependent"] == int((changes > 0).sum())
+    assert m["lodo_stable_fraction"] == pytest.approx(np.mean(changes[active] == 0))
+    for s, d in enumerate(DOMAINS):
+        assert m[f"lodo_flips_{d}"] == int(((per[:, s] != full) & active).sum())
+    assert m["lodo_flips_fog"] == 0  # atoms 0-2 are already invariant on the other three
+    lodo = next(t for t in item["tables"] if t["title"] == "Atoms whose class depends on one domain")
+    assert lodo["columns"] == ["atom", "class", "class without day", "class without dusk", "class without night",
+                               "class without fog", "changes", "changed by leaving out"]
+    assert [r[0] for r in lodo["rows"]] == np.flatnonzero(changes).tolist()
+    for row in lodo["rows"]:
+        j = row[0]
+        assert row[1] == full[j] and row[2:6] == per[j].tolist() and row[6] == changes[j]
+        assert row[7] == ", ".join(d for s, d in enumerate(DOMAINS) if per[j, s] != full[j])
+    assert f"{int((changes > 0).sum())} change it at least once" in item["summary"]
+    assert "Leave one domain out: for each of the 4 domains, the same rule on the other 3" in item["method"]
+    assert_no_verdict(item)
+
+
+def test_two_domains_write_no_leave_one_domain_out(tmp_path):
+    codes = planted_codes(val_images=0)
+    codes = dataclasses.replace(codes, image_domain=codes.image_domain % 2, domains=DOMAINS[:2])
+    write_codes_stage(tmp_path / "codes", codes)
+    ctx, item = _run(tmp_path, tmp_path / "codes")
+    assert not any(k.startswith("lodo_") or k == "n_atoms_domain_dependent" for k in item["metrics"])
+    assert "With 2 domains the leave-one-domain-out variant is not computed" in item["summary"]
+    assert "Leave one domain out" not in item["method"]
+    assert not read_classes(ctx.out_dir).has_lodo
+
+
+def test_metric_suffixes_fit_the_metric_name_pattern_and_stay_distinct():
+    import re
+
+    got = metric_suffixes(["xplane", "Bing Maps", "bing-maps", "ÉTÉ", "", "a.b"])
+    assert got == ["xplane", "bing_maps", "bing_maps_2", "t", "domain", "a_b"]
+    assert all(re.fullmatch(r"[a-z][a-z0-9_]*", f"lodo_flips_{g}") for g in got)
+
+
+def _classes_lodo() -> AtomClasses:
+    """Three domains; atom 1 fires on domain 2 only, so it has no class once domain 2 is left out."""
+    rates = np.array([[0.2, 0.2, 0.2], [0.0, 0.0, 0.3], [0.1, 0.3, 0.2], [0.0, 0.0, 0.0]])
+    full = cv_split(rates)
+    subs = [cv_split(np.delete(rates, s, 1)) if np.delete(rates, s, 1).max() else None for s in range(3)]
+    return AtomClasses(cv=full.cv, active=full.active, contentful=full.contentful,
+                       agreement=np.where(full.active, 1.0, np.nan), rates=rates, threshold=full.threshold,
+                       min_agreement=0.95, n_resamples=10, stats_split="test", domains=np.array(["a", "b", "c"]),
+                       lodo_cv=np.stack([x.cv for x in subs], 1), lodo_threshold=np.array([x.threshold for x in subs]),
+                       lodo_contentful=np.stack([x.contentful for x in subs], 1))
+
+
+def test_classes_with_leave_one_domain_out_round_trip_and_old_files_stay_readable(tmp_path):
+    c = _classes_lodo()
+    write_classes(tmp_path / "new", c)
+    r = read_classes(tmp_path / "new")
+    for f in dataclasses.fields(AtomClasses):
+        np.testing.assert_array_equal(getattr(r, f.name), getattr(c, f.name))
+    assert r.has_lodo and r.lodo_labels()[1].tolist() == ["stylistic", "stylistic", "inactive"]
+    assert r.lodo_labels()[3].tolist() == ["inactive"] * 3
+    # a file from before the variant: the ten original arrays only
+    old = {k: np.asarray(getattr(c, k)) for k in ("cv", "active", "contentful", "agreement", "rates", "threshold",
+                                                  "min_agreement", "n_resamples", "stats_split", "domains")}
+    (tmp_path / "old").mkdir()
+    write_npz(tmp_path / "old" / "classes.npz", old)
+    r_old = read_classes(tmp_path / "old")
+    assert not r_old.has_lodo and r_old.lodo_labels() is None and r_old.lodo_active is None
+    np.testing.assert_array_equal(r_old.labels(), c.labels())
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"lodo_contentful": np.zeros((4, 3), bool)}, r"lodo_contentful\[:, 0\]: expected exactly the atoms active"),
+    ({"lodo_cv": np.full((4, 3), 0.1)}, r"lodo_cv\[:, 0\] \(domain 'a' left out\): expected a finite CV exactly"),
+    ({"lodo_threshold": np.array([0.1, 0.2, np.nan])}, r"lodo_threshold\[2\]: expected a CV >= 0"),
+    ({"lodo_cv": np.zeros((4, 2))}, "lodo_cv: expected shape"),
+])
+def test_malformed_leave_one_domain_out_is_refused(tmp_path, change, message):
+    with pytest.raises(ArtifactError, match=message):
+        write_classes(tmp_path, dataclasses.replace(_classes_lodo(), **change))
+    c = _classes_lodo()
+    arrays = {f.name: np.asarray(getattr(c, f.name)) for f in dataclasses.fields(AtomClasses)}
+    arrays.update(change)
+    write_npz(tmp_path / "classes.npz", arrays)
+    with pytest.raises(ArtifactError, match=message):
+        read_classes(tmp_path)
+
+
+def test_a_partial_leave_one_domain_out_set_is_refused(tmp_path):
+    with pytest.raises(ArtifactError, match="lodo_cv given without lodo_threshold, lodo_contentful"):
+        write_classes(tmp_path, dataclasses.replace(_classes_lodo(), lodo_threshold=None, lodo_contentful=None))
+    c = _classes_lodo()
+    arrays = {f.name: np.asarray(getattr(c, f.name)) for f in dataclasses.fields(AtomClasses)}
+    del arrays["lodo_threshold"]
+    write_npz(tmp_path / "classes.npz", arrays)
+    with pytest.raises(ArtifactError, match=r"missing array\(s\) lodo_threshold"):
+        read_classes(tmp_path)

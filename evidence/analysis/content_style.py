@@ -5,7 +5,8 @@ the same on every visual domain (low coefficient of variation across domains) is
 *contentful*; one whose rate depends on the domain is *stylistic*. The threshold is
 the median CV over the atoms that fire at all, so by construction about half of the
 active atoms land in each class; the bootstrap here measures how stable that
-assignment is when the evaluation images are resampled (docs/method.md, Content vs
+assignment is when the evaluation images are resampled, and the leave-one-domain-out
+variant which atoms owe their class to a single domain (docs/method.md, Content vs
 style).
 
 Conventions:
@@ -21,6 +22,8 @@ Conventions:
 from __future__ import annotations
 
 from typing import NamedTuple
+
+import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -62,6 +65,36 @@ class SplitStability(NamedTuple):
     thresholds: np.ndarray
     n_resamples: int
     min_agreement: float
+
+
+class LeaveOneDomainOut(NamedTuple):
+    """Result of :func:`leave_one_domain_out`.
+
+    cv [K, S] float64: atom j's CV over the domains other than s (NaN where the atom is
+    inactive on them); active, contentful, stylistic [K, S] bool: its class when domain s
+    is left out; thresholds [S]: the median CV of the atoms active on the remaining
+    domains (NaN when none is). full: the :class:`CVSplit` on all S domains.
+    changed [K, S] bool: active on all domains and a different class (inactive counts as
+    one) when s is left out. n_changes [K] int: left-out domains that change the atom's
+    class. stable_fraction: share of the active atoms with ``n_changes == 0``.
+    flips [S] int: atoms whose class changes when s is left out (``changed.sum(0)``).
+    """
+
+    cv: np.ndarray
+    active: np.ndarray
+    contentful: np.ndarray
+    stylistic: np.ndarray
+    thresholds: np.ndarray
+    full: CVSplit
+    changed: np.ndarray
+    n_changes: np.ndarray
+    stable_fraction: float
+    flips: np.ndarray
+
+    @property
+    def domain_dependent(self) -> np.ndarray:
+        """bool [K]: active atoms whose class changes under at least one left-out domain."""
+        return self.n_changes > 0
 
 
 def activation_rates(counts, n_patches) -> np.ndarray:
@@ -202,11 +235,17 @@ def domain_rates(counts, n_patches, domain) -> np.ndarray:
     return activation_rates(sums, np.bincount(dom, weights=n_p, minlength=S))
 
 
-def _classes(rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Class codes [B, K] and thresholds [B] for a stack of rate tables [B, K, S] (no checks)."""
-    cv = _cv(rates)
+def _classes(rates: np.ndarray, cv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Class codes [B, K] and thresholds [B] for a stack of rate tables [B, K, S] (no checks).
+
+    ``cv`` [B, K]: the CVs of ``rates`` when the caller has them. A table with no active
+    atom gets threshold NaN and every atom inactive.
+    """
+    cv = _cv(rates) if cv is None else cv
     active = rates.max(-1) > 0
-    thr = np.nanmedian(np.where(active, cv, np.nan), axis=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN row: no active atom, threshold NaN
+        thr = np.nanmedian(np.where(active, cv, np.nan), axis=1)
     with np.errstate(invalid="ignore"):
         content = active & (cv < thr[:, None])
     codes = np.where(active, np.where(content, _CONTENT, _STYLE), _INACTIVE)
@@ -258,3 +297,34 @@ def bootstrap_class_agreement(counts, n_patches, domain, *, B: int = 200, seed=0
     agreement = np.where(full.active, agree / B, np.nan)
     stable = float(np.mean(agreement[full.active] >= min_agreement))
     return SplitStability(agreement, stable, full, thresholds, B, min_agreement)
+
+
+def leave_one_domain_out(rates) -> LeaveOneDomainOut:
+    """The split recomputed S times, each time without one domain: which atoms' classes hang on one domain.
+
+    ``rates`` [K, S] float in [0, 1] (as for :func:`cv_split`), S >= 3 domains (with one
+    domain left of two, every active atom's CV would be 0 and the split empty). For each
+    domain s, the CV, activity and threshold are those of :func:`cv_split` on the other
+    S - 1 columns: CV over the remaining rates, threshold = their median over the atoms
+    active on them, contentful iff CV < threshold strictly; an atom inactive on the
+    remaining domains has no class. An atom whose class on all S domains differs from its
+    class without s (falling inactive included) is ``changed`` under s. Returns a
+    :class:`LeaveOneDomainOut`. Cost: S splits of K atoms.
+    """
+    full = cv_split(rates)  # checks the table
+    r = np.asarray(rates, dtype=np.float64)
+    K, S = r.shape
+    if S < 3:
+        raise AnalysisInputError(
+            f"rates: leaving one domain out needs at least three domains (columns), got shape {r.shape}")
+    keep = ~np.eye(S, dtype=bool)  # row s: every domain but s
+    sub = np.stack([r[:, keep[s]] for s in range(S)])  # [S, K, S-1]
+    cv = _cv(sub)  # [S, K]
+    codes, thr = _classes(sub, cv)  # [S, K], [S]
+    ref = _class_codes(full)
+    changed = full.active[None, :] & (codes != ref[None, :])  # [S, K]
+    n_changes = changed.sum(0)
+    stable = float(np.mean(n_changes[full.active] == 0))
+    return LeaveOneDomainOut(cv=cv.T, active=(codes != _INACTIVE).T, contentful=(codes == _CONTENT).T,
+                             stylistic=(codes == _STYLE).T, thresholds=thr, full=full, changed=changed.T,
+                             n_changes=n_changes, stable_fraction=stable, flips=changed.sum(1))

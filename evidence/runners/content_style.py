@@ -4,16 +4,20 @@ Reads ``atom_stats.npz`` and ``codes.npz`` of the ``codes`` stage
 (:mod:`evidence.artifacts.codes`). The split uses the streamed per-domain activation
 counts of the statistics split (``AtomStats``); its fragility is measured by
 resampling that split's images with replacement within each domain, from the stored
-per-token codes (docs/method.md, "Content vs style").
+per-token codes, and its dependence on single domains by recomputing it with each
+domain left out in turn (docs/method.md, "Content vs style").
 
 Artifacts: ``classes.npz`` (:mod:`evidence.artifacts.classes`, read by the reliance,
 gallery and monitor runners) and ``bootstrap.npz`` (the median CV of every resample).
 Evidence item ``content_style.split``: class counts, the threshold, the CV histogram,
-the per-atom table, the atoms near the threshold and the stable fraction.
+the per-atom table, the atoms near the threshold, the stable fraction and, with three
+or more domains, the leave-one-domain-out classes (``lodo_*`` metrics and the table of
+the atoms whose class depends on one domain).
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -75,10 +79,12 @@ class ContentStyleRunner(Runner):
     emits = {"content_style.split": (
         "n_atoms", "n_active", "n_contentful", "n_stylistic", "n_inactive", "threshold", "threshold_ci_low",
         "threshold_ci_high", "n_near_threshold", "stable_fraction", "mean_agreement", "n_resamples",
-        "n_images", "n_tokens", "min_images_per_domain", "n_count_mismatches")}
+        "n_images", "n_tokens", "min_images_per_domain", "n_count_mismatches",
+        # leave one domain out (three or more domains): one lodo_flips_<domain> per domain
+        "lodo_stable_fraction", "n_atoms_domain_dependent", "lodo_flips_*")}
 
     def run(self, ctx) -> None:
-        from ..analysis.content_style import bootstrap_class_agreement, cv_split, near_threshold
+        from ..analysis.content_style import bootstrap_class_agreement, cv_split, leave_one_domain_out, near_threshold
 
         cfg: ContentStyleConfig = ctx.section
         codes_dir = ctx.upstream("codes")
@@ -99,17 +105,35 @@ class ContentStyleRunner(Runner):
         # streamed one only through storage rounding, and then that atom's agreement is suspect
         differ = int(((stab.full.contentful != split.contentful) | (stab.full.active != split.active)).sum())
         agreement = np.where(split.active, np.nan_to_num(stab.agreement, nan=0.0), np.nan)
+        # with two domains, one left out leaves one rate per atom: every CV 0, no split to compare
+        lodo = leave_one_domain_out(rates) if rates.shape[1] >= 3 else None
+        lodo_arrays = {} if lodo is None else dict(lodo_cv=lodo.cv, lodo_threshold=lodo.thresholds,
+                                                   lodo_contentful=lodo.contentful)
         classes = AtomClasses(cv=split.cv, active=split.active, contentful=split.contentful, agreement=agreement,
                               rates=rates, threshold=split.threshold, min_agreement=cfg.stable_agreement,
-                              n_resamples=cfg.n_bootstrap, stats_split=split_name, domains=stats.domains)
+                              n_resamples=cfg.n_bootstrap, stats_split=split_name, domains=stats.domains,
+                              **lodo_arrays)
         write_classes(ctx.out_dir, classes)
         ctx.save_npz("bootstrap.npz", thresholds=stab.thresholds)
         near = near_threshold(split.cv, split.threshold, cfg.near_width)
-        _emit(ctx, cfg, classes, stats, tables, near, stab.thresholds, mismatches, differ)
+        _emit(ctx, cfg, classes, stats, tables, near, stab.thresholds, mismatches, differ, lodo)
+
+
+def metric_suffixes(names) -> list[str]:
+    """Metric-name suffixes (``[a-z0-9_]``, evidence/bundle/schema/item.schema.json) for domain names.
+
+    Lower-cased, every other run of characters made one ``_``; a name left empty becomes
+    ``domain``, and a suffix already taken gets ``_<column index>`` so that every domain keeps its own.
+    """
+    out: list[str] = []
+    for s, name in enumerate(names):
+        base = re.sub(r"[^a-z0-9_]+", "_", str(name).lower()).strip("_") or "domain"
+        out.append(base if base not in out else f"{base}_{s}")
+    return out
 
 
 def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables: ImageTables,
-          near: np.ndarray, thresholds: np.ndarray, mismatches: int, differ: int) -> None:
+          near: np.ndarray, thresholds: np.ndarray, mismatches: int, differ: int, lodo_res=None) -> None:
     K, S = c.rates.shape
     domains = [str(s) for s in c.domains]
     n_act, n_con, n_sty = int(c.active.sum()), int(c.contentful.sum()), int(c.stylistic.sum())
@@ -142,6 +166,8 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
     atom_rows = [[j, *[float(c.rates[j, s]) for s in range(S)], float(c.cv[j]), str(labels[j]),
                   float(c.agreement[j]), bool(near[j])] for j in range(K)]
 
+    lodo = _lodo_parts(lodo_res, c, domains, labels) if lodo_res is not None else None
+
     n_unstable = n_act - int(stable.sum())
     # the measurement only: whether it is enough is the claims file's check (evidence/assurance/verdicts.py)
     stability = (f"{n_unstable} active atom(s) keep their class in fewer than {c.min_agreement:.0%} of the "
@@ -159,6 +185,9 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
                     f"a resample repeats some images and drops others, which spreads the per-domain rates and "
                     f"so tends to raise the CVs; each resample's classes are taken at its own median, so this shift "
                     f"alone does not flip classes.")
+    summary += lodo["summary"] if lodo else (
+        f" With {S} domains the leave-one-domain-out variant is not computed (one remaining domain gives every "
+        f"atom the same CV, 0).")
     if mismatches or differ:
         summary += (f" The stored codes and the streamed statistics disagree on {mismatches} activation count(s) "
                     f"(coefficients rounded to zero on storage), changing the class of {differ} atom(s) in the "
@@ -174,7 +203,13 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
         f"keeps its class (falling inactive is a disagreement). Stable = agreement >= {c.min_agreement:.2f}; "
         f"stable fraction over the active atoms. Near the threshold = |CV - threshold| <= {cfg.near_width:g} x "
         f"threshold. Seed: numpy Generator from [run seed {ctx.seed}, offset {cfg.seed_offset}]. "
-        f"See docs/method.md, Content vs style.")
+        + (f"Leave one domain out: for each of the {S} domains, the same rule on the other {S - 1} domains' rates "
+           f"(CV over them, threshold = median CV of the atoms active on them, contentful iff CV < threshold; an "
+           f"atom inactive on them has no class, and an active atom falling inactive counts as a change); an atom "
+           f"is domain-dependent when its class without some domain differs from its class on all {S}, and the "
+           f"LODO stable fraction is the share of active atoms with no change. "
+           if lodo else "")
+        + "See docs/method.md, Content vs style.")
     ctx.emit(
         id="content_style.split",
         title="Content vs style: split of the atoms and its stability",
@@ -201,6 +236,7 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
             "min_images_per_domain": metric(min_img, "images", higher_is_better=True),
             "n_count_mismatches": metric(mismatches, "", higher_is_better=False,
                                          description="(atom, domain) counts differing between codes and statistics"),
+            **(lodo["metrics"] if lodo else {}),
         },
         tables=[
             table("Atoms per class", ["class", "atoms", "share of atoms", "mean agreement", "stable atoms"],
@@ -212,10 +248,46 @@ def _emit(ctx, cfg: ContentStyleConfig, c: AtomClasses, stats: AtomStats, tables
             table("Per-atom rates, CV and class",
                   ["atom", *[f"rate {d}" for d in domains], "CV", "class", "agreement", "near threshold"],
                   atom_rows, note="Agreement: share of bootstrap resamples in which the atom keeps its class."),
+            *([lodo["table"]] if lodo else []),
         ],
         figures=figs,
         method=method,
     )
+
+
+def _lodo_parts(res, c: AtomClasses, domains: list[str], labels: np.ndarray) -> dict:
+    """Metrics, table and summary sentence of a :class:`~evidence.analysis.content_style.LeaveOneDomainOut`."""
+    S = len(domains)
+    lodo_labels = c.lodo_labels()
+    changed, n_changes, flips = res.changed, res.n_changes, res.flips
+    dependent = res.domain_dependent
+    n_act = int(c.active.sum())
+    n_dep = int(dependent.sum())
+    stable = float(res.stable_fraction)
+    suffixes = metric_suffixes(domains)
+    metrics = {
+        "lodo_stable_fraction": metric(stable, "", higher_is_better=True,
+                                       description=f"share of active atoms whose class is the same with each of "
+                                                   f"the {S} domains left out"),
+        "n_atoms_domain_dependent": metric(n_dep, "atoms", higher_is_better=False,
+                                           description="active atoms whose class changes when some one domain is "
+                                                       "left out"),
+        **{f"lodo_flips_{suf}": metric(int(flips[s]), "atoms", higher_is_better=False,
+                                       description=f"active atoms whose class changes when domain {d!r} is left out")
+           for s, (d, suf) in enumerate(zip(domains, suffixes))},
+    }
+    rows = [[int(j), str(labels[j]), *[str(lodo_labels[j, s]) for s in range(S)], int(n_changes[j]),
+             ", ".join(d for s, d in enumerate(domains) if changed[j, s])] for j in np.flatnonzero(dependent)]
+    tab = table("Atoms whose class depends on one domain",
+                ["atom", "class", *[f"class without {d}" for d in domains], "changes", "changed by leaving out"],
+                rows, note=f"Only the {n_dep} active atom(s) whose class differs under at least one left-out "
+                           f"domain. Each left-out split has its own median, so an atom entering a class "
+                           f"usually pushes another out of it.")
+    per_domain = "; ".join(f"{int(flips[s])} without {d}" for s, d in enumerate(domains))
+    summary = (f" Leaving each domain out in turn and splitting the other {S - 1} at their own median, "
+               f"{n_act - n_dep} of the {n_act} active atoms ({stable:.1%}) keep their class every time and {n_dep} "
+               f"change it at least once ({per_domain}).")
+    return {"metrics": metrics, "table": tab, "summary": summary}
 
 
 def _fig_cv_hist(c: AtomClasses, near: np.ndarray, width: float):
