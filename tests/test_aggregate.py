@@ -95,6 +95,7 @@ def test_identifiers_are_listed_per_seed_never_averaged(tmp_path):
     html = render_bundle(rep.bundle, pdf=False, force=True).html.read_text("utf-8")
     mean, std = np.mean(top), np.std(top, ddof=1)
     assert f"{mean:.4g}" not in html and f"{std:.4g}" not in html  # 20.67, 17.79
+    assert "per seed (not averaged): " + ", ".join(str(t) for t in top) in html
 
 
 def test_per_seed_only_reads_the_unit():

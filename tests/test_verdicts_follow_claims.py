@@ -90,6 +90,9 @@ def test_dossier_follows_the_custom_claims(bundle):
     dict_row, rel_row = _exec_row(html, "CLM-DICT"), _exec_row(html, "CLM-REL")
     assert 'verdict-fail">fail<' in dict_row and "&gt;= 0.999" in dict_row and esc(VE_SENTENCE) in dict_row
     assert 'verdict-pass">pass<' in rel_row and "&gt;= 0.1" in rel_row and esc(REL_SENTENCE) in rel_row
+    # the control column: what the headline number would be by a baseline or by chance, same bundle
+    assert re.search(r'<td class="num">0\.917<br><span class="desc">ve_\u200bpca_\u200bk</span></td>', dict_row)
+    assert re.search(r'<td class="num">0\.45<br><span class="desc">content_\u200bshare_\u200bnull_\u200bmean', rel_row)
     # beside each item's summary
     assert esc(VE_SENTENCE) in _item_section(html, "ksvd.fit")
     assert esc(REL_SENTENCE) in _item_section(html, "reliance.split")

@@ -141,6 +141,15 @@ def verdict_view(cv: CheckVerdict) -> dict:
             "severity": cv.check.severity, "claims": list(cv.claims)}
 
 
+def _aggregate_text(agg: dict) -> str:
+    """The across-seeds line under a metric: its statistics, or the seeds' values for an identifier."""
+    if agg.get("per_seed"):  # an atom id of one seed's dictionary is no atom of another's: never averaged
+        values = ", ".join(fmt_value(v) for v in agg.get("values") or [])
+        return f"per seed (not averaged): {values}"
+    return (f"mean {fmt_value(agg.get('mean'))}, std {fmt_value(agg.get('std'))}, min {fmt_value(agg.get('min'))}, "
+            f"max {fmt_value(agg.get('max'))} over {fmt_value(agg.get('n_seeds', agg.get('n')))} seeds")
+
+
 def summary_row(v: ClaimVerdict, metrics: dict, defeaters: list[Defeater]) -> dict:
     """One claim of the executive summary: verdict, headline metric, margin, sample size, defeaters."""
     claim = v.claim
@@ -152,7 +161,10 @@ def summary_row(v: ClaimVerdict, metrics: dict, defeaters: list[Defeater]) -> di
         unit = ((metrics.get(c.item_id) or {}).get(c.metric_name) or {}).get("unit") or ""
         head = {"metric": c.metric, "value": fmt_value(h.value) if h.value is not None else "missing",
                 "unit": unit, "required": f"{c.op} {fmt_value(c.threshold)}", "status": h.status,
-                "margin": "", "relative": "", "sentence": said.get(id(h), "")}
+                "margin": "", "relative": "", "sentence": said.get(id(h), ""),
+                # the chance / baseline value the claims file names for this check, same run
+                "control": (fmt_value(h.control_value) if h.control_value is not None else "missing")
+                if c.control else "", "control_metric": c.control or ""}
         if h.value is not None:
             head["margin"] = f"{margin_of(h.value, c.op, c.threshold):+.3g}"
             rel = relative_margin(h.value, c.op, c.threshold)
@@ -221,9 +233,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
                 "name": name, "value": fmt_value(m.get("value")), "unit": m.get("unit", ""),
                 "direction": {True: "higher is better", False: "lower is better"}.get(m.get("higher_is_better"), ""),
                 "description": m.get("description", ""),
-                "aggregate": (f"mean {fmt_value(agg.get('mean'))}, std {fmt_value(agg.get('std'))}, "
-                              f"min {fmt_value(agg.get('min'))}, max {fmt_value(agg.get('max'))} over "
-                              f"{fmt_value(agg.get('n_seeds', agg.get('n')))} seeds") if agg else "",
+                "aggregate": _aggregate_text(agg) if agg else "",
                 "checks": [{"threshold": f"{r.check.op} {fmt_value(r.check.threshold)}",
                             "status": r.status, "severity": r.check.severity} for r in checks_here],
             })
