@@ -168,6 +168,12 @@ claims:
         ">=": 0.80
         severity: warning
         source: project requirement
+      - metric: content_style.split.lodo_stable_fraction
+        ">=": 0.80
+        severity: warning
+        source: >-
+          project requirement (an atom's class must not rest on one domain: the share of atoms
+          keeping their class whichever domain is left out)
 
   - id: CLM-REL
     title: The keypoint head relies on content atoms

@@ -211,7 +211,7 @@ def test_fragile_split_follows_the_claims_file(trace):
     lax = trace_from_texts(trace.catalogue_text, trace.claims_text.replace(
         '- metric: content_style.split.stable_fraction\n        ">=": 0.80',
         '- metric: content_style.split.stable_fraction\n        ">=": 0.60'))
-    assert [c.threshold for c in lax.default_checks() if c.item_id == "content_style.split"] == [0.6]
+    assert [c.threshold for c in lax.default_checks() if c.metric == "content_style.split.stable_fraction"] == [0.6]
     d = compute_defeaters(lax, metrics, tags(lax), evaluate(lax.default_checks(), metrics))
     assert "fragile split" not in kinds(d, "CLM-REL") + kinds(d, "CLM-CS")
 
