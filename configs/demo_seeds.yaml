@@ -54,6 +54,11 @@ content_style:
 reliance:
   n_bootstrap: 200        # the share's interval: same resampling, split recomputed in each resample
   top_n: 20
+ablation:
+  # item ablation.atoms: the 30 most relied-on atoms and 30 random other classed atoms, each removed
+  # and scrubbed; about two extra readouts of the head over the split (measured: see docs/method.md 13)
+  n_causal_atoms: 30
+  n_bootstrap: 200        # per-atom intervals; one matrix product per atom set
 ooms:
   split: test             # 144 rows -> 288 crops (BOGO + inverse), ~200 to fit and ~86 to evaluate
   lambdas: [0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500, 1000]

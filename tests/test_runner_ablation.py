@@ -27,7 +27,7 @@ def _run(tmp_path, dirs, extra=None, name=None):
     ctx = stage_context(tmp_path, "ablation", tp.config(extra), upstream=dirs, name=name)
     ctx.out_dir.mkdir(parents=True)
     AblationRunner().run(ctx)
-    (item,) = ctx.items
+    (item,) = [i for i in ctx.items if i["id"] == "ablation.reliance"]
     return ctx, item
 
 
@@ -193,3 +193,69 @@ def test_n_random_splits_is_bounded(value):
 
     with pytest.raises(ConfigError, match="ablation.n_random_splits"):
         config_from_dict({"run": {"stages": ["ablation"]}, "ablation": {"n_random_splits": value}})
+
+
+def _atoms_item(ctx):
+    (item,) = [i for i in ctx.items if i["id"] == "ablation.atoms"]
+    return item
+
+
+def test_per_atom_effects_against_the_forward_pass(tmp_path, pipeline, one_thread):
+    """Top atoms by the reliance score, seeded control atoms, and each removal effect against brute force."""
+    from evidence.analysis.reliance import reliance_scores
+    from evidence.artifacts.codes import read_atom_stats
+    from evidence.runners.reliance_inputs import head_weights
+
+    dirs, cls = pipeline["dirs"], pipeline["classes"]
+    extra = {"ablation": {"n_random_splits": 0, "n_causal_atoms": 3, "n_bootstrap": 50}}
+    ctx, _ = _run(tmp_path, dirs, extra, name="a")
+    item = _atoms_item(ctx)
+    validate_item(item, objectives=load_trace().objectives, claims=load_trace().claims)
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    saved = np.load(ctx.out_dir / "ablation_atoms.npz")
+    # oracle of the selection: the reliance score from the head, the dictionary and the codes statistics
+    D = pipeline["D"].astype(np.float64)
+    scores = reliance_scores(head_weights(dirs["training"]), D, read_atom_stats(dirs["codes"]).mean_abs())
+    np.testing.assert_allclose(saved["scores"], scores)
+    atoms, rnd = saved["atoms"], saved["random"]
+    np.testing.assert_array_equal(atoms[:3], np.argsort(-scores, kind="stable")[:3])
+    assert rnd.tolist() == [False] * 3 + [True] * 3
+    assert cls.active[atoms[3:]].all() and not np.isin(atoms[3:], atoms[:3]).any()
+    assert m["n_causal_atoms"] == 3 and m["n_random_atoms"] == 3 and m["top_atom"] == atoms[0]
+    # brute force: the head's own forward pass on tokens rebuilt without the atom
+    mae_all = _random_part_rel_mae(dirs, np.ones(tp.K, bool), 1.0) + 1.0
+    for v in (0, 4):
+        keep = np.ones(tp.K, bool)
+        keep[atoms[v]] = False
+        brute = (_random_part_rel_mae(dirs, keep, 1.0) + 1.0) - mae_all
+        assert saved["removal_effect"][v] == pytest.approx(brute, abs=1e-5)
+    assert m["effect_top_atom_px"] == pytest.approx(saved["removal_effect"][0])
+    assert m["effect_median_random_px"] == pytest.approx(np.median(saved["removal_effect"][3:]))
+    from scipy.stats import spearmanr
+
+    assert m["effect_spearman_with_score"] == pytest.approx(spearmanr(scores[atoms], saved["removal_effect"]).statistic)
+    pos = np.maximum(saved["removal_effect"], 0)
+    assert m["effect_content_share"] == pytest.approx(pos[cls.contentful[atoms]].sum() / pos.sum())
+    assert m["score_content_share_measured"] == pytest.approx(scores[atoms][cls.contentful[atoms]].sum() /
+                                                              scores[atoms].sum())
+    lo, hi = saved["removal_ci"][0]
+    assert m["effect_top_atom_ci_low"] == lo and lo <= hi and saved["removal_samples"].shape == (50, 6)
+    assert (ctx.out_dir / "figures" / "ablation_atoms.svg").is_file()
+    assert f"[run seed {ctx.seed}, 0x43415553]" in item["method"]
+    for phrase in ("supports", "claim", "valid proxy", "at most"):
+        assert phrase not in item["summary"], phrase
+    # same seed, same numbers; n_causal_atoms 0: no item
+    ctx2, _ = _run(tmp_path, dirs, extra, name="b")
+    assert _atoms_item(ctx2)["metrics"] == item["metrics"]
+    ctx3, _ = _run(tmp_path, dirs, {"ablation": {"n_random_splits": 0, "n_causal_atoms": 0}}, name="c")
+    assert [i["id"] for i in ctx3.items] == ["ablation.reliance"]
+    assert not (ctx3.out_dir / "ablation_atoms.npz").exists()
+
+
+@pytest.mark.parametrize("key, value", [("n_causal_atoms", -1), ("n_bootstrap", 0), ("resample", "atoms")])
+def test_per_atom_settings_are_checked(key, value):
+    from evidence.config import config_from_dict
+    from evidence.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=f"ablation.{key}"):
+        config_from_dict({"run": {"stages": ["ablation"]}, "ablation": {key: value}})

@@ -20,12 +20,15 @@ Artifacts: ``ablation.npz`` (keypoints of every variant [M, 4, 2], ``target``,
 ``visible``, ``domain``, ``variants``; ``random_first`` [R, K] bool, the first part of
 every random partition, and ``random_rel_mae_first`` / ``random_rel_mae_second`` [R]),
 ``ablation.json`` (the accuracy table, the relative changes and the random-partition
-summary). Item ``ablation.reliance``.
+summary). Item ``ablation.reliance``; with ``ablation.n_causal_atoms`` > 0 also item
+``ablation.atoms``, the causal effect of single atoms against their reliance score
+(:mod:`.ablation_atoms`, artifact ``ablation_atoms.npz``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -37,6 +40,7 @@ from ..artifacts.classes import read_classes
 from ..artifacts.dictionary import read_dictionary
 from ..errors import UserError
 from ..sections import config_section
+from . import ablation_atoms as atoms_item
 from .base import Runner, metric, pyplot, register, table, threshold_key_removed
 
 #: variant name -> its label in tables and figures
@@ -60,6 +64,18 @@ class AblationConfig:
     n_random_splits: int = field(default=50, metadata={
         "min": 0, "max": 5000, "help": "random partitions of the classed atoms into parts of the content / "
                                        "style class sizes, the control both classes are placed in (0 = none)"})
+    # item ablation.atoms: each atom is one more mask in the batched path (removal) and one more readout
+    # (scrubbing), so 30 + 30 atoms cost about two passes of the head's readout over the split
+    n_causal_atoms: int = field(default=30, metadata={
+        "min": 0, "max": 10_000, "help": "atoms with the highest reliance score removed and scrubbed one at a time "
+                                         "(item ablation.atoms), with as many random other classed atoms as the "
+                                         "control (0 = no item)"})
+    n_bootstrap: int = field(default=200, metadata={"min": 1, "max": 100_000,
+                                                    "help": "bootstrap resamples behind the per-atom effects' "
+                                                            "intervals"})
+    level: float = field(default=0.95, metadata={"gt": 0, "lt": 1, "help": "level of the per-atom intervals"})
+    resample: Literal["images", "pose", "scenario"] = field(default="images", metadata={
+        "help": "bootstrap unit of the per-atom intervals (see content_style.resample)"})
 
     #: how much MAE a subset may lose is a claim's check (CLM-REL), never the runner's (evidence.config)
     REMOVED_KEYS = {"tolerance": threshold_key_removed("ablation.reliance.rel_mae_content (and rel_mae_style)")}
@@ -69,7 +85,7 @@ class AblationConfig:
 class AblationRunner(Runner):
     name = "ablation"
     version = "1"
-    requires = ("data", "training", "ksvd", "content_style")
+    requires = ("data", "training", "ksvd", "codes", "content_style")
     extra_sections = ("ksvd",)
     description = "ablation test of reliance: head fed content-only / style-only sparse reconstructions"
     config_class = AblationConfig
@@ -80,7 +96,8 @@ class AblationRunner(Runner):
         "n_images", "n_tokens", "n_keypoints", "n_atoms_content", "n_atoms_style", "nnz",
         *(f"rel_mae_random_{q}" for q in _Q_NAMES), *(f"rel_mae_random_style_size_{q}" for q in _Q_NAMES),
         "content_only_percentile", "style_only_percentile", "n_random_splits",
-        "n_random_subsets_content", "n_random_subsets_style")}
+        "n_random_subsets_content", "n_random_subsets_style"),
+        atoms_item.ITEM: atoms_item.EMITS}
 
     def run(self, ctx) -> None:
         cfg: AblationConfig = ctx.section
@@ -98,7 +115,13 @@ class AblationRunner(Runner):
         # the classes ride along in the batched path: they are placed among the random parts with the same
         # arithmetic, and they check that path against the head's own forward pass
         batched = np.vstack([classes.contentful, classes.stylistic, first, second]) if len(first) else None
-        res = self._evaluate(ctx, cfg, D, masks, k, batched)
+        plan = None
+        if cfg.n_causal_atoms:
+            from ..data.dataset import stage_crop_params
+
+            plan = atoms_item.plan_atoms(ctx, cfg.n_causal_atoms, classes, stage_crop_params(ctx.upstream("data"))[
+                "domains"])
+        res = self._evaluate(ctx, cfg, D, masks, k, batched, plan)
         acc = variant_accuracy(res["keypoints"], res["target"], res["visible"], res["size"])
         if not np.isfinite(acc["all"].mae_px) or acc["all"].mae_px <= 0:
             raise UserError(f"ablation.split: split {cfg.split!r} has no visible keypoint to score "
@@ -118,12 +141,16 @@ class AblationRunner(Runner):
             rand = {"first": first, "rel_first": rel[2:2 + R], "rel_second": rel[2 + R:],
                     "cmp": random_split_comparison(rel[0], rel[1], rel[2:2 + R], rel[2 + R:], n_c, n_s)}
         self._report(ctx, cfg, res, acc, verdict, classes, k, rand)
+        if plan is not None:
+            atoms_item.report_atoms(ctx, cfg, res, acc["all"].mae_px, plan, classes)
 
-    def _evaluate(self, ctx, cfg: AblationConfig, D: np.ndarray, masks: dict, k: int, batched) -> dict:
+    def _evaluate(self, ctx, cfg: AblationConfig, D: np.ndarray, masks: dict, k: int, batched, plan=None) -> dict:
         """Keypoints of every variant over the chosen images, with targets, visibility and domains.
 
         ``batched`` [V, K] bool or None: atom masks evaluated through the batched linear-head path,
         of which only the summed keypoint errors are kept (``batched_sums`` [V], ``batched_count``).
+        ``plan``: the per-atom item's atoms (:func:`.ablation_atoms.plan_atoms`) or None; their
+        per-image errors are accumulated in ``atoms`` (an :class:`.ablation_atoms.AtomEffects`).
         """
         import torch
 
@@ -151,6 +178,7 @@ class AblationRunner(Runner):
                 return soft_argmax(torch.from_numpy(logits).to(ctx.device), model.head.grid)[0].float().cpu().numpy()
 
         sums, count = (np.zeros(len(batched)), 0) if batched is not None else (None, 0)
+        per_atom = atoms_item.AtomEffects(plan, D.shape[1]) if plan is not None else None
         used = np.zeros(D.shape[1], bool)
 
         kps: dict[str, list] = {}
@@ -181,11 +209,15 @@ class AblationRunner(Runner):
                                               target[-1], visible[-1].astype(bool), ds.size)
                 sums += s_b
                 count += c_b
+            if per_atom is not None:
+                per_atom.add(patches, idx, val, D, W, readout, domain[-1], target[-1], visible[-1].astype(bool),
+                             ds.size)
         return {"keypoints": {n: np.concatenate(v) for n, v in kps.items()}, "target": np.concatenate(target),
                 "visible": np.concatenate(visible).astype(bool), "domain": np.concatenate(domain),
                 "domains": list(ds.domains), "size": int(ds.size), "n_tokens": n_tokens,
                 "coef_share": coef[:2] / coef[2] if coef[2] > 0 else np.full(2, np.nan),
-                "batched_sums": sums, "batched_count": count, "used": used}
+                "batched_sums": sums, "batched_count": count, "used": used, "atoms": per_atom,
+                "samples": [ds.samples[int(i)] for i in chosen]}
 
     def _report(self, ctx, cfg, res, acc, verdict, classes, k, rand) -> None:
         kp, names = res["keypoints"], list(res["keypoints"])
