@@ -181,7 +181,7 @@ claims:
       Most of the head's reliance score falls on contentful atoms, so predictions are
       driven by runway content rather than by the visual domain.
     objectives: [EXP-03, HF-01, LM-12, LM-13]
-    evidence: [reliance.split, ablation.reliance]
+    evidence: [reliance.split, ablation.reliance, ablation.atoms]
     checks:
       - metric: reliance.split.content_share
         ">=": 0.75
@@ -216,6 +216,17 @@ claims:
         source: >-
           project requirement (ablation control: the stylistic atoms alone lose more accuracy
           than 95% of random atom subsets of their size)
+      # the score is a proxy: removing each atom from the codes measures its causal effect
+      - metric: ablation.atoms.effect_spearman_with_score
+        ">=": 0.5
+        source: >-
+          project requirement (the reliance score ranks atoms as their removal from the codes
+          changes the keypoint error, over the most relied-on and random atoms)
+      - metric: ablation.atoms.effect_top_atom_ci_low
+        ">": 0
+        severity: warning
+        source: project requirement (removing the most relied-on atom measurably costs accuracy)
+        control: ablation.atoms.effect_median_random_px
 
   - id: CLM-OOMS
     title: Out-of-model-scope inputs are detected at run time

@@ -252,8 +252,8 @@ def _method(cfg, plan, seed, level) -> str:
             f"a numpy Generator seeded with [run seed {int(seed)}, {ATOM_BOOTSTRAP_STREAM:#x}]. Rank correlation: "
             f"Spearman (Pearson's r of mid-ranks) of score and effect over every atom measured. Content share of "
             f"the effects: the contentful atoms' part of the sum of the positive removal effects; beside it the "
-            f"contentful atoms' part of the score summed over the same atoms. See docs/method.md, reliance "
-            f"ablation.")
+            f"contentful atoms' part of the score summed over the same atoms. "
+            f"See docs/method.md, Reliance ablation.")
 
 
 def _fig_effects(scores, removal: CausalEffects, cls, rnd):
