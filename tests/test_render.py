@@ -129,7 +129,7 @@ def test_pdf_bookmarks_matrix_and_page_numbers(rendered):
     # the executive summary follows the cover, then the table of contents
     assert "Executive summary" in reader.pages[1].extract_text()
     toc_page = next(i for i, p in enumerate(reader.pages) if "Contents" in p.extract_text()[:200])
-    assert toc_page in (2, 3)  # the summary takes one or two pages
+    assert toc_page in (2, 3, 4)  # the summary takes one to three pages (more with many unevaluated checks)
     # the table of contents carries page numbers: "2 Traceability matrix .... N"
     toc = " ".join(reader.pages[toc_page].extract_text(extraction_mode="layout").split())
     m = re.search(r"2 Traceability matrix \.+ (\d+)", toc)

@@ -21,7 +21,9 @@ def bundle(tmp_path_factory):
              make_item("reliance.split", {"content_share": 0.8, "content_share_p": 0.001}, claims=["CLM-REL"],
                        objectives=["HF-01"]),
              make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5, "content_only_percentile": 0.0,
-                                             "style_only_percentile": 100.0}, claims=["CLM-REL"], objectives=["HF-01"])]
+                                             "style_only_percentile": 100.0}, claims=["CLM-REL"], objectives=["HF-01"]),
+             make_item("ablation.atoms", {"effect_spearman_with_score": 0.8, "effect_top_atom_ci_low": 0.5,
+                                          "effect_median_random_px": 0.01}, claims=["CLM-REL"], objectives=["HF-01"])]
     root = bundle_from(tmp, items)
     assert main(["render", str(root), "--no-pdf"]) == 0
     return root

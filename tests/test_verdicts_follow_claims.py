@@ -58,6 +58,8 @@ def bundle(tmp_path_factory):
         make_item("ablation.reliance", {"rel_mae_content": 0.05, "rel_mae_style": 0.5, "content_only_percentile": 1.0,
                                          "style_only_percentile": 99.0}, claims=["CLM-REL"],
                   objectives=["HF-01"]),
+        make_item("ablation.atoms", {"effect_spearman_with_score": 0.8, "effect_top_atom_ci_low": 0.5,
+                                     "effect_median_random_px": 0.01}, claims=["CLM-REL"], objectives=["HF-01"]),
     ]
     root = write_bundle(tmp / "bundle", items, {it["id"]: tmp for it in items}, trace, "0" * 64, 0)
     assert "0.999" in (root / "trace" / "claims.yaml").read_text()  # the bundle carries the custom file
