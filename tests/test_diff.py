@@ -129,3 +129,13 @@ def test_identifiers_are_listed_per_bundle_never_averaged(tmp_path, capsys):
     main(["diff", *paths, "--all"])
     out = capsys.readouterr().out
     assert "per bundle: 5, 17, 40" in out and "20.67" not in out
+
+
+def test_two_bundles_do_not_difference_an_identifier(tmp_path, capsys):
+    a = seed_bundle(tmp_path, 0, {"reliance.split": {"top_atom": 3}}, units={"reliance.split": {"top_atom": "atom id"}})
+    b = seed_bundle(tmp_path, 1, {"reliance.split": {"top_atom": 17}}, units={"reliance.split": {"top_atom": "atom id"}})
+    (m,) = [m for m in to_json(diff_bundles([str(a), str(b)]))["metrics"] if m["metric"] == "top_atom"]
+    assert m["per_seed"] is True and "change" not in m and m["values"] == [3, 17]
+    main(["diff", str(a), str(b)])
+    out = capsys.readouterr().out
+    assert "+14" not in out and "467" not in out

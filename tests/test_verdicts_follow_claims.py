@@ -192,10 +192,28 @@ def test_a_check_quotes_its_control_from_the_same_bundle():
     assert check_sentence(r, ["CLM-DICT"]).endswith(": met; against its control ksvd.fit.ve_pca_k = 0.917")
     del metrics["ksvd.fit"]["ve_pca_k"]
     (r,) = evaluate([check], metrics)
-    assert check_sentence(r, ["CLM-DICT"]).endswith("; its control ksvd.fit.ve_pca_k is not in the bundle")
+    assert check_sentence(r, ["CLM-DICT"]).endswith("; its control ksvd.fit.ve_pca_k is not a metric of ksvd.fit")
     # the built-in claims name a control for the headline numbers, and every one is emitted (test_contracts)
     controls = {c.metric: c.control for c in load_trace().default_checks() if c.control}
     assert controls["ksvd.fit.variance_explained"] == "ksvd.fit.ve_pca_k"
     assert controls["reliance.split.content_share"] == "reliance.split.content_share_null_mean"
     with pytest.raises(Exception, match=r"control: expected '<item-id>.<metric>'"):
         parse_checks([{"metric": "a.b", ">=": 1, "control": "nodot"}], "test")
+
+
+def test_a_control_is_its_own_unit_and_the_mean_over_seeds():
+    """The control keeps its unit, is the seeds' mean on an aggregate bundle (not the check's statistic),
+    and a missing checked metric still quotes the control that is there."""
+    from evidence.assurance.policy import evaluate, parse_checks
+    from evidence.assurance.verdicts import check_sentence
+
+    (check,) = parse_checks([{"metric": "a.b.x", ">=": 1, "aggregate": "min", "control": "a.b.p"}], "test")
+    agg = lambda vals: {"value": None, "aggregate": {"mean": sum(vals) / len(vals), "min": min(vals),  # noqa: E731
+                                                     "max": max(vals), "n": len(vals), "n_seeds": len(vals)}}
+    metrics = {"a.b": {"x": {**agg([2.0, 3.0, 4.0]), "unit": "px"}, "p": agg([0.5, 0.7, 0.9])}}
+    (r,) = evaluate([check], metrics)
+    assert r.control_value == pytest.approx(0.7) and r.control_unit == ""
+    assert check_sentence(r).endswith("against its control a.b.p (mean over 3 seeds) = 0.7")
+    del metrics["a.b"]["x"]
+    (r,) = evaluate([check], metrics)
+    assert r.status == "missing" and r.control_value == pytest.approx(0.7)

@@ -22,7 +22,10 @@ FILENAME = "model.pt"
 def model_path(stage_dir: str | Path) -> Path:
     """``model.pt`` of a ``training`` stage folder (or the file itself when given one)."""
     p = Path(stage_dir)
-    return p if p.suffix == ".pt" or p.is_file() else p / FILENAME
+    if p.is_dir():
+        return p / FILENAME
+    # a file (or a missing one named like a checkpoint) is the checkpoint itself
+    return p if p.is_file() or p.suffix in (".pt", ".pth", ".ckpt") else p / FILENAME
 
 
 def write_model(stage_dir: str | Path, model, model_config: Mapping[str, Any], epoch: int,

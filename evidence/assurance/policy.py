@@ -91,7 +91,10 @@ class CheckResult:
     unit: str = ""  #: the metric entry's unit
     detail: str = ""  #: how the value was taken on an aggregate bundle ("(mean over 3 seeds)"), else empty
     reason: str = ""  #: why a missing check could not be evaluated
-    control_value: float | None = None  #: the value of ``check.control`` (None: absent or null)
+    control_value: float | None = None  #: the value of ``check.control`` (None: see ``control_note``)
+    control_unit: str = ""  #: the control metric's own unit
+    #: how the control was taken (" (mean over 3 seeds)") or, without a value, why not
+    control_note: str = ""
 
     @property
     def failed(self) -> bool:
@@ -231,44 +234,57 @@ def evaluate(checks: Iterable[Check], metrics: Mapping[str, Mapping[str, Any]]) 
     for c in checks:
         item = metrics.get(c.item_id)
         thr = _fmt(c.threshold)
+        ctrl = _control(c, metrics)
         if item is None:
             why = f"evidence item {c.item_id!r} is not in the bundle"
             results.append(CheckResult(c, None, "missing", f"{c.metric}: {why} (threshold {c.op} {thr})",
-                                       reason=why))
+                                       reason=why, **ctrl))
             continue
         entry = item.get(c.metric_name)
         if entry is None:
             why = f"item {c.item_id!r} has no metric {c.metric_name!r}"
             results.append(CheckResult(c, None, "missing", f"{c.metric}: {why} (threshold {c.op} {thr})",
-                                       reason=why))
+                                       reason=why, **ctrl))
             continue
         value, what, why_null = _checked_value(c, entry)
         unit = entry.get("unit") or ""
-        ctrl = _control_value(c, metrics)
         if value is None:
             results.append(CheckResult(c, None, "missing", f"{c.metric}{what}: {why_null}; threshold {c.op} {thr}",
-                                       unit=unit, detail=what, reason=why_null, control_value=ctrl))
+                                       unit=unit, detail=what, reason=why_null, **ctrl))
             continue
         ok = passes(c.op, value, c.threshold)
         u = f" {shown(unit)}" if unit else ""  # the bundle's text, in a one-line message
         msg = f"{shown(c.metric)}{what} = {_fmt(value)}{u}, required {c.op} {thr}{u}: {'pass' if ok else 'FAIL'}"
         results.append(CheckResult(c, float(value), "pass" if ok else "fail", msg, unit=unit, detail=what,
-                                   control_value=ctrl))
+                                   **ctrl))
     return results
 
 
-def _control_value(c: Check, metrics: Mapping[str, Mapping[str, Any]]) -> float | None:
-    """The value of ``c.control`` taken the way ``c`` takes its own (its statistic across seeds)."""
+def _control(c: Check, metrics: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """``c.control``'s value, unit and note, as :class:`CheckResult` fields.
+
+    A control is a reference level, not a statistic of the check: on an aggregate bundle it
+    is the mean over the seeds whatever the check's own statistic (the worst seed's value
+    beside the lowest baseline of any seed would overstate the gap), and the note says so.
+    """
     if c.control is None:
-        return None
+        return {}
     item_id, name = c.control.rsplit(".", 1)
     entry = (metrics.get(item_id) or {}).get(name)
     if not isinstance(entry, Mapping):
-        return None
-    value, _, _ = _checked_value(c, entry)
+        why = "is not in the bundle" if item_id not in metrics else f"is not a metric of {item_id}"
+        return {"control_note": why}
+    unit = str(entry.get("unit") or "")
+    agg = entry.get("aggregate")
+    if isinstance(agg, Mapping):
+        value, note = agg.get("mean"), f" (mean over {agg.get('n_seeds', agg.get('n'))} seeds)"
+        if agg.get("n") != agg.get("n_seeds", agg.get("n")):
+            value = None
+    else:
+        value, note = entry.get("value"), ""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite_float(value):
-        return None
-    return float(value)
+        return {"control_unit": unit, "control_note": "has no value here"}
+    return {"control_value": float(value), "control_unit": unit, "control_note": note}
 
 
 def _finite_float(x: int | float) -> bool:

@@ -78,9 +78,9 @@ def control_phrase(r: CheckResult) -> str:
     if c.control is None:
         return ""
     if r.control_value is None:
-        return f"; its control {shown(c.control)} is not in the bundle"
-    u = f" {shown(r.unit)}" if r.unit else ""
-    return f"; against its control {shown(c.control)} = {_fmt(r.control_value)}{u}"
+        return f"; its control {shown(c.control)} {shown(r.control_note or 'has no value here')}"
+    u = f" {shown(r.control_unit)}" if r.control_unit else ""
+    return f"; against its control {shown(c.control)}{shown(r.control_note)} = {_fmt(r.control_value)}{u}"
 
 
 @dataclass(frozen=True)

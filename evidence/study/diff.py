@@ -178,8 +178,11 @@ def _table(diff: Diff, show_all: bool, precision: int) -> tuple[list[str], list[
     rows = [r for r in diff.rows if r.changed or show_all]
     if len(diff.labels) == 2:
         cols = ["metric", "old", "new", "change", "change %", "unit"]
+        # an identifier (an atom id) has no difference: 17 is not 14 more than 3
         body = [[("* " if r.changed else "  ") + r.address, _num(r.values[0], precision),
-                 _num(r.values[1], precision), *_change(r.values[0], r.values[1], precision), r.unit]
+                 _num(r.values[1], precision),
+                 *(("-", "-") if per_seed_only({"unit": r.unit}) else _change(r.values[0], r.values[1], precision)),
+                 r.unit]
                 for r in rows]
     else:
         cols = ["item", "metric", "mean +- std", "min", "max", "n", "unit"]
@@ -269,12 +272,12 @@ def to_json(diff: Diff, show_all: bool = False) -> dict:
     """Machine-readable form: every metric row (changed ones flagged; all with ``show_all``)."""
     def row(r: MetricRow) -> dict:
         d: dict = {"item": r.item, "metric": r.metric, "values": r.values, "unit": r.unit, "changed": r.changed}
-        if len(r.values) == 2:
+        if per_seed_only({"unit": r.unit}):
+            d["per_seed"] = True  # identifiers are listed, never differenced or averaged
+        elif len(r.values) == 2:
             a, b = r.values
             d["change"] = None if a is None or b is None else b - a
             d["change_percent"] = None if a in (None, 0) or b is None else 100 * (b - a) / abs(a)
-        elif per_seed_only({"unit": r.unit}):
-            d["per_seed"] = True  # identifiers are listed, never averaged
         else:
             d.update({k: v for k, v in spread(r.values).items() if k != "values"})
         return d
