@@ -202,6 +202,24 @@ def random_partitions(pool, n_first: int, n_splits: int, seed) -> tuple[np.ndarr
     return first, pool & ~first
 
 
+def check_head_inputs(patches, D, W, cue_patch: int):
+    """``(patches [B, N, d], non-cue patch ids [N-1], D [d, K], W [n_kp, d])`` checked for a linear head.
+
+    The inputs every logit-space intervention shares: real arrays of those shapes with one
+    token width ``d``, and a cue patch inside the grid. AnalysisInputError naming the array.
+    """
+    P = check.real(patches, "patches", ndim=3, shape_doc="[B, N, d]")
+    B, N, d = P.shape
+    if not 0 <= cue_patch < N:
+        raise AnalysisInputError(f"cue_patch: expected a patch index in 0..{N - 1}, got {cue_patch}")
+    D = check.real(D, "D", ndim=2, shape_doc="[d, K]")
+    W = check.real(W, "W", ndim=2, shape_doc="[n_kp, d]")
+    if D.shape[0] != d or W.shape[1] != d:
+        raise AnalysisInputError(f"D [d, K] and W [n_kp, d]: expected d = {d} (the token width of patches), "
+                                 f"got shapes {D.shape} and {W.shape}")
+    return P, non_cue_patches(N, cue_patch), D, W
+
+
 def linear_head_keypoints(patches, idx, val, D, masks, W, readout: Callable[[np.ndarray], np.ndarray], *,
                           cue_patch: int = CUE_PATCH, max_logits: int = MAX_LOGITS_PER_CALL) -> np.ndarray:
     """Keypoints [V, B, n_kp, 2] float64 of a head ``readout(tokens @ W.T)`` fed V masked reconstructions.
@@ -216,16 +234,8 @@ def linear_head_keypoints(patches, idx, val, D, masks, W, readout: Callable[[np.
     original logits. Variants are read out ``max_logits // (B N n_kp)`` at a time (at least one).
     Logits are summed in float64 and handed to ``readout`` in float32, the head's own precision.
     """
-    P = check.real(patches, "patches", ndim=3, shape_doc="[B, N, d]")
+    P, keep, D, W = check_head_inputs(patches, D, W, cue_patch)
     B, N, d = P.shape
-    if not 0 <= cue_patch < N:
-        raise AnalysisInputError(f"cue_patch: expected a patch index in 0..{N - 1}, got {cue_patch}")
-    keep = non_cue_patches(N, cue_patch)
-    D = check.real(D, "D", ndim=2, shape_doc="[d, K]")
-    W = check.real(W, "W", ndim=2, shape_doc="[n_kp, d]")
-    if D.shape[0] != d or W.shape[1] != d:
-        raise AnalysisInputError(f"D [d, K] and W [n_kp, d]: expected d = {d} (the token width of patches), "
-                                 f"got shapes {D.shape} and {W.shape}")
     K, n_kp = D.shape[1], W.shape[0]
     masks = np.asarray(masks)
     if masks.dtype != bool or masks.ndim != 2 or masks.shape[1] != K:

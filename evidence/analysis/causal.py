@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..validation import ANALYSIS as check, AnalysisInputError
-from .ablation import MAX_LOGITS_PER_CALL, non_cue_patches
+from .ablation import MAX_LOGITS_PER_CALL, check_head_inputs
 from .pooling import CUE_PATCH
 
 
@@ -148,16 +148,8 @@ def replaced_atom_keypoints(patches, idx, val, D, W, atoms, values, readout: Cal
     [V] int; ``values`` [V, B]; ``readout``: logits [B', N, n_kp] float32 -> keypoints [B', n_kp, 2].
     The cue patch keeps its original logits; logits are summed in float64 and read out in float32.
     """
-    P = check.real(patches, "patches", ndim=3, shape_doc="[B, N, d]")
+    P, keep, D, W = check_head_inputs(patches, D, W, cue_patch)
     B, N, d = P.shape
-    if not 0 <= cue_patch < N:
-        raise AnalysisInputError(f"cue_patch: expected a patch index in 0..{N - 1}, got {cue_patch}")
-    keep = non_cue_patches(N, cue_patch)
-    D = check.real(D, "D", ndim=2, shape_doc="[d, K]")
-    W = check.real(W, "W", ndim=2, shape_doc="[n_kp, d]")
-    if D.shape[0] != d or W.shape[1] != d:
-        raise AnalysisInputError(f"D [d, K] and W [n_kp, d]: expected d = {d} (the token width of patches), "
-                                 f"got shapes {D.shape} and {W.shape}")
     K, n_kp = D.shape[1], W.shape[0]
     a = _atom_ids(atoms, K)
     vals = check.real(values, "values", ndim=2, shape_doc="[V, B]", allow_empty=True)
