@@ -220,6 +220,18 @@ def check_head_inputs(patches, D, W, cue_patch: int):
     return P, non_cue_patches(N, cue_patch), D, W
 
 
+def check_code_rows(idx, val, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """``idx`` / ``val`` [n_rows, k] as arrays: one code row per non-cue token, matching shapes.
+
+    The atom ids' range is the caller's to check (it knows K). AnalysisInputError otherwise.
+    """
+    idx, val = np.asarray(idx), np.asarray(val)
+    if idx.ndim != 2 or idx.shape != val.shape or idx.shape[0] != n_rows:
+        raise AnalysisInputError(f"idx / val: expected matching code rows, one per non-cue token, [B*(N-1), k] = "
+                                 f"[{n_rows}, k], got shapes {idx.shape} and {val.shape}")
+    return idx, val
+
+
 def linear_head_keypoints(patches, idx, val, D, masks, W, readout: Callable[[np.ndarray], np.ndarray], *,
                           cue_patch: int = CUE_PATCH, max_logits: int = MAX_LOGITS_PER_CALL) -> np.ndarray:
     """Keypoints [V, B, n_kp, 2] float64 of a head ``readout(tokens @ W.T)`` fed V masked reconstructions.
@@ -241,10 +253,7 @@ def linear_head_keypoints(patches, idx, val, D, masks, W, readout: Callable[[np.
     if masks.dtype != bool or masks.ndim != 2 or masks.shape[1] != K:
         raise AnalysisInputError(f"masks: expected bool [V, K={K}] (atoms kept per variant), "
                                  f"got {masks.dtype} {masks.shape}")
-    idx, val = np.asarray(idx), np.asarray(val)
-    if idx.ndim != 2 or idx.shape != val.shape or idx.shape[0] != B * keep.size:
-        raise AnalysisInputError(f"idx / val: expected matching code rows, one per non-cue token, [B*(N-1), k] = "
-                                 f"[{B * keep.size}, k], got shapes {idx.shape} and {val.shape}")
+    idx, val = check_code_rows(idx, val, B * keep.size)
     if idx.dtype.kind not in "iu" or (idx.size and (idx.min() < 0 or idx.max() >= K)):
         raise AnalysisInputError(f"idx: expected integer atom ids in 0..{K - 1}")
     T, k = idx.shape

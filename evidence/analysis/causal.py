@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..validation import ANALYSIS as check, AnalysisInputError
-from .ablation import MAX_LOGITS_PER_CALL, check_head_inputs
+from .ablation import MAX_LOGITS_PER_CALL, check_code_rows, check_head_inputs
 from .pooling import CUE_PATCH
 
 
@@ -156,10 +156,7 @@ def replaced_atom_keypoints(patches, idx, val, D, W, atoms, values, readout: Cal
     if vals.shape != (a.size, B):
         raise AnalysisInputError(f"values: expected one coefficient per variant and image, [V={a.size}, B={B}], "
                                  f"got shape {vals.shape}")
-    idx, val = np.asarray(idx), np.asarray(val)
-    if idx.ndim != 2 or idx.shape != val.shape or idx.shape[0] != B * keep.size:
-        raise AnalysisInputError(f"idx / val: expected matching code rows, one per non-cue token, [B*(N-1), k] = "
-                                 f"[{B * keep.size}, k], got shapes {idx.shape} and {val.shape}")
+    idx, val = check_code_rows(idx, val, B * keep.size)
     _atom_ids(idx.ravel(), K)
     T, k = idx.shape
     codes = sp.csr_matrix((val.astype(np.float64).ravel(), idx.ravel().copy(), np.arange(0, T * k + 1, k)),

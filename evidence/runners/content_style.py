@@ -36,7 +36,7 @@ from .image_resampling import (ImageTables, bootstrap_rng, check_consistent, ima
 @dataclass
 class ContentStyleConfig:
     n_bootstrap: int = field(default=200, metadata={"min": 1, "max": 100_000,
-                                                    "help": "bootstrap resamples of the images (B)"})
+                                                    "help": "bootstrap resamples (B) of the resample unit"})
     seed_offset: int = field(default=1, metadata={"min": 0, "max": 2**31 - 1,
                                                   "help": "bootstrap stream: numpy Generator seeded with "
                                                           "[run.seed, seed_offset]"})

@@ -40,7 +40,7 @@ _COLOURS = {"contentful": "C0", "stylistic": "C1", "inactive": "0.6"}
 @dataclass
 class RelianceConfig:
     n_bootstrap: int = field(default=200, metadata={"min": 1, "max": 100_000,
-                                                    "help": "bootstrap resamples of the images (B)"})
+                                                    "help": "bootstrap resamples (B) of the resample unit"})
     seed_offset: int = field(default=2, metadata={"min": 0, "max": 2**31 - 1,
                                                   "help": "bootstrap stream: numpy Generator seeded with "
                                                           "[run.seed, seed_offset]"})
