@@ -23,11 +23,9 @@ of the item ``gallery.atoms``. Without the file every shown atom is "awaiting re
 
 from __future__ import annotations
 
-import datetime as _dt
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -36,29 +34,15 @@ from ..analysis.gallery import (context_window, target_box, top_atoms_by_score, 
 from ..analysis.reliance import reliance_scores
 from ..artifacts.classes import CONTENTFUL, STYLISTIC
 from ..artifacts.codes import read_codes
-from ..errors import ArtifactError, ConfigError, UserError
+# ReviewsError, load_reviews: re-exported for the callers that import them from here
+from ..artifacts.reviews import DEFAULT_REVIEWS, DISPOSITIONS, ReviewsError, load_reviews, reviews_path  # noqa: F401
+from ..errors import ArtifactError, UserError
 from ..sections import config_section
 from .base import Runner, metric, pyplot, register, table
 from .reliance_inputs import read_reliance_inputs
 
-DISPOSITIONS = ("accepted", "rejected", "unclear")
-_REVIEW_KEYS = {"disposition", "reviewer", "date", "comment"}
-_DEFAULT_REVIEWS = "reviews.yaml"
 #: displayed side of a full context window, px (the window is enlarged by a whole factor to reach it)
 _PANEL_PX = 240
-
-
-class ReviewsError(ConfigError):
-    """``reviews.yaml`` is malformed; the message names the file and the atom."""
-
-
-class Review(NamedTuple):
-    """One reviewer's disposition of one atom."""
-
-    disposition: str
-    reviewer: str
-    date: str  # YYYY-MM-DD
-    comment: str
 
 
 @config_section("gallery")
@@ -70,7 +54,7 @@ class GalleryConfig:
     n_patches: int = field(default=4, metadata={"min": 1, "max": 64, "help": "top patches shown per atom"})
     context: int = field(default=1, metadata={"min": 0, "max": 16,
                                               "help": "patches of context around the target (1 = 3x3 window)"})
-    reviews: str = field(default=_DEFAULT_REVIEWS, metadata={
+    reviews: str = field(default=DEFAULT_REVIEWS, metadata={
         "help": "reviewers' dispositions, relative to the config file ('' = none; the default may be absent)"})
 
     def validate(self) -> list[str]:
@@ -82,92 +66,6 @@ class GalleryConfig:
         if not self.atoms and self.top_n == 0:
             out.append("top_n: 0 with no explicit atoms shows nothing; set top_n >= 1 or list atoms")
         return out
-
-
-def reviews_path(config) -> Path | None:
-    """The reviews file to read: None when disabled, or when the default file is absent."""
-    value = config.section("gallery").reviews
-    if not value:
-        return None
-    p = config.resolve_path(value)
-    if value == _DEFAULT_REVIEWS and not p.is_file():
-        return None  # an explicitly named file that is missing is an error (raised when inputs are hashed)
-    return p
-
-
-def load_reviews(path: Path, shown: set[int]) -> dict[int, Review]:
-    """Read and check ``reviews.yaml``: atom id -> :class:`Review` (atoms of ``shown`` only).
-
-    Raises :class:`ReviewsError` naming the file and the atom for an unknown or unshown
-    atom, a disposition other than accepted / rejected / unclear, a date that is not a
-    real YYYY-MM-DD date, an empty reviewer, or a key other than disposition, reviewer,
-    date, comment. An empty file holds no reviews.
-    """
-    from ..safeload import load_yaml_file
-
-    data = load_yaml_file(path, "reviews", ReviewsError)  # duplicate atom ids, bad dates, bombs refused
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ReviewsError(f"{path}: expected a mapping of atom id -> review, got {type(data).__name__}")
-    out: dict[int, Review] = {}
-    for key, entry in data.items():
-        atom = _atom_id(path, key)
-        if atom not in shown:
-            raise ReviewsError(f"{path}: atom {key}: not shown in this gallery (shown: "
-                               f"{', '.join(map(str, sorted(shown)))}); a review applies to an atom of this "
-                               f"run's dictionary; list it in gallery.atoms or remove the entry")
-        if atom in out:
-            raise ReviewsError(f"{path}: atom {key}: reviewed twice")
-        out[atom] = _review(path, key, entry)
-    return out
-
-
-def _atom_id(path: Path, key: Any) -> int:
-    if isinstance(key, int) and not isinstance(key, bool) and key >= 0:
-        return key
-    if isinstance(key, str) and key.strip().isdigit():
-        return int(key)
-    raise ReviewsError(f"{path}: atom {key!r}: expected an atom id (an integer >= 0) as the key")
-
-
-def _review(path: Path, key: Any, entry: Any) -> Review:
-    where = f"{path}: atom {key}"
-    if not isinstance(entry, dict):
-        raise ReviewsError(f"{where}: expected a mapping with disposition, reviewer, date, comment")
-    extra = sorted(set(map(str, entry)) - _REVIEW_KEYS)
-    if extra:
-        raise ReviewsError(f"{where}: unknown field(s) {', '.join(extra)}; expected disposition, reviewer, "
-                           f"date, comment")
-    missing = [k for k in ("disposition", "reviewer", "date") if k not in entry]
-    if missing:
-        raise ReviewsError(f"{where}: missing field(s) {', '.join(missing)}")
-    disp = entry["disposition"]
-    if disp not in DISPOSITIONS:
-        raise ReviewsError(f"{where}: disposition: expected one of {', '.join(DISPOSITIONS)}, got {disp!r}")
-    reviewer = entry["reviewer"]
-    if not isinstance(reviewer, str) or not reviewer.strip():
-        raise ReviewsError(f"{where}: reviewer: expected the reviewer's name, got {reviewer!r}")
-    comment = entry.get("comment", "")
-    if comment is None:
-        comment = ""
-    if not isinstance(comment, str):
-        raise ReviewsError(f"{where}: comment: expected text, got {comment!r}")
-    return Review(disp, reviewer.strip(), _date(where, entry["date"]), comment.strip())
-
-
-def _date(where: str, value: Any) -> str:
-    # YAML reads an unquoted 2026-12-15 as a date already; a quoted one arrives as text
-    if isinstance(value, _dt.datetime):
-        raise ReviewsError(f"{where}: date: expected a date YYYY-MM-DD without a time, got {value}")
-    if isinstance(value, _dt.date):
-        return value.isoformat()
-    if isinstance(value, str) and len(value) == 10:
-        try:
-            return _dt.date.fromisoformat(value).isoformat()
-        except ValueError:
-            pass
-    raise ReviewsError(f"{where}: date: expected a real date YYYY-MM-DD, got {value!r}")
 
 
 @register
