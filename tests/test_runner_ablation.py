@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from evidence.artifacts.causal_effects import read_causal_effects
 from evidence.bundle.items import validate_item
 from evidence.data.dataset import stage_crop_dataset
 from evidence.model import load_trained
@@ -213,6 +214,9 @@ def test_per_atom_effects_against_the_forward_pass(tmp_path, pipeline, one_threa
     validate_item(item, objectives=load_trace().objectives, claims=load_trace().claims)
     m = {k: v["value"] for k, v in item["metrics"].items()}
     saved = np.load(ctx.out_dir / "ablation_atoms.npz")
+    owned = read_causal_effects(ctx.out_dir)  # the owner's reader gives the same arrays
+    np.testing.assert_array_equal(owned.atoms, saved["atoms"])
+    np.testing.assert_array_equal(owned.removal_effect, saved["removal_effect"])
     # oracle of the selection: the reliance score from the head, the dictionary and the codes statistics
     D = pipeline["D"].astype(np.float64)
     scores = reliance_scores(head_weights(dirs["training"]), D, read_atom_stats(dirs["codes"]).mean_abs())

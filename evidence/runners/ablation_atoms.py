@@ -13,9 +13,8 @@ reports the rank correlation of score and effect and the content share of the po
 effects beside that of the score over the same atoms; what correlation is enough is the
 claims file's. Numerics: :mod:`evidence.analysis.causal`. No runner is registered here.
 
-Artifacts: ``ablation_atoms.npz`` (``atoms`` [V], ``random`` [V] bool, ``scores`` [K],
-``removal_effect`` / ``scrub_effect`` [V] px, their ``*_ci`` [V, 2] and ``*_per_corner`` [V, 4],
-``removal_samples`` / ``scrub_samples`` [R, V], ``scrub_values`` / ``scrub_reference`` [V, S]).
+Artifact: ``ablation_atoms.npz``, owned by :mod:`evidence.artifacts.causal_effects` (its writer and
+checked reader; the arrays are listed there).
 """
 
 from __future__ import annotations
@@ -29,6 +28,7 @@ from ..analysis.causal import (CausalEffects, causal_effects, control_atoms, cor
                                positive_share, removal_masks, replaced_atom_keypoints, scrub_reference_domains,
                                spearman, top_atoms)
 from ..analysis.pooling import CUE_PATCH
+from ..artifacts.causal_effects import CausalEffectsFile, write_causal_effects
 from ..errors import UserError
 from .base import metric, pyplot, table
 from .image_resampling import bootstrap_rng, resample_description
@@ -167,10 +167,11 @@ def emit_atoms(ctx, cfg, plan: AtomPlan, classes, removal: CausalEffects, scrub:
     score_share = float(s[classes.contentful[a]].sum() / s.sum()) if s.sum() > 0 else float("nan")
     top_eff, top_ci = (removal.effect[0], removal.ci[0]) if n_top else (np.nan, np.full(2, np.nan))
     med_rand = float(np.median(removal.effect[rnd])) if n_rand else float("nan")
-    ctx.save_npz("ablation_atoms.npz", atoms=a, random=rnd, scores=plan.scores, removal_effect=removal.effect,
-                 removal_ci=removal.ci, removal_per_corner=removal.per_corner, removal_samples=removal.samples,
-                 scrub_effect=scrub.effect, scrub_ci=scrub.ci, scrub_per_corner=scrub.per_corner,
-                 scrub_samples=scrub.samples, scrub_values=plan.scrub_values, scrub_reference=plan.scrub_reference)
+    write_causal_effects(ctx.out_dir, CausalEffectsFile(
+        atoms=a, random=rnd, scores=plan.scores, removal_effect=removal.effect, removal_ci=removal.ci,
+        removal_per_corner=removal.per_corner, removal_samples=removal.samples, scrub_effect=scrub.effect,
+        scrub_ci=scrub.ci, scrub_per_corner=scrub.per_corner, scrub_samples=scrub.samples,
+        scrub_values=plan.scrub_values, scrub_reference=plan.scrub_reference))
     R = int(removal.samples.shape[0])
     lv = f"{removal.level:.0%}"
     metrics = {
