@@ -158,7 +158,7 @@ def test_gallery_without_reviews_awaits_review(tmp_path, pipeline, one_thread, m
     cls = pipeline["classes"]
     want = [j for mask in (cls.contentful, cls.stylistic)
             for j in sorted(np.flatnonzero(mask), key=lambda a: (-s[a], a))[:2]]
-    atoms_table, patches_table = item["tables"]
+    atoms_table, patches_table = item["tables"][:2]
     assert [r[0] for r in atoms_table["rows"]] == want
     assert all(r[4] == "awaiting review" for r in atoms_table["rows"])
     assert m["n_atoms_shown"] == 4 and m["n_awaiting_review"] == 4 and m["n_reviewed"] == 0
@@ -185,13 +185,15 @@ def test_gallery_carries_the_reviews(tmp_path, pipeline, one_thread):
                  "  date: 2026-12-15\n")
     ctx, item = _run(tmp_path, dirs, {"atoms": [5, 2, 11], "reviews": str(p)})
     m = {k: v["value"] for k, v in item["metrics"].items()}
-    assert (m["n_reviewed"], m["n_accepted"], m["n_rejected"], m["n_unclear"], m["n_awaiting_review"]) == \
-        (2, 1, 1, 0, 1)
+    # reviews without a fingerprint are read, but suspect: their atoms still await review
+    assert (m["n_reviewed"], m["n_accepted"], m["n_rejected"], m["n_unclear"], m["n_awaiting_review"],
+            m["n_suspect"]) == (0, 0, 0, 0, 3, 2)
     rows = {r[0]: r for r in item["tables"][0]["rows"]}
     assert list(rows) == [5, 2, 11]
-    assert rows[2][4:] == ["rejected", "C. Reviewer", "2026-12-15", "sky texture only"]
+    assert rows[2][4:] == ["rejected", "C. Reviewer", "2026-12-15", "sky texture only",
+                           "suspect: no fingerprint recorded"]
     assert rows[11][1] == "inactive" and rows[11][4] == "awaiting review"
-    assert "awaiting review: atoms 11" in item["summary"]
+    assert "awaiting review: atoms 5, 2, 11" in item["summary"] and "atom 2 (no fingerprint recorded)" in item["summary"]
     assert ctx.input_hashes["reviews"].startswith("sha256:")  # the file enters the cache key
     assert item["provenance"]["inputs"]["reviews"] == ctx.input_hashes["reviews"]
 
