@@ -228,6 +228,19 @@ claims:
         source: project requirement (removing the most relied-on atom measurably costs accuracy)
         control: ablation.atoms.effect_median_random_px
 
+  - id: CLM-SPEC
+    title: The representation meets the atom specification
+    statement: >-
+      The atoms the task needs exist and carry the head's decisions: the runway's corners,
+      edge lines and threshold bars each have a contentful atom grounded in them, atoms
+      grounded in runway concepts carry most of the reliance, and no style-only atom is
+      among those whose removal costs the most accuracy.
+    objectives: [EXP-03, HF-01, LM-15]
+    evidence: [concepts.labels, ablation.atoms]
+    # the checks of this claim are the requirements of the specification (one file,
+    # carried in a bundle as trace/atom_spec.yaml)
+    spec: builtin:atom_spec.yaml
+
   - id: CLM-OOMS
     title: Out-of-model-scope inputs are detected at run time
     statement: >-

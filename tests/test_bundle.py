@@ -32,7 +32,8 @@ def test_round_trip_preserves_items(tmp_path):
     assert (root / "figures" / "a.svg").is_file()
     assert verify_bundle(root) == []
     assert set(b.manifest["files"]) == {"items/ksvd.fit.json", "items/provenance.environment.json",
-                                        "figures/a.svg", "trace/catalogue.yaml", "trace/claims.yaml"}
+                                        "figures/a.svg", "trace/catalogue.yaml", "trace/claims.yaml",
+                                        "trace/atom_spec.yaml"}
 
 
 def test_existing_bundle_not_overwritten_without_force(tmp_path, trace):

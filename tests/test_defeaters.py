@@ -210,7 +210,7 @@ def test_fragile_split_follows_the_claims_file(trace):
     metrics = {"reliance.split": {"content_share": m(0.95)}, "content_style.split": {"stable_fraction": m(0.7)}}
     lax = trace_from_texts(trace.catalogue_text, trace.claims_text.replace(
         '- metric: content_style.split.stable_fraction\n        ">=": 0.80',
-        '- metric: content_style.split.stable_fraction\n        ">=": 0.60'))
+        '- metric: content_style.split.stable_fraction\n        ">=": 0.60'), spec_text=trace.spec_text)
     assert [c.threshold for c in lax.default_checks() if c.metric == "content_style.split.stable_fraction"] == [0.6]
     d = compute_defeaters(lax, metrics, tags(lax), evaluate(lax.default_checks(), metrics))
     assert "fragile split" not in kinds(d, "CLM-REL") + kinds(d, "CLM-CS")

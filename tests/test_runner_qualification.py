@@ -121,7 +121,7 @@ def test_a_custom_claims_file_changes_the_verdict_not_the_item(tmp_path, default
     base = load_trace()
     strict = trace_from_texts(base.catalogue_text, base.claims_text.replace(
         '- metric: qualification.summary.ksvd_ve_gap\n        "<=": 0.02',
-        '- metric: qualification.summary.ksvd_ve_gap\n        "<=": -1.0'))
+        '- metric: qualification.summary.ksvd_ve_gap\n        "<=": -1.0'), spec_text=base.spec_text)
     verdicts, _ = claim_verdicts(strict, {ITEM: item["metrics"]})
     (v,) = [v for v in verdicts if v.claim.id == "CLM-TQ"]
     assert v.verdict == FAIL and [r.check.metric_name for r in v.results if r.blocking] == ["ksvd_ve_gap"]

@@ -23,6 +23,8 @@ CATALOGUE = _shipped("easa_ai_cp_issue02.yaml")
 CLAIMS = _shipped("claims.yaml")
 CAT_TEXT = yaml.safe_dump(CATALOGUE, sort_keys=False)
 CL_TEXT = yaml.safe_dump(CLAIMS, sort_keys=False)
+#: the atom specification the shipped claims name (its own fields: tests/test_atom_spec.py)
+SPEC_TEXT = resources.files("evidence.requirements_trace").joinpath("atom_spec.yaml").read_text("utf-8")
 
 #: values of the wrong type for a field holding text (an id, a title, a statement...)
 NOT_TEXT = [5, 2.5, True, None, [["TQ-01"]], ["TQ-01"], [], {"a": 1}, {}, ""]
@@ -35,7 +37,9 @@ NOT_CHECKS = [5, True, "x", {"a": 1}, [["x"]], [5], [None], ["metric"], [{"metri
 NOT_BOOL = [5, "yes", None, [True], {"a": 1}, [], 0]
 
 CLAIM_FIELDS = {"id": NOT_TEXT, "title": NOT_TEXT, "statement": NOT_TEXT, "objectives": NOT_ID_LIST,
-                "evidence": NOT_ID_LIST, "checks": NOT_CHECKS}
+                "evidence": NOT_ID_LIST, "checks": NOT_CHECKS,
+                # None is allowed (no specification)
+                "spec": [v for v in NOT_TEXT if v is not None]}
 OBJECTIVE_FIELDS = {"id": NOT_TEXT, "family": NOT_TEXT, "topic": NOT_TEXT, "phase": NOT_TEXT,
                     "anticipated": NOT_BOOL, "source": [v for v in NOT_TEXT if v is not None]}
 
@@ -49,7 +53,7 @@ def _refused(cat: dict | str, cl: dict | str) -> str:
     cat_text = cat if isinstance(cat, str) else yaml.safe_dump(cat, sort_keys=False)
     cl_text = cl if isinstance(cl, str) else yaml.safe_dump(cl, sort_keys=False)
     with pytest.raises(TraceError) as info:  # any other exception fails the test
-        trace_from_texts(cat_text, cl_text, "cat.yaml", "claims.yaml")
+        trace_from_texts(cat_text, cl_text, "cat.yaml", "claims.yaml", spec_text=SPEC_TEXT)
     return str(info.value)
 
 
@@ -58,7 +62,7 @@ def _cases(fields):
 
 
 def test_the_shipped_files_load_after_a_yaml_round_trip():
-    t = trace_from_texts(CAT_TEXT, CL_TEXT)
+    t = trace_from_texts(CAT_TEXT, CL_TEXT, spec_text=SPEC_TEXT)
     assert len(t.claims) == len(CLAIMS["claims"]) and len(t.objectives) == len(CATALOGUE["objectives"])
 
 

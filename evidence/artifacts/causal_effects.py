@@ -2,7 +2,7 @@
 
 Written by the ``ablation`` runner's per-atom item (:mod:`evidence.runners.ablation_atoms`),
 read by the ``concepts`` runner. The measurement is described in docs/method.md,
-"Per-atom causal effects": each measured atom is removed from every code, and scrubbed to
+"Reliance ablation": each measured atom is removed from every code, and scrubbed to
 another domain's mean coefficient, and the change in keypoint error is its effect.
 
 =====================  =======  ======================================================

@@ -16,7 +16,8 @@ from ..bundle.trust import SignatureStatus, Trust, open_bundle
 from ..escape import shown
 from .gate import with_policy_trust
 from .policy import CheckResult, load_policy_file
-from .verdicts import CheckVerdict, ClaimVerdict, claim_verdicts, overall_verdict
+from .verdicts import (MET, NOT_EVALUATED, NOT_MET, CheckVerdict, ClaimVerdict, RequirementVerdict, claim_verdicts,
+                       overall_verdict, requirement_verdicts)
 
 _ICON = {"pass": "PASS", "fail": "FAIL", "warning": "WARN", "not evidenced": "NOT EVIDENCED"}
 
@@ -37,6 +38,18 @@ class BundleSummary:
     unverified: list[str]  #: problems with files or signature (only with no_verify)
     signature: SignatureStatus  #: who signed, and whether against a trusted key
     n_checks: int
+    #: the atom specification's requirements with their verdicts (None: the trace has none)
+    spec: list[RequirementVerdict] | None = None
+
+    def spec_line(self) -> str:
+        """``"atom specification: 1 of 3 requirements met (AS-2, AS-3 not met)"``, or empty."""
+        if self.spec is None:
+            return ""
+        met = sum(r.verdict == MET for r in self.spec)
+        parts = [f"{', '.join(shown(r.requirement.id) for r in self.spec if r.verdict == v)} {v}"
+                 for v in (NOT_MET, NOT_EVALUATED) if any(r.verdict == v for r in self.spec)]
+        return (f"atom specification: {met} of {len(self.spec)} requirements met"
+                + (f" ({'; '.join(parts)})" if parts else ""))
 
 
 def summarise(root: str | Path, policy: str | Path | None = None, no_verify: bool = False,
@@ -59,7 +72,14 @@ def summarise(root: str | Path, policy: str | Path | None = None, no_verify: boo
         failing=[v for v in checks if v.result.blocking],
         warnings=[v for v in checks if v.result.failed and not v.result.blocking],
         unverified=problems, signature=checked.signature,
-        n_checks=len(results))
+        n_checks=len(results), spec=_spec(bundle.trace, verdicts))
+
+
+def _spec(trace, verdicts: list[ClaimVerdict]) -> list[RequirementVerdict] | None:
+    if trace.spec is None:
+        return None
+    owner = next((v for v in verdicts if v.claim.spec is not None), None)
+    return requirement_verdicts(trace.spec, owner.checks if owner else [])
 
 
 def _value(r: CheckResult) -> str:
@@ -94,6 +114,8 @@ def to_markdown(s: BundleSummary, dossier: str = "dossier.html") -> str:
                              f"| {_md(v.sentence)} |")
     lines += ["", f"{s.n_checks - len(s.failing) - len(s.warnings)} of {s.n_checks} checks pass, "
               f"{len(s.failing)} fail, {len(s.warnings)} warn."]
+    if s.spec is not None:
+        lines.append(f"{_md(s.spec_line()[0].upper() + s.spec_line()[1:])}.")
     return "\n".join(lines) + "\n"
 
 
@@ -112,6 +134,8 @@ def to_text(s: BundleSummary) -> str:
             lines += [f"  {shown(v.sentence)}" for v in rows]
     lines.append(f"{s.n_checks - len(s.failing) - len(s.warnings)} of {s.n_checks} checks pass, "
                  f"{len(s.failing)} fail, {len(s.warnings)} warn")
+    if s.spec is not None:
+        lines.append(s.spec_line())
     return "\n".join(lines) + "\n"
 
 

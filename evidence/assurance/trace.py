@@ -8,12 +8,13 @@ unknown objective, a duplicate id, a malformed check).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from ..errors import TraceError, UserError
+from .atom_spec import AtomSpec, parse_atom_spec
 from .policy import Check, parse_checks
 
 BUILTIN_PREFIX = "builtin:"
@@ -37,6 +38,7 @@ class Claim:
     objectives: tuple[str, ...]
     evidence: tuple[str, ...]  #: evidence item ids
     checks: tuple[Check, ...]
+    spec: str | None = None  #: the atom specification whose requirements are checks of this claim
 
 
 @dataclass
@@ -51,6 +53,8 @@ class Trace:
     catalogue_text: str = ""
     claims_text: str = ""
     origin: dict = field(default_factory=dict)
+    spec: AtomSpec | None = None  #: the atom specification a claim names (its checks are that claim's)
+    spec_text: str = ""  #: its text, as stored in a bundle (``trace/atom_spec.yaml``)
 
     def default_checks(self) -> list[Check]:
         """Every claim's checks: the default gate policy."""
@@ -209,8 +213,15 @@ def parse_claims(text: str, origin: str, objectives: dict[str, Objective]) -> tu
             checks = parse_checks(c.get("checks"), f"{at}.checks", claim=cid)  # None: no checks
         except UserError as e:
             raise TraceError(str(e)) from None
+        spec = c.get("spec")
+        if spec is not None:
+            spec = _text(spec, f"{at}.spec", "the atom specification file (builtin:NAME or a path)")
+            other = [x.id for x in claims.values() if x.spec is not None]
+            if other:
+                raise TraceError(f"{at}.spec: claim {other[0]} already names the atom specification; "
+                                 f"one claim carries its requirements")
         claims[cid] = Claim(id=cid, title=title, statement=" ".join(statement.split()),
-                            objectives=tuple(cited), evidence=evidence, checks=tuple(checks))
+                            objectives=tuple(cited), evidence=evidence, checks=tuple(checks), spec=spec)
     return {"id": goal_id, "statement": " ".join(goal_statement.split())}, claims
 
 
@@ -219,14 +230,56 @@ def load_trace(catalogue_ref: str = "builtin:easa_ai_cp_issue02.yaml", claims_re
     """Load and cross-check a catalogue and a claims file (refs: ``builtin:NAME`` or paths)."""
     cat_text, cat_origin = read_trace_file(catalogue_ref, base)
     cl_text, cl_origin = read_trace_file(claims_ref, base)
-    return trace_from_texts(cat_text, cl_text, cat_origin, cl_origin)
+    spec_ref = claims_spec_ref(cl_text, cl_origin)
+    spec_text, spec_origin = read_trace_file(spec_ref, _claims_folder(claims_ref, base)) if spec_ref else (None, "")
+    return trace_from_texts(cat_text, cl_text, cat_origin, cl_origin, spec_text, spec_origin)
+
+
+def _claims_folder(claims_ref: str, base: Path | None) -> Path | None:
+    """Where a relative ``spec`` path of a claims file is resolved: beside that claims file."""
+    if claims_ref.startswith(BUILTIN_PREFIX):
+        return base
+    p = Path(claims_ref).expanduser()
+    return (p if p.is_absolute() or base is None else base / p).parent
+
+
+def claims_spec_ref(cl_text: str, cl_origin: str) -> str | None:
+    """The atom specification a claims file names (a claim's ``spec``), or None."""
+    data = _yaml(cl_text, cl_origin)
+    for c in (data.get("claims") or []) if isinstance(data, dict) else []:
+        if isinstance(c, dict) and isinstance(c.get("spec"), str) and c["spec"].strip():
+            return c["spec"]
+    return None
 
 
 def trace_from_texts(cat_text: str, cl_text: str, cat_origin: str = "catalogue",
-                     cl_origin: str = "claims") -> Trace:
-    """Build a :class:`Trace` from the two files' texts (as stored in a bundle)."""
+                     cl_origin: str = "claims", spec_text: str | None = None,
+                     spec_origin: str = "atom specification") -> Trace:
+    """Build a :class:`Trace` from the files' texts (as stored in a bundle).
+
+    ``spec_text``: the atom specification a claim names (``spec``; a ``builtin:`` one is read when
+    not given, a path must be); its requirements become that claim's checks
+    (:mod:`evidence.assurance.atom_spec`). A bundle's reader always gives the copy it carries.
+    """
     info, phases, objectives = parse_catalogue(cat_text, cat_origin)
     goal, claims = parse_claims(cl_text, cl_origin, objectives)
+    spec = None
+    named = [c for c in claims.values() if c.spec is not None]
+    if named:
+        claim = named[0]
+        if spec_text is None and claim.spec.startswith(BUILTIN_PREFIX):
+            spec_text, spec_origin = read_trace_file(claim.spec)
+        if spec_text is None:
+            raise TraceError(f"{cl_origin}: claim {claim.id} names the atom specification {claim.spec!r}, but it "
+                             f"was not given (a bundle carries it as trace/atom_spec.yaml)")
+        spec = parse_atom_spec(spec_text, spec_origin, claim.id)
+        claims[claim.id] = replace(claim, checks=claim.checks + tuple(spec.checks()))
+    elif spec_text is not None:
+        raise TraceError(f"{spec_origin}: an atom specification was given, but no claim of {cl_origin} names it "
+                         f"(a claim's 'spec' field)")
+    origin = {"catalogue": cat_origin, "claims": cl_origin}
+    if spec is not None:
+        origin["spec"] = spec_origin
     return Trace(catalogue_info=info, phases=phases, objectives=objectives, goal=goal, claims=claims,
-                 catalogue_text=cat_text, claims_text=cl_text,
-                 origin={"catalogue": cat_origin, "claims": cl_origin})
+                 catalogue_text=cat_text, claims_text=cl_text, origin=origin, spec=spec,
+                 spec_text=spec_text or "")

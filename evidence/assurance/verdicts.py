@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
 from ..escape import shown
+from .atom_spec import AtomSpec, Requirement
 from .policy import Check, CheckResult, evaluate
 from .trace import Claim, Trace
 
@@ -195,3 +196,33 @@ def overall_verdict(verdicts: list[ClaimVerdict]) -> str:
         if v in found:
             return v
     return PASS
+
+
+@dataclass(frozen=True)
+class RequirementVerdict:
+    """A requirement of the atom specification with its checks' verdicts: ``met`` when every check
+    is met, ``not met`` when one is not, else ``not evaluated`` (a check without a value)."""
+
+    requirement: Requirement
+    verdict: str
+    checks: tuple[CheckVerdict, ...]  #: its checks' verdicts, in order
+
+
+def requirement_verdicts(spec: AtomSpec, verdicts: Iterable[CheckVerdict]) -> list[RequirementVerdict]:
+    """Each requirement of ``spec`` with the verdicts of its checks, found among ``verdicts``
+    (a check left out of ``verdicts``, as by a gate policy of its own, leaves it not evaluated)."""
+    by_check: dict[Check, CheckVerdict] = {}
+    for v in verdicts:
+        by_check.setdefault(v.check, v)
+    out = []
+    for r in spec.requirements:
+        mine = tuple(by_check[c] for c in r.checks if c in by_check)
+        states = {v.verdict for v in mine}
+        if NOT_MET in states:
+            verdict = NOT_MET
+        elif NOT_EVALUATED in states or len(mine) < len(r.checks):
+            verdict = NOT_EVALUATED
+        else:
+            verdict = MET
+        out.append(RequirementVerdict(r, verdict, mine))
+    return out

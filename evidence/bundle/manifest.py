@@ -24,6 +24,8 @@ from .lock import manifest_lock
 MANIFEST = "manifest.json"
 TRACE_CATALOGUE = "trace/catalogue.yaml"
 TRACE_CLAIMS = "trace/claims.yaml"
+#: the atom specification a claim names (only when one does)
+TRACE_SPEC = "trace/atom_spec.yaml"
 #: scratch folder of ``evidence render`` inside the bundle (removed when the render ends)
 RENDER_TMP_PREFIX = ".render-"
 SIGNATURE = "signature.json"

@@ -29,11 +29,11 @@ from ..errors import BundleError, UserError
 from ..escape import shown
 from ..fsutil import (make_temp_dir, parse_json_bytes, replace_dir, safe_join, sha256_bytes, sha256_file,
                       write_json_atomic, write_text_atomic)
-from ..assurance.trace import Trace, trace_from_texts
+from ..assurance.trace import Trace, claims_spec_ref, trace_from_texts
 from .figure_checks import figure_content_problem, print_copy_mismatch
 from .items import SCHEMA_VERSION, figure_files, validate_item
-from .manifest import (MANIFEST, TRACE_CATALOGUE, TRACE_CLAIMS, compute_bundle_id, foreign_files, hash_tree, now_iso,
-                       read_manifest, verify_bundle)
+from .manifest import (MANIFEST, TRACE_CATALOGUE, TRACE_CLAIMS, TRACE_SPEC, compute_bundle_id, foreign_files,
+                       hash_tree, now_iso, read_manifest, verify_bundle)
 
 
 @dataclass
@@ -96,6 +96,8 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
             write_json_atomic(tmp / item_filename(iid), item)
         write_text_atomic(tmp / TRACE_CATALOGUE, trace.catalogue_text)
         write_text_atomic(tmp / TRACE_CLAIMS, trace.claims_text)
+        if trace.spec is not None:
+            write_text_atomic(tmp / TRACE_SPEC, trace.spec_text)
         files = hash_tree(tmp)
         manifest = {
             "schema_version": SCHEMA_VERSION,
@@ -180,22 +182,32 @@ def read_bundle(root: str | Path, manifest: dict | None = None, verified: bool =
 
 
 def read_bundle_trace(root: Path, manifest: Mapping | None = None) -> Trace:
-    """The trace stored in the bundle (``trace/catalogue.yaml`` and ``trace/claims.yaml``).
+    """The trace stored in the bundle (``trace/catalogue.yaml``, ``trace/claims.yaml`` and, when a
+    claim names one, ``trace/atom_spec.yaml``).
 
     With ``manifest``, each file must hash to its entry as it is read (see :func:`read_bundle`).
     """
     root = Path(root)
+
+    def text(rel: str) -> str:
+        raw = _read_listed(root, rel, manifest)
+        try:
+            return raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise BundleError(f"{root / rel}: not UTF-8 text (invalid byte at offset {e.start})") from None
+
     texts = []
     for rel in (TRACE_CATALOGUE, TRACE_CLAIMS):
         if not (root / rel).is_file():
             # judging a bundle against another argument than its own would be silent and wrong
             raise BundleError(f"{root / rel}: missing; a bundle carries the catalogue and claims it was traced to")
-        raw = _read_listed(root, rel, manifest)
-        try:
-            texts.append(raw.decode("utf-8"))
-        except UnicodeDecodeError as e:
-            raise BundleError(f"{root / rel}: not UTF-8 text (invalid byte at offset {e.start})") from None
-    return trace_from_texts(texts[0], texts[1], f"{root}/{TRACE_CATALOGUE}", f"{root}/{TRACE_CLAIMS}")
+        texts.append(text(rel))
+    spec = text(TRACE_SPEC) if (root / TRACE_SPEC).is_file() else None
+    if spec is None and claims_spec_ref(texts[1], f"{root}/{TRACE_CLAIMS}"):
+        raise BundleError(f"{root / TRACE_SPEC}: missing; the bundle's claims name an atom specification, and a "
+                          f"bundle carries the specification it was traced to")
+    return trace_from_texts(texts[0], texts[1], f"{root}/{TRACE_CATALOGUE}", f"{root}/{TRACE_CLAIMS}",
+                            spec, f"{root}/{TRACE_SPEC}")
 
 
 def check_bundle_replaceable(dest: Path, force: bool) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..bundle.manifest import TRACE_CATALOGUE, TRACE_CLAIMS
+from ..bundle.manifest import TRACE_CATALOGUE, TRACE_CLAIMS, TRACE_SPEC
 from ..bundle.store import check_bundle, check_bundle_replaceable, write_bundle
 from ..config import Config
 from ..errors import UserError
@@ -27,7 +27,9 @@ def bundle_is_current(dest: Path, config: Config, trace: Trace, stage_names: lis
         problems, _ = check_bundle(dest)
         manifest = load_json(dest / "manifest.json")
         same_trace = ((dest / TRACE_CATALOGUE).read_text("utf-8") == trace.catalogue_text
-                      and (dest / TRACE_CLAIMS).read_text("utf-8") == trace.claims_text)
+                      and (dest / TRACE_CLAIMS).read_text("utf-8") == trace.claims_text
+                      and ((dest / TRACE_SPEC).read_text("utf-8") if (dest / TRACE_SPEC).is_file() else "")
+                      == trace.spec_text)
     except (UserError, OSError, UnicodeDecodeError):
         return False
     return (not problems and same_trace and manifest.get("config_sha256") == config.sha256()

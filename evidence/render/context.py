@@ -18,7 +18,8 @@ from ..assurance.defeaters import (MARGIN_FRACTION, MIN_SAMPLE, SPLIT_ITEM, Defe
 from ..assurance.defeaters import margin as margin_of
 from ..fsutil import safe_join
 from ..assurance.policy import CheckResult
-from ..assurance.verdicts import CheckVerdict, ClaimVerdict, by_item, claim_verdicts, explain, overall_verdict
+from ..assurance.verdicts import (CheckVerdict, ClaimVerdict, by_item, claim_verdicts, explain, overall_verdict,
+                                  requirement_verdicts)
 from .gsn import Argument, build_argument, claim_goal_id
 from .gsn_print import print_overlay
 from .gsn_svg import claim_svg, overview_svg
@@ -268,6 +269,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
     for n, a in enumerate(appendix, start=1):
         a["number"] = f"B.{n}"
 
+    spec = spec_view(trace, verdicts)
     claim_sections = []
     cited: set[str] = set()
     for v in verdicts:
@@ -282,6 +284,7 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
             "missing": v.missing,
             "defeaters": [d for d in defeaters if d.claim_id == v.claim.id],
             "gsn": diagram(claim_svg(argument, claim_goal_id(v.claim.id))),
+            "spec": spec if spec and v.claim.spec is not None else None,
         })
     # items no claim cites still appear, so nothing in the bundle is hidden from a reviewer
     uncited = [item_views[i] for i in sorted(bundle.items) if i not in cited]
@@ -341,7 +344,29 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
         "config_text": bundle.items.get("provenance.config", {}).get("text", ""),
         "counts": {k: sum(1 for v in verdicts if v.verdict == k)
                    for k in ("pass", "fail", "warning", "not evidenced")},
+        "spec": spec,
     }
+
+
+def spec_view(trace, verdicts: list[ClaimVerdict]) -> dict | None:
+    """The atom specification's requirements with their measured values and verdicts (None without one).
+
+    Each requirement's checks are those of the claim that names the specification, as the
+    policy evaluated them; a requirement is met when all its checks are.
+    """
+    if trace.spec is None:
+        return None
+    owner = next((v for v in verdicts if v.claim.spec is not None), None)
+    reqs = requirement_verdicts(trace.spec, owner.checks if owner else [])
+    rows = [{"id": r.requirement.id, "statement": r.requirement.statement, "verdict": r.verdict,
+             "checks": [{"sentence": cv.sentence, "status": cv.result.status,
+                         "measured": fmt_value(cv.result.value) if cv.result.value is not None else "-",
+                         "metric": cv.check.metric_name, "required": f"{cv.check.op} {fmt_value(cv.check.threshold)}",
+                         "control": fmt_value(cv.result.control_value) if cv.result.control_value is not None
+                         else ""} for cv in r.checks]} for r in reqs]
+    return {"title": trace.spec.title, "claim": owner.claim.id if owner else "", "requirements": rows,
+            "counts": {k: sum(1 for r in reqs if r.verdict == k) for k in ("met", "not met", "not evaluated")},
+            "n": len(reqs)}
 
 
 def _project(bundle: Bundle, key: str, default: str) -> str:

@@ -101,9 +101,9 @@ def check_same_experiment(sources: list[Source], allow_mismatch: bool) -> list[s
     elif len(set(keys.values())) > 1:
         problems.append("the bundles come from different configs (beyond run.seed): "
                         + ", ".join(f"{k} {v[:12]}..." for k, v in keys.items()))
-    traces = {(s.bundle.trace.catalogue_text, s.bundle.trace.claims_text) for s in sources}
+    traces = {(s.bundle.trace.catalogue_text, s.bundle.trace.claims_text, s.bundle.trace.spec_text) for s in sources}
     if len(traces) > 1:
-        problems.append("the bundles carry different trace files (catalogue or claims)")
+        problems.append("the bundles carry different trace files (catalogue, claims or atom specification)")
     if problems and not allow_mismatch:
         raise BundleError("refusing to aggregate: " + "; ".join(problems)
                           + ". Aggregate seeds of one config, or pass --allow-config-mismatch to do it anyway "
