@@ -137,36 +137,60 @@ class _Marking:
         return out
 
 
-def _marking_coverage(x, y, hx, hy, mk: _Marking) -> np.ndarray:
-    """Paint coverage in [0, 1] of runway markings at runway-frame points (metres, 1-D arrays).
+#: the marking types of :func:`_marking_coverages`, in the order they are painted
+MARKING_TYPES: tuple[str, ...] = ("edge_lines", "threshold_bars", "centreline", "aiming_point", "touchdown_zone",
+                                  "designators")
 
-    ``hx, hy``: half-widths of the pixel footprint along x and y. Both ends carry the
-    same markings (the pattern is mirrored about the middle of the runway).
+
+def _marking_coverages(x, y, hx, hy, mk: _Marking) -> dict[str, np.ndarray]:
+    """Paint coverage in [0, 1] of each marking type (:data:`MARKING_TYPES`) at runway-frame points.
+
+    ``x, y``: 1-D arrays, metres; ``hx, hy``: half-widths of the pixel footprint along x
+    and y. Both ends carry the same markings (the pattern is mirrored about the middle
+    of the runway). Within a type, overlapping parts take the maximum.
     """
     L, W = mk.L, mk.W
     ay = np.abs(y)
     xf = np.minimum(x, L - x)  # distance from the nearer threshold
-    cov = _box_cov(ay, hy, W / 2 - mk.edge_w, W / 2)  # edge lines (x extent = runway coverage)
+    out = {"edge_lines": _box_cov(ay, hy, W / 2 - mk.edge_w, W / 2)}  # x extent = runway coverage
     # threshold bars: 30 m long from 6 m, 1.8 m bars every 3.6 m from 2.7 m off the centreline
-    bars = _box_cov(xf, hx, 6.0, 36.0) * _stripes_cov(ay, hy, 2.7, 3.6, 1.8, mk.bars_per_side)
-    cov = np.maximum(cov, bars)
+    out["threshold_bars"] = _box_cov(xf, hx, 6.0, 36.0) * _stripes_cov(ay, hy, 2.7, 3.6, 1.8, mk.bars_per_side)
     # centreline: 30 m dashes, 20 m gaps, 0.9 m wide, starting clear of the designators
     clear = _GLYPH_X0 + 2 * (_GLYPH_H + 6.0) + 6.0 if mk.ends else 60.0
     n_dash = max(0, int((L - 2 * clear + 20.0) // 50.0))
     x_start = (L - (n_dash * 50.0 - 20.0)) / 2.0
-    cl = _stripes_cov(x, hx, x_start, 50.0, 30.0, n_dash) * _box_cov(y, hy, -0.45, 0.45)
-    cov = np.maximum(cov, cl)
+    out["centreline"] = _stripes_cov(x, hx, x_start, 50.0, 30.0, n_dash) * _box_cov(y, hy, -0.45, 0.45)
     ax0, alen, ain, aw = mk.aim
-    aim = _box_cov(xf, hx, ax0, ax0 + alen) * _box_cov(ay, hy, ain, ain + aw)
-    cov = np.maximum(cov, aim)
+    out["aiming_point"] = _box_cov(xf, hx, ax0, ax0 + alen) * _box_cov(ay, hy, ain, ain + aw)
+    tdz = np.zeros_like(xf)
     for x0, n in mk.tdz():
         outer = ain + aw
         start = outer - (n * 3.3 - 1.5)
-        cov = np.maximum(cov, _box_cov(xf, hx, x0, x0 + 22.5) * _stripes_cov(ay, hy, start, 3.3, 1.8, n))
+        tdz = np.maximum(tdz, _box_cov(xf, hx, x0, x0 + 22.5) * _stripes_cov(ay, hy, start, 3.3, 1.8, n))
+    out["touchdown_zone"] = tdz
+    des = np.zeros_like(xf)
     if mk.ends:
         first = mk.ends[0]
         second = mk.ends[1] if len(mk.ends) > 1 else opposite_designator(first)
         # each end's designator reads upright for the aircraft approaching it
-        cov = np.maximum(cov, _designator_coverage(x, y, hx, hy, first))
-        cov = np.maximum(cov, _designator_coverage(L - x, -y, hx, hy, second))
+        des = np.maximum(_designator_coverage(x, y, hx, hy, first), _designator_coverage(L - x, -y, hx, hy, second))
+    out["designators"] = des
+    return out
+
+
+def _max_coverage(covs: dict[str, np.ndarray]) -> np.ndarray:
+    """The paint coverage of all marking types together: their maximum (exact: the max picks a value)."""
+    vals = [covs[k] for k in MARKING_TYPES]
+    cov = vals[0]
+    for v in vals[1:]:
+        cov = np.maximum(cov, v)
     return cov
+
+
+def _marking_coverage(x, y, hx, hy, mk: _Marking) -> np.ndarray:
+    """Paint coverage in [0, 1] of all runway markings at runway-frame points (metres, 1-D arrays).
+
+    The maximum over the types of :func:`_marking_coverages` (``hx, hy``: half-widths of
+    the pixel footprint along x and y).
+    """
+    return _max_coverage(_marking_coverages(x, y, hx, hy, mk))

@@ -33,6 +33,7 @@ from ...errors import UserError
 from ..camera import lard_intrinsics
 from ..lard import DOMAINS
 from ..runways import load_airports
+from .artifact import artifact_mask
 from .looks import sample_style
 from .odd import sample_pose
 from .render import Scene, render_scene
@@ -183,15 +184,22 @@ def item_uuid(spec: ItemSpec) -> str:
     return str(uuidlib.UUID(bytes=b, version=4))
 
 
-def render_item(spec: ItemSpec, with_mask: bool = True) -> Scene:
-    """Render the image of ``spec`` (deterministic in the spec; the mask does not change the image)."""
+def render_item(spec: ItemSpec, with_mask: bool = True, concepts: bool = False, artifact: str = "none") -> Scene:
+    """Render the image of ``spec`` (deterministic in the spec; the mask and the concepts do not change it).
+
+    ``concepts``: also compute the concept bits (``Scene.concepts``); ``artifact``: the
+    shared artifact option (:data:`evidence.data.synth.artifact.ARTIFACTS`), placed by
+    the pose's entropy so every domain of a pose carries it at the same pixels.
+    """
     airport = load_airports()[spec.airport]
     intr = lard_intrinsics(*spec.size)
     prng = np.random.default_rng(np.random.SeedSequence(list(spec.pose_entropy)))
     pose, band = sample_pose(prng, airport.ends[spec.runway], intr)
     texture_seed = int(prng.integers(0, 2**63 - 1))
     style = sample_style(np.random.default_rng(np.random.SeedSequence(list(spec.style_entropy))), spec.domain)
-    scene = render_scene(airport, spec.runway, pose, intr, style, texture_seed=texture_seed, with_mask=with_mask)
+    mask = artifact_mask(artifact, spec.pose_entropy, intr.width, intr.height)
+    scene = render_scene(airport, spec.runway, pose, intr, style, texture_seed=texture_seed, with_mask=with_mask,
+                         concepts=concepts, artifact=mask)
     scene.band = band
     return scene
 

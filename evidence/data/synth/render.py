@@ -20,6 +20,12 @@ ray geometry is :mod:`evidence.data.synth.rays`).
    footprint; the target runway's mask by sub-pixel ray casting.
 5. :func:`_blend_sky` - the horizon (anti-aliased line ``d_z = 0``, :func:`_sky_alpha`).
 6. :func:`_sensor` - blur, sensor noise and the JPEG round trip of the domain.
+7. optionally the shared artifact (:mod:`evidence.data.synth.artifact`), after the
+   sensor so it is the same pixels in every domain.
+
+With ``concepts=True`` the steps also hand their coverages to a
+:class:`~evidence.data.synth.concept_bits.ConceptSink` (the concept map); the image
+does not change.
 """
 
 from __future__ import annotations
@@ -34,7 +40,10 @@ import numpy as np
 from ..camera import Intrinsics, Pose, pixel_ray_matrix
 from ..runways import Airport
 from .looks import DOMAIN_LOOKS, DomainLook, StyleParams
-from .markings import _box_cov, _marking_coverage, _Marking
+from ..concept_geometry import horizon_distance
+from .artifact import paint_artifact
+from .concept_bits import ConceptSink
+from .markings import _box_cov, _marking_coverage, _marking_coverages, _max_coverage, _Marking
 from .odd import label_rows
 from .rays import (_View, _ground_block, _in_runway_frame, _pixel_centres, _quad_bbox, _rect_corners,
                    _runway_mask)
@@ -54,7 +63,8 @@ class Scene:
     ``geometry`` (:func:`approach_geometry`), ``runway_in_cone``. ``mask``: (H, W) bool,
     pixels of which some part sees the target runway rectangle (4 x 4 sub-pixel ray
     casting, independent of :func:`project_points`; all False when rendered with
-    ``with_mask=False``).
+    ``with_mask=False``). ``concepts``: (H, W) uint32 concept bits
+    (:mod:`evidence.data.concept_maps`) when rendered with ``concepts=True``, else None.
     """
 
     image: np.ndarray
@@ -62,6 +72,7 @@ class Scene:
     mask: np.ndarray
     pose: Pose
     band: str = ""
+    concepts: np.ndarray | None = None
 
 
 class _Palette(NamedTuple):
@@ -74,14 +85,17 @@ class _Palette(NamedTuple):
 
 
 def render_scene(airport: Airport, target: str, pose: Pose, intr: Intrinsics, style: StyleParams,
-                 texture_seed: int = 0, with_mask: bool = True) -> Scene:
+                 texture_seed: int = 0, with_mask: bool = True, concepts: bool = False,
+                 artifact: np.ndarray | None = None) -> Scene:
     """Render one approach image of ``airport`` towards runway end ``target``.
 
     ``pose``: camera pose in the airport's ENU frame; ``intr``: intrinsics (image size);
     ``style``: per-image style (:func:`sample_style`); ``texture_seed``: places the
     terrain tile (rotation, offset) - keep it domain-independent for style-only
-    differences; ``with_mask``: also compute the target runway mask (tests; costs time).
-    Returns a :class:`Scene` (RGB uint8 image, labels, target mask).
+    differences; ``with_mask``: also compute the target runway mask (tests; costs time);
+    ``concepts``: also return the concept bits; ``artifact``: (H, W) bool pixels of the
+    shared artifact to paint (:func:`evidence.data.synth.artifact.artifact_mask`), or None.
+    Returns a :class:`Scene` (RGB uint8 image, labels, target mask, concept bits).
 
     Terrain, grass strips, haze and sky are smooth and are shaded on a half-resolution
     grid (block centres) and upsampled; the horizon, the runway surfaces and their
@@ -90,7 +104,13 @@ def render_scene(airport: Airport, target: str, pose: Pose, intr: Intrinsics, st
     look = DOMAIN_LOOKS[style.domain]
     view = _View(intr, pose, pixel_ray_matrix(intr, pose).astype(np.float64), pose.position.astype(np.float64))
     inv_vis = np.float32(1.0 / style.visibility_m)
-    ground, sky = _shade_half_res(view, airport, look, style, inv_vis, texture_seed)
+    alpha = _sky_alpha(view)
+    sink = None
+    if concepts:
+        dist = horizon_distance(view.M, intr.width, intr.height)
+        sink = ConceptSink(intr.width, intr.height, dist if dist is not None else np.full_like(alpha, np.inf),
+                           alpha, look.clouds > 0)
+    ground, sky = _shade_half_res(view, airport, look, style, inv_vis, texture_seed, sink)
     grade = _grade_matrix(look, style)
     ground = _graded(ground, grade)
     sky = _graded(sky, grade)
@@ -98,13 +118,18 @@ def render_scene(airport: Airport, target: str, pose: Pose, intr: Intrinsics, st
     # cv2.resize's pixel-centre convention
     ground_f = cv2.resize(ground, (intr.width, intr.height), interpolation=cv2.INTER_LINEAR)
     sky_f = cv2.resize(sky, (intr.width, intr.height), interpolation=cv2.INTER_LINEAR)
-    mask = _paint_runways(ground_f, view, airport, target, _runway_palette(look, style, grade), inv_vis, with_mask)
-    out = _sensor(_blend_sky(ground_f, sky_f, _sky_alpha(view)), look, style)
-    return Scene(out, label_rows(airport, target, intr, pose), mask, pose)
+    mask = _paint_runways(ground_f, view, airport, target, _runway_palette(look, style, grade), inv_vis, with_mask,
+                          sink)
+    out = _sensor(_blend_sky(ground_f, sky_f, alpha), look, style)
+    if artifact is not None:
+        paint_artifact(out, artifact)
+    rows = label_rows(airport, target, intr, pose)
+    bits = sink.finish(rows[0]["corners"], artifact) if sink is not None else None
+    return Scene(out, rows, mask, pose, concepts=bits)
 
 
 def _shade_half_res(view: _View, airport: Airport, look: DomainLook, style: StyleParams, inv_vis: np.float32,
-                    texture_seed: int) -> tuple[np.ndarray, np.ndarray]:
+                    texture_seed: int, sink: ConceptSink | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Ground and sky layers on the half-resolution grid -> two (ceil(H/2), ceil(W/2), 3) float32, ungraded.
 
     Ground rows above the horizon hold the haze colour and sky rows below it the
@@ -130,9 +155,9 @@ def _shade_half_res(view: _View, airport: Airport, look: DomainLook, style: Styl
     rot = (f32(math.cos(th)), f32(math.sin(th)))
     off = trng.uniform(0, _TILE * _TERRAIN_TEXEL_M, size=2).astype(np.float32)
     if g0 < h2:
-        ground[g0:] = _shade_ground(view, airport, look, style, u2, v2[g0:], g0, rot, off, inv_vis)
+        ground[g0:] = _shade_ground(view, airport, look, style, u2, v2[g0:], g0, rot, off, inv_vis, sink)
     if s1 > 0:
-        sky[:s1] = _shade_sky(view, look, m, u2, v2[:s1], dz2[:s1], off)
+        sky[:s1] = _shade_sky(view, look, m, u2, v2[:s1], dz2[:s1], off, sink)
     return ground, sky
 
 
@@ -154,7 +179,7 @@ def _footprint_lod(g2: dict[str, np.ndarray]) -> np.ndarray:
 
 def _shade_ground(view: _View, airport: Airport, look: DomainLook, style: StyleParams, u2: np.ndarray,
                   v2: np.ndarray, g0: int, rot: tuple[np.float32, np.float32], off: np.ndarray,
-                  inv_vis: np.float32) -> np.ndarray:
+                  inv_vis: np.float32, sink: ConceptSink | None = None) -> np.ndarray:
     """Terrain, detail noise, airfield strips and haze of the half-res rows ``g0:`` -> (h, w, 3) float32.
 
     ``u2`` (1, w), ``v2`` (h, 1): half-res pixel centres (full-res pixels) of those rows;
@@ -174,14 +199,14 @@ def _shade_ground(view: _View, airport: Airport, look: DomainLook, style: StyleP
                             (gn + off[0]) * f32(1.0 / _DETAIL_TEXEL_M),
                             log_fp - f32(math.log2(_DETAIL_TEXEL_M) + 0.5))
         gr *= (f32(1.0) + f32(look.detail) * det)[..., None]
-    _blend_strips(gr, g2, view, airport, look, g0)
+    _blend_strips(gr, g2, view, airport, look, g0, sink)
     fog2 = f32(1.0) - np.exp(-g2["dist"] * inv_vis)
     gr += fog2[..., None] * (np.array(look.haze, np.float32) - gr)
     return gr
 
 
 def _blend_strips(gr: np.ndarray, g2: dict[str, np.ndarray], view: _View, airport: Airport, look: DomainLook,
-                  g0: int) -> None:
+                  g0: int, sink: ConceptSink | None = None) -> None:
     """Blend the mown grass strip around every runway (100 m beyond the ends) into ``gr`` in place.
 
     ``gr`` (h, w, 3) float32 and the ground block ``g2`` cover the half-res rows ``g0:``.
@@ -201,14 +226,16 @@ def _blend_strips(gr: np.ndarray, g2: dict[str, np.ndarray], view: _View, airpor
         x, y, sx, sy = _in_runway_frame(rw, *(g2[k][sl] for k in ("e", "n", "eu", "ev", "nu", "nv")))
         hx = np.maximum(sx, f32(0.04))
         hy = np.maximum(sy, f32(0.04))
-        sc = (_box_cov(x, hx, -100.0, L + 100.0) * _box_cov(y, hy, -STRIP_HALF_WIDTH_M, STRIP_HALF_WIDTH_M)
-              * f32(0.6))
+        cover = _box_cov(x, hx, -100.0, L + 100.0) * _box_cov(y, hy, -STRIP_HALF_WIDTH_M, STRIP_HALF_WIDTH_M)
+        if sink is not None:
+            sink.strip(slice(sl[0].start + g0, sl[0].stop + g0), sl[1], cover)
+        sc = cover * f32(0.6)
         gs = gr[sl]
         gs += sc[..., None] * (strip_col - gs)
 
 
 def _shade_sky(view: _View, look: DomainLook, m: np.ndarray, u2: np.ndarray, vs: np.ndarray, dz: np.ndarray,
-               off: np.ndarray) -> np.ndarray:
+               off: np.ndarray, sink: ConceptSink | None = None) -> np.ndarray:
     """Sky of the half-res rows ``:s1`` -> (h, w, 3) float32: gradient with elevation, clouds 1500 m up.
 
     ``m``: the ray matrix in float32; ``u2`` (1, w), ``vs`` (h, 1): half-res pixel
@@ -230,7 +257,10 @@ def _shade_sky(view: _View, look: DomainLook, m: np.ndarray, u2: np.ndarray, vs:
         cv_ = (f32(C[1]) + tc * dy + off[1]) * f32(1.0 / _CLOUD_TEXEL_M)
         cfp = f32(2.0) * tc * dnorm / f32(view.intr.fx) / np.maximum(dzs / dnorm, f32(1e-3))
         cl = _sample_atlas(_cloud_atlas(), cu, cv_, np.log2(np.maximum(cfp, f32(1e-3))) - f32(math.log2(_CLOUD_TEXEL_M)))
-        cl *= f32(look.clouds) * np.clip(sin_el * f32(8.0), 0.0, 1.0)
+        fade = np.clip(sin_el * f32(8.0), 0.0, 1.0)
+        if sink is not None:
+            sink.cloud(vs.shape[0], cl * fade)
+        cl *= f32(look.clouds) * fade
         sk += cl[..., None] * (f32(0.97) - sk)
     return sk
 
@@ -264,7 +294,7 @@ def _runway_palette(look: DomainLook, style: StyleParams, grade: np.ndarray) -> 
 
 
 def _paint_runways(ground_f: np.ndarray, view: _View, airport: Airport, target: str, palette: _Palette,
-                   inv_vis: np.float32, with_mask: bool) -> np.ndarray:
+                   inv_vis: np.float32, with_mask: bool, sink: ConceptSink | None = None) -> np.ndarray:
     """Paint every runway of ``airport`` into the full-res ground layer (H, W, 3) float32, in place.
 
     Returns the target runway's mask, (H, W) bool (all False unless ``with_mask``).
@@ -282,16 +312,19 @@ def _paint_runways(ground_f: np.ndarray, view: _View, airport: Airport, target: 
         if pi == target_phys and with_mask:
             mask[r0:r1, c0:c1] = _runway_mask(view.M, view.C, rw, r0, r1, c0, c1)
         g = _ground_block(view.M, view.C, u[:, c0:c1], v[r0:r1])
-        _paint_runway(ground_f[r0:r1, c0:c1], g, rw, palette, inv_vis)
+        _paint_runway(ground_f[r0:r1, c0:c1], g, rw, palette, inv_vis,
+                      None if sink is None else (sink, r0, c0, pi == target_phys))
     return mask
 
 
-def _paint_runway(sub: np.ndarray, g: dict[str, np.ndarray], rw, palette: _Palette, inv_vis: np.float32) -> None:
+def _paint_runway(sub: np.ndarray, g: dict[str, np.ndarray], rw, palette: _Palette, inv_vis: np.float32,
+                  record: tuple[ConceptSink, int, int, bool] | None = None) -> None:
     """Blend one runway (surface, rubber, markings, haze) into the block ``sub`` (h, w, 3) in place.
 
     ``g``: the block's ground intersection (:func:`_ground_block`). The runway's
     coverage of each pixel is the box-filtered footprint (half the pixel's ground
-    extent each side, at least 2 cm).
+    extent each side, at least 2 cm). ``record``: (sink, block row, block column,
+    whether this is the target runway) to hand the coverages to the concept map.
     """
     f32 = np.float32
     L, Wd = rw.length_m, rw.width_m
@@ -308,7 +341,14 @@ def _paint_runway(sub: np.ndarray, g: dict[str, np.ndarray], rw, palette: _Palet
     xf = np.minimum(xi, f32(L) - xi)
     rubber = _box_cov(xf, hxi, 250.0, 900.0) * _box_cov(yi, hyi, -0.3 * Wd, 0.3 * Wd)
     surf = palette.asphalt[None, :] + rubber[:, None] * (palette.rubbered - palette.asphalt)
-    pc = _marking_coverage(xi, yi, hxi, hyi, _Marking(L, Wd, tuple(rw.ends)))
+    mk = _Marking(L, Wd, tuple(rw.ends))
+    if record is None:
+        pc = _marking_coverage(xi, yi, hxi, hyi, mk)
+    else:
+        marks = _marking_coverages(xi, yi, hxi, hyi, mk)
+        pc = _max_coverage(marks)
+        sink, r0, c0, is_target = record
+        sink.runway(r0, c0, idx, rc[idx], is_target, rubber, marks)
     surf += pc[:, None] * (palette.paint - surf)
     fog = f32(1.0) - np.exp(-g["dist"][idx] * inv_vis)
     surf += fog[:, None] * (palette.haze - surf)
