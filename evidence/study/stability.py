@@ -22,6 +22,8 @@ from ..artifacts.layout import artifact_file, read_stage_items
 from ..bundle.items import build_item
 from ..errors import BundleError
 from ..runners.base import metric, table
+from .review_carry import CARRIED_COLUMNS, CARRIED_TABLE, carried_rows, carry_reviews, reference_matchings, \
+    reference_reviews
 from .sources import Source
 
 #: runner name of the items the aggregate step computes itself
@@ -35,7 +37,8 @@ AGGREGATE_EMITS: dict[str, tuple[str, ...]] = {
         "class_agreement", "class_agreement_all", "n_partners_compared", "content_share_mean",
         "content_share_std", "median_ratio_to_baseline_std", "variance_explained_std",
         "auroc_at_lambda_ref_std", "n_alignment_tokens", "aligned_matched_similarity_mean",
-        "aligned_matched_similarity_median", "aligned_frac_partner_above_threshold", "aligned_class_agreement"),
+        "aligned_matched_similarity_median", "aligned_frac_partner_above_threshold", "aligned_class_agreement",
+        "n_reviews_reference", "n_reviews_carried", "n_reviews_not_carried"),
 }
 #: (item, metric) whose spread across seeds the stability item reports (CLM-SEED's statement)
 HEADLINE = (("training.accuracy", "median_ratio_to_baseline"), ("ksvd.fit", "variance_explained"),
@@ -188,6 +191,17 @@ def stability_item(sources: list[Source], items: list[dict], staging: Path, prov
                     f"{share['n']} seeds).")
     else:
         summary += "The content share's spread is null: reliance.split is missing or null in a seed."
+    reviews, why_no_reviews = reference_reviews(sources[0].bundle.items, str(sources[0].path))
+    carried = carry_reviews(reviews, reference_matchings(aligned or stab, seeds, K), PARTNER_THRESHOLD) \
+        if reviews else []
+    if reviews is None and why_no_reviews:
+        notes.append(f"seeds.stability: no reviews carried from seed {seeds[0]} ({why_no_reviews})")
+    elif reviews:
+        n_car = sum(c.carried for c in carried)
+        summary += (f" The {len(reviews)} current review(s) of seed {seeds[0]}'s galleries carry to "
+                    f"{n_car} matched atom(s) of the other seeds ({'aligned' if aligned else 'raw'} matching, "
+                    f"|cos| >= {PARTNER_THRESHOLD:g}), each marked to confirm; {len(carried) - n_car} find no "
+                    f"such partner.")
     fig = _stability_figure(stab, aligned, seeds, staging)
     metrics = {
         "n_seeds": metric(len(seeds), "seeds"), "n_pairs": metric(len(stab.pairs), "pairs"),
@@ -217,6 +231,14 @@ def stability_item(sources: list[Source], items: list[dict], staging: Path, prov
                                                        "as frac_partner_above_threshold, after alignment"),
         "aligned_class_agreement": metric(aligned.class_agreement if aligned else None, "", True,
                                           "as class_agreement, after alignment"),
+        "n_reviews_reference": metric(None if reviews is None else len(reviews), "atoms",
+                                      description="current reviews in the reference (first) seed's gallery"),
+        "n_reviews_carried": metric(None if reviews is None else sum(c.carried for c in carried), "atom-seeds",
+                                    description="reference reviews carried, to confirm, to a matched atom of "
+                                                "another seed (one per seed)"),
+        "n_reviews_not_carried": metric(None if reviews is None else sum(not c.carried for c in carried),
+                                        "atom-seeds", description="reference reviews whose atom has no partner "
+                                                                  "at the threshold in another seed"),
     }
     undeclared = set(metrics) - set(AGGREGATE_EMITS["seeds.stability"])
     assert not undeclared, undeclared
@@ -232,7 +254,12 @@ def stability_item(sources: list[Source], items: list[dict], staging: Path, prov
                            "raw and after an orthogonal Procrustes rotation of the second seed's embedding space "
                            "onto the first's. Class agreement counts pairs whose atoms are both active "
                            "(contentful or stylistic)."),
-                table(SPREAD_TABLE, ["metric", "mean", "std", "min", "max", "n"], spread_rows)],
+                table(SPREAD_TABLE, ["metric", "mean", "std", "min", "max", "n"], spread_rows),
+                *([table(CARRIED_TABLE, CARRIED_COLUMNS, carried_rows(carried),
+                         note=f"The current reviews of seed {seeds[0]} (the reference), carried to the atom of each "
+                              f"other seed matched to the reviewed atom ({'aligned' if aligned else 'raw'} "
+                              f"matching) when |cos| >= {PARTNER_THRESHOLD:g}: a proposal for that seed's "
+                              f"reviewer to confirm, not a review of it.")] if carried else [])],
         figures=[fig], provenance=dict(prov),
         method=("docs/bundle-format.md, Aggregate bundles. Every pair of the seeds' K-SVD dictionaries is matched "
                 "by the Hungarian algorithm on |D_a^T D_b| (scipy linear_sum_assignment, maximising the total "
