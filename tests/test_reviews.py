@@ -37,6 +37,11 @@ def test_yaml_quote_reads_back_exactly(text):
     assert yaml.safe_load(f"k: {yaml_quote(text)}\n") == {"k": text}
 
 
+def test_yaml_quote_escapes_only_what_it_must():
+    assert yaml_quote("A. Reviewer [x] #1 ü 漢") == '"A. Reviewer [x] #1 ü 漢"'
+    assert yaml_quote('a"b\\c\n\x85\u2028\U0001f600') == '"a\\"b\\\\c\\n\\u0085\\u2028\\U0001f600"'
+
+
 def test_dump_and_load_round_trip(tmp_path):
     reviews = {7: Review("accepted", NASTY[1], "2026-12-15", NASTY[4], _fp("a")),
                3: Review("rejected", NASTY[6], "2026-01-02", NASTY[3], None),
@@ -228,3 +233,44 @@ def test_review_page_needs_a_gallery_item(tmp_path, capsys):
     root = bundle_from(tmp_path, [make_item("ksvd.fit", {"variance_explained": 0.5})])
     assert main(["review", str(root), "--out", str(tmp_path / "r.html")]) == 2
     assert "no gallery.atoms item" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- the gallery stage
+
+
+def test_the_gallery_stage_binds_each_review_to_its_atom(tmp_path, one_thread):
+    """Reviews written with the stage's own fingerprints are current; a re-fit of one atom makes it suspect."""
+    import shutil
+
+    import _tiny_pipeline as tp
+    from evidence.artifacts.dictionary import read_dictionary, write_dictionary
+    from evidence.artifacts.review_table import GALLERY_ITEM
+    from test_runner_gallery import _run
+
+    pipe = tp.build(tmp_path / "pipe")
+    dirs = dict(pipe["dirs"])
+    atoms = [5, 2, 11]
+    _, item = _run(tmp_path / "a", dirs, {"atoms": atoms, "reviews": ""})
+    assert item["id"] == GALLERY_ITEM
+    now = {a.atom: a.current for a in read_gallery_item(item, "first run")}
+    D = read_dictionary(dirs["ksvd"])
+    assert all(now[j].dictionary == dictionary_fingerprint(D, j) for j in atoms)  # the ksvd stage's columns
+    p = tmp_path / "reviews.yaml"
+    p.write_text(dump_reviews({j: Review("accepted", "A", "2026-12-15", "", now[j]) for j in atoms}))
+    _, item = _run(tmp_path / "b", dirs, {"atoms": atoms, "reviews": str(p)})
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    assert (m["n_reviewed"], m["n_accepted"], m["n_suspect"], m["n_awaiting_review"]) == (3, 3, 0, 0)
+    # a re-fit that changes atom 2 only: its review turns suspect, the others stay current
+    ksvd = tmp_path / "ksvd2"
+    shutil.copytree(dirs["ksvd"], ksvd)
+    D2 = D.copy()
+    D2[:, 2] = -D2[:, 2]
+    write_dictionary(ksvd, D2, np.load(ksvd / "holdout_images.npy"))
+    _, item = _run(tmp_path / "c", {**dirs, "ksvd": ksvd}, {"atoms": atoms, "reviews": str(p)})
+    m = {k: v["value"] for k, v in item["metrics"].items()}
+    assert (m["n_reviewed"], m["n_suspect"], m["n_awaiting_review"]) == (2, 1, 1)
+    rows = {r[0]: r for r in item["tables"][0]["rows"]}
+    assert rows[2][-1] == "suspect: dictionary vector changed" and rows[5][-1] == rows[11][-1] == "current"
+    assert "atom 2 (dictionary vector changed)" in item["summary"]
+    (fig,) = [f for f in item["figures"] if f["path"].endswith("gallery_atom_00002.png")]
+    assert "suspect: dictionary vector changed" in fig["caption"] and "awaits review again" in fig["caption"]

@@ -239,7 +239,7 @@ def _date(where: str, value: Any) -> str:
 # what a YAML double-quoted scalar may hold unescaped: printable ASCII but the quote and the
 # backslash, and printable non-ASCII of the basic plane (not the line and paragraph separators
 # YAML 1.1 reads as line breaks, nor the byte-order mark)
-_YAML_PLAIN_CHAR = re.compile("[\x20-\x21\x23-\x5b\x5d-\x7e\xa0-\u2027\u202a-\ud7ff\ue000-\ufefe\uff00-\ufffd]")
+_YAML_PLAIN_CHAR = re.compile(r"[\x20-\x21\x23-\x5b\x5d-\x7e\xa0-\u2027\u202a-\ud7ff\ue000-\ufefe\uff00-\ufffd]")
 
 
 def yaml_quote(text: str) -> str:
