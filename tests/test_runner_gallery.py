@@ -208,3 +208,115 @@ def test_named_reviews_file_that_is_missing_or_wrong(tmp_path, pipeline):
         _run(tmp_path, dirs, {"atoms": [1], "reviews": str(p)})
     with pytest.raises(UserError, match="gallery.atoms: atom id\\(s\\) \\[99\\] do not exist"):
         _run(tmp_path, dirs, {"atoms": [99]})
+
+
+# ----------------------------------------------------------------------------- figures: examples, histogram, concepts
+
+
+def _nearest_rank(coef, q):
+    """Brute force: the token at percentile q of the nonzero |x| (sorted by |x|, then position)."""
+    from fractions import Fraction
+
+    active = sorted((abs(v), i) for i, v in enumerate(coef.tolist()) if v != 0)
+    if not active:
+        return -1
+    return active[min(len(active), max(1, -(-Fraction(str(q)) * len(active) // 100))) - 1][1]
+
+
+def test_figures_show_the_quantile_tokens_of_the_stored_codes(tmp_path, pipeline, one_thread):
+    from evidence.artifacts.codes import read_codes
+    from evidence.runners.gallery_figures import atom_examples, split_tokens
+
+    dirs = pipeline["dirs"]
+    ctx, item = _run(tmp_path, dirs, {"atoms": [0, 3, 11], "quantiles": [25, 50, 90, 100]})
+    codes, stats = read_codes(dirs["codes"]), read_atom_stats(dirs["codes"])
+    mask = codes.for_split(stats.topk_split)
+    dense = codes.dense(mask)  # the oracle: a brute-force sort of the dense codes of the split
+    tokens = split_tokens(codes, stats.topk_split)
+    for j in (0, 3, 11):
+        examples, coef = atom_examples(j, stats, tokens, 2, [25, 50, 90, 100])
+        np.testing.assert_allclose(coef, dense[:, j], rtol=1e-6)
+        for ex, q in zip(examples[2:], [25, 50, 90, 100]):
+            t = _nearest_rank(dense[:, j], q)
+            if t < 0:
+                assert ex is None  # atom 11 is never active
+                continue
+            assert (ex.tag, ex.image, ex.patch) == (f"p{q}", codes.image[mask][t], codes.patch[mask][t])
+        assert [e.tag for e in examples[:2] if e] == ["top 1", "top 2"][:sum(e is not None for e in examples[:2])]
+    caps = [f["caption"] for f in item["figures"]]
+    assert all("25, 50, 90, 100th percentiles of its nonzero |coefficient|" in c for c in caps)
+    assert all("original image at its resolution (5x5 patches)" in c for c in caps)
+    assert all("concepts not computed" in c for c in caps)  # no concepts stage upstream
+    for f in item["figures"]:
+        assert (ctx.out_dir / f["path"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the same inputs give the same figure bytes
+    _, again = _run(tmp_path / "again", dirs, {"atoms": [0, 3, 11], "quantiles": [25, 50, 90, 100]})
+    assert [f["sha256"] for f in again["figures"]] == [f["sha256"] for f in item["figures"]]
+
+
+def test_views_are_the_crop_the_model_saw_and_its_original(pipeline):
+    from evidence.data.dataset import stage_crop_dataset
+    from evidence.data.lard import read_image
+    from evidence.runners.gallery_figures import crop_tile, image_tile, read_views
+
+    ds = stage_crop_dataset(pipeline["dirs"]["data"], "val")
+    for i in range(len(ds)):
+        crop, plan, img = read_views(ds, i)
+        want, want_plan = ds.crop_uint8(i)
+        np.testing.assert_array_equal(crop, want)
+        assert plan == want_plan
+        np.testing.assert_array_equal(img, read_image(ds.samples[i]))
+    G, P = 3, ds.patch
+    tile, box = crop_tile(crop, G, P, 4, 1, 126)  # the centre patch, a full 3x3 window, 3x enlarged
+    assert box == (42, 42, 42, 42)
+    np.testing.assert_array_equal(tile[42:84:3, 42:84:3], crop[14:28, 14:28])
+    tile, rect, px = image_tile(img, plan, G, P, 4, 2, 120)
+    assert tile.shape == (120, 120, 3) and tile.dtype == np.uint8
+    assert px == pytest.approx(P / plan.geometry.fx)
+    # the patch is the middle fifth of a 5x5-patch window (to the rounding of the window to whole pixels)
+    assert rect[0] == pytest.approx(48, abs=120 / px) and rect[2] == pytest.approx(24, abs=120 / px)
+
+
+def _labels(K, grounded_atom, other_atom):
+    cl = pytest.importorskip("evidence.artifacts.concept_labels")
+    names = np.array(["runway_surface", "threshold_bars", "sky"])
+    iou = np.zeros((K, 3))
+    iou[grounded_atom, 1], iou[other_atom, 2] = 0.31, 0.05
+    best = np.where(iou.max(1) > 0, iou.argmax(1), -1)
+    best_iou = np.where(best >= 0, iou.max(1), 0.0)
+    ci = np.zeros((K, 2))
+    ci[grounded_atom], ci[other_atom] = (0.28, 0.34), (0.01, 0.08)
+    precision = np.where(best >= 0, 0.6, np.nan)
+    return cl, cl.ConceptLabels(
+        names=names, family=np.array(["runway", "runway", "background"]), presence=np.full(3, 0.1),
+        n_present=np.array([5, 5, 5]), iou=iou, best=best, best_iou=best_iou, best_iou_ci=ci,
+        best_agreement=np.where(best >= 0, 1.0, np.nan), precision=precision, grounded=best_iou >= 0.2,
+        min_iou=0.2, n_resamples=10, split="val", n_tokens=100)
+
+
+def test_figures_name_the_concept_of_each_atom(tmp_path, pipeline, one_thread):
+    from evidence.errors import ArtifactError
+
+    cl, labels = _labels(tp.K, 3, 5)
+    dirs = {**pipeline["dirs"], "concepts": tmp_path / "concepts"}
+    dirs["concepts"].mkdir()
+    cl.write_concept_labels(dirs["concepts"], labels)
+    _, item = _run(tmp_path, dirs, {"atoms": [3, 5, 0], "quantiles": [50]})
+    caps = [f["caption"] for f in item["figures"]]
+    assert "grounded in threshold_bars (IoU 0.31 [0.28, 0.34], precision 0.60)" in caps[0]
+    assert "no concept with IoU >= 0.2" in caps[1] and "no concept with IoU >= 0.2" in caps[2]
+    _, short = _labels(tp.K - 1, 3, 5)
+    cl.write_concept_labels(dirs["concepts"], short)
+    with pytest.raises(ArtifactError, match="concept labels of 11 atoms, the dictionary has 12"):
+        _run(tmp_path / "short", dirs, {"atoms": [3], "quantiles": [50]})
+
+
+@pytest.mark.parametrize("quantiles, message", [
+    ([50, 25], "ascending"), ([50, 50], "distinct"), (list(range(1, 10)), "at most 8"),
+])
+def test_quantiles_are_bounded(quantiles, message):
+    from evidence.config import config_from_dict
+    from evidence.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=f"gallery.quantiles.*{message}"):
+        config_from_dict({"gallery": {"quantiles": quantiles}})
