@@ -16,33 +16,35 @@ relative to the config file; the README shows an example)::
       reviewer: A. Reviewer
       date: 2026-12-15
       comment: fires on the threshold bars in every domain
+      fingerprint: {dictionary: "sha256:...", gallery: "sha256:..."}
 
 Its sha256 enters the stage's cache key and provenance; the dispositions are a table
-of the item ``gallery.atoms``. Without the file every shown atom is "awaiting review".
+of the item ``gallery.atoms``. Without the file every shown atom is "awaiting review";
+a review whose fingerprint is not the atom's now (:mod:`evidence.artifacts.reviews`) is
+suspect and its atom awaits review again.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..analysis.gallery import (context_window, target_box, top_atoms_by_score, upsample_nearest, window_offset,
-                                window_pixels)
+from ..analysis.gallery import top_atoms_by_score
 from ..analysis.reliance import reliance_scores
 from ..artifacts.classes import CONTENTFUL, STYLISTIC
 from ..artifacts.codes import read_codes
+from ..artifacts.review_table import (ATOM_FIGURE, FINGERPRINT_COLUMNS, FINGERPRINT_TABLE, REVIEW_COLUMNS,
+                                      REVIEW_TABLE, fingerprint_rows, review_rows)
 # ReviewsError, load_reviews: re-exported for the callers that import them from here
-from ..artifacts.reviews import DEFAULT_REVIEWS, DISPOSITIONS, ReviewsError, load_reviews, reviews_path  # noqa: F401
+from ..artifacts.reviews import (DEFAULT_REVIEWS, DISPOSITIONS, ReviewsError, atom_fingerprint,  # noqa: F401
+                                 load_reviews, review_state, reviews_path)
 from ..errors import ArtifactError, UserError
 from ..sections import config_section
-from .base import Runner, metric, pyplot, register, table
+from .base import Runner, metric, register, table
+from .gallery_figures import atom_figure, caption, concept_labels_of, concept_phrase, split_tokens
 from .reliance_inputs import read_reliance_inputs
-
-#: displayed side of a full context window, px (the window is enlarged by a whole factor to reach it)
-_PANEL_PX = 240
 
 
 @config_section("gallery")
@@ -54,6 +56,11 @@ class GalleryConfig:
     n_patches: int = field(default=4, metadata={"min": 1, "max": 64, "help": "top patches shown per atom"})
     context: int = field(default=1, metadata={"min": 0, "max": 16,
                                               "help": "patches of context around the target (1 = 3x3 window)"})
+    quantiles: list[float] = field(default_factory=lambda: [50.0, 75.0, 90.0, 99.0], metadata={
+        "gt": 0, "max": 100, "help": "percentiles of an atom's nonzero |coefficient| on the gallery split whose "
+                                    "tokens are shown beside the top patches (at most 8, ascending; [] = none)"})
+    image_context: int = field(default=2, metadata={
+        "min": 0, "max": 8, "help": "patches of context around the target in the original-image view (2 = 5x5)"})
     reviews: str = field(default=DEFAULT_REVIEWS, metadata={
         "help": "reviewers' dispositions, relative to the config file ('' = none; the default may be absent)"})
 
@@ -63,6 +70,8 @@ class GalleryConfig:
             out.append(f"atoms: expected atom ids (integers >= 0), got {self.atoms}")
         elif len(set(self.atoms)) != len(self.atoms):
             out.append(f"atoms: an atom is listed twice: {self.atoms}")
+        if len(self.quantiles) > 8 or any(b <= a for a, b in zip(self.quantiles, self.quantiles[1:])):
+            out.append(f"quantiles: expected at most 8 distinct percentiles in ascending order, got {self.quantiles}")
         if not self.atoms and self.top_n == 0:
             out.append("top_n: 0 with no explicit atoms shows nothing; set top_n >= 1 or list atoms")
         return out
@@ -76,7 +85,8 @@ class GalleryRunner(Runner):
     description = "atom galleries (top patches in context) with the reviewers' dispositions"
     config_class = GalleryConfig
     emits = {"gallery.atoms": ("n_atoms_shown", "n_patches_shown", "n_images_shown", "n_images_split",
-                               "n_reviewed", "n_accepted", "n_rejected", "n_unclear", "n_awaiting_review")}
+                               "n_reviewed", "n_accepted", "n_rejected", "n_unclear", "n_awaiting_review",
+                               "n_suspect")}
 
     def input_files(self, config) -> dict[str, Path]:
         p = reviews_path(config)
@@ -96,18 +106,29 @@ class GalleryRunner(Runner):
         path = reviews_path(ctx.config)
         reviews = load_reviews(path, set(atoms)) if path is not None else {}
         ds, index_of = self._dataset(ctx, stats.topk_split)
+        tokens = split_tokens(codes, stats.topk_split)
+        concepts = concept_labels_of(ctx, stats.n_atoms)
         rank = np.empty(scores.size, np.int64)
         rank[np.lexsort((np.arange(scores.size), -scores))] = np.arange(1, scores.size + 1)
-        figures, patch_rows, images = [], [], set()
+        figures, patch_rows, images, prints, states = [], [], set(), {}, {}
         for j in atoms:
-            fig, shown = _atom_figure(j, labels[j], scores[j], rank[j], reviews.get(j), stats, codes, ds, index_of,
-                                      cfg)
-            figures.append(ctx.save_figure(fig, f"gallery_atom_{j:05d}.png", _caption(j, labels[j], scores[j],
-                                                                                     rank[j], reviews.get(j))))
+            # the review is bound to what it judged: the atom's vector and the panels shown (docs/method.md,
+            # Galleries); a suspect one is shown as awaiting review, with why in the caption
+            panels = _panels(j, stats, codes, cfg.n_patches)
+            prints[j] = atom_fingerprint(D, j, panels)
+            states[j] = review_state(reviews.get(j), prints[j])
+            current = None if states[j].awaiting else states[j].review
+            concept = concept_phrase(concepts, j)
+            fig, shown = atom_figure(j, labels[j], scores[j], rank[j], current, concept, stats, tokens, codes, ds,
+                                     index_of, cfg)
+            if [(row_id, p) for row_id, _, p, _ in shown] != [(row_id, p) for row_id, p, _ in panels]:
+                raise RuntimeError(f"gallery: atom {j}: the figure's panels are not the fingerprinted ones")
+            figures.append(ctx.save_figure(fig, ATOM_FIGURE.format(j), caption(
+                j, labels[j], scores[j], rank[j], current, concept, cfg, stats.topk_split) + _suspect_note(states[j])))
             for r, (row_id, dom, p, v) in enumerate(shown, 1):
                 patch_rows.append([j, labels[j], r, row_id, dom, p, v])
                 images.add(row_id)
-        self._emit(ctx, cfg, atoms, labels, scores, rank, reviews, path, figures, patch_rows, len(images),
+        self._emit(ctx, cfg, atoms, labels, scores, rank, states, prints, path, figures, patch_rows, len(images),
                    int(codes.image_mask(stats.topk_split).sum()), stats.topk_split)
 
     @staticmethod
@@ -127,14 +148,12 @@ class GalleryRunner(Runner):
         ds = stage_crop_dataset(ctx.upstream("data"), split, mode="bogo")
         return ds, {s.sample_id: i for i, s in enumerate(ds.samples)}
 
-    def _emit(self, ctx, cfg, atoms, labels, scores, rank, reviews, path, figures, patch_rows, n_images,
+    def _emit(self, ctx, cfg, atoms, labels, scores, rank, states, prints, path, figures, patch_rows, n_images,
               n_split, split) -> None:
-        counts = {d: sum(r.disposition == d for r in reviews.values()) for d in DISPOSITIONS}
-        awaiting = [j for j in atoms if j not in reviews]
-        rows = []
-        for j in atoms:
-            r = reviews.get(j)
-            rows.append([j, labels[j], float(scores[j]), int(rank[j]), *(r if r else ("awaiting review", "", "", ""))])
+        current = {j: st.review for j, st in states.items() if not st.awaiting}
+        counts = {d: sum(r.disposition == d for r in current.values()) for d in DISPOSITIONS}
+        awaiting = [j for j in atoms if states[j].awaiting]
+        suspect = [j for j in atoms if states[j].review is not None and states[j].awaiting]
         n_c = sum(labels[j] == CONTENTFUL for j in atoms)
         n_s = sum(labels[j] == STYLISTIC for j in atoms)
         how = ("the listed atoms (gallery.atoms)" if cfg.atoms else
@@ -146,10 +165,14 @@ class GalleryRunner(Runner):
             summary += (f"No reviews file: all {len(atoms)} atoms are awaiting review (atoms to review: "
                         f"{', '.join(map(str, atoms))}).")
         else:
-            summary += (f"Reviews from {path.name}: {len(reviews)} of {len(atoms)} atoms reviewed "
+            summary += (f"Reviews from {path.name}: {len(current)} of {len(atoms)} atoms reviewed "
                         f"({counts['accepted']} accepted, {counts['rejected']} rejected, {counts['unclear']} "
                         f"unclear)")
             summary += (f"; awaiting review: atoms {', '.join(map(str, awaiting))}." if awaiting else ".")
+            if suspect:
+                summary += (f" Suspect (reviewed, but the atom changed since, or no fingerprint recorded; counted as "
+                            f"awaiting review): " + "; ".join(f"atom {j} ({states[j].text()[len('suspect: '):]})"
+                                                              for j in suspect) + ".")
         ctx.emit(
             id="gallery.atoms",
             title="Atom galleries and reviewers' dispositions",
@@ -160,18 +183,28 @@ class GalleryRunner(Runner):
                 "n_patches_shown": metric(len(patch_rows), "patches"),
                 "n_images_shown": metric(n_images, "images", description="distinct images in the galleries"),
                 "n_images_split": metric(n_split, "images", description=f"images of the {split} split searched"),
-                "n_reviewed": metric(len(reviews), "atoms", True),
+                "n_reviewed": metric(len(current), "atoms", True,
+                                     "atoms whose review is current (fingerprint unchanged)"),
                 "n_accepted": metric(counts["accepted"], "atoms"),
                 "n_rejected": metric(counts["rejected"], "atoms", False),
                 "n_unclear": metric(counts["unclear"], "atoms", False),
-                "n_awaiting_review": metric(len(awaiting), "atoms", False),
+                "n_awaiting_review": metric(len(awaiting), "atoms", False, "atoms without a current review "
+                                            "(never reviewed, or suspect)"),
+                "n_suspect": metric(len(suspect), "atoms", False, "reviewed atoms whose fingerprint changed since "
+                                    "the review, or was not recorded"),
             },
             tables=[
-                table("Atoms shown and their review", ["atom", "class", "reliance score", "rank", "disposition",
-                                                       "reviewer", "date", "comment"], rows,
-                      note="rank: position of the atom among all atoms by reliance score (1 = highest)."),
+                table(REVIEW_TABLE, REVIEW_COLUMNS, review_rows(atoms, labels, scores, rank, states),
+                      note="rank: position of the atom among all atoms by reliance score (1 = highest). review: "
+                           "current while the fingerprint the review recorded is the atom's now; suspect when the "
+                           "dictionary vector or the gallery changed since (or none was recorded): the atom then "
+                           "awaits review again."),
                 table("Patches shown", ["atom", "class", "entry", "image", "domain", "patch", "coefficient"],
                       patch_rows),
+                table(FINGERPRINT_TABLE, FINGERPRINT_COLUMNS, fingerprint_rows(atoms, prints, states),
+                      note="sha256 of the atom's dictionary column (float32 little-endian) and of its panels "
+                           "(image, patch, coefficient), now and as the review recorded them (docs/method.md, "
+                           "Galleries)."),
             ],
             figures=figures,
             method=_method(cfg, split),
@@ -185,60 +218,20 @@ def _method(cfg: GalleryConfig, split: str) -> str:
             f"{cfg.context} patch(es) of context on each side, cut (not shifted) at the crop border, enlarged by "
             f"repeating pixels (no interpolation). A disposition (accepted / rejected / unclear) is one reviewer's "
             f"judgement of whether the atom's patches show what its class says (runway structure for contentful, "
-            f"domain appearance for stylistic); it applies to this run's dictionary only, since atom ids do not "
-            f"carry over to another fit. See docs/method.md, Galleries.")
+            f"domain appearance for stylistic); it records the fingerprint (sha256 of the atom's dictionary column and "
+            f"of its panels) of what was judged, and is suspect once either differs from the atom's now, since "
+            f"atom ids do not carry over to another fit. See docs/method.md, Galleries.")
 
 
-def _caption(j, label, score, rank, review) -> str:
-    status = (f"{review.disposition} by {review.reviewer} on {review.date}" if review else "awaiting review")
-    return (f"Atom {j} ({label}, reliance score {score:.3g}, rank {rank}): its top patches (red) in context "
-            f"(hatched: beyond the crop border); {status}.")
+def _panels(j, stats, codes, n: int) -> list[tuple[str, int, float]]:
+    """(image row id, patch, coefficient) of the panels :func:`.gallery_figures.atom_figure` shows as top patches for atom ``j``, in order."""
+    return [(str(codes.row_ids[img]), int(stats.top_patch[j, r]), float(stats.top_val[j, r]))
+            for r in range(min(n, stats.n_viz)) for img in [int(stats.top_image[j, r])] if img >= 0]
 
 
-def _atom_figure(j, label, score, rank, review, stats, codes, ds, index_of, cfg):
-    """One row of panels for atom ``j``; returns the figure and (row id, domain, patch, value) per panel shown."""
-    plt = pyplot()
-    from matplotlib.patches import Rectangle
-
-    n = cfg.n_patches
-    P, G = ds.patch, codes.grid
-    full = (2 * cfg.context + 1) * P  # side of an unclipped window, px
-    factor = max(1, math.ceil(_PANEL_PX / full))
-    fig, axes = plt.subplots(1, n, figsize=(2.3 * n, 2.75), squeeze=False)
-    shown = []
-    for r, ax in enumerate(axes[0]):
-        ax.set_xticks([])
-        ax.set_yticks([])
-        # the full window's square, so every panel has the same scale and the target sits at its centre
-        ax.set_xlim(-0.5, full * factor - 0.5)
-        ax.set_ylim(full * factor - 0.5, -0.5)
-        for sp in ax.spines.values():
-            sp.set_color("0.7")
-        # hatched where the window is cut at the crop border (no pixels there)
-        ax.add_patch(Rectangle((-0.5, -0.5), full * factor, full * factor, facecolor="white", edgecolor="0.75",
-                               hatch="///", linewidth=0, zorder=0))
-        img = int(stats.top_image[j, r]) if r < stats.n_viz else -1
-        if img < 0:
-            ax.text(0.5, 0.5, "no further patch", ha="center", va="center", fontsize=8, transform=ax.transAxes)
-            continue
-        row_id = str(codes.row_ids[img])
-        if row_id not in index_of:
-            raise ArtifactError(f"codes stage: image {row_id!r} is not in the data stage's {ds.split!r} split; "
-                                f"re-run the codes stage")
-        crop, _ = ds.crop_uint8(index_of[row_id])
-        p, v = int(stats.top_patch[j, r]), float(stats.top_val[j, r])
-        win = context_window(G, p, cfg.context)
-        rows, cols = window_pixels(win, P)
-        part = upsample_nearest(crop[rows, cols], factor)
-        oy, ox = (o * P * factor for o in window_offset(win, G, p, cfg.context))
-        ax.imshow(part, interpolation="nearest",
-                  extent=(ox - 0.5, ox + part.shape[1] - 0.5, oy + part.shape[0] - 0.5, oy - 0.5))
-        x0, y0, w, h = target_box(win, G, p, P)
-        ax.add_patch(Rectangle((ox + x0 * factor - 0.5, oy + y0 * factor - 0.5), w * factor, h * factor,
-                               fill=False, edgecolor="red", linewidth=2))
-        dom = str(codes.domains[codes.image_domain[img]])
-        ax.set_title(f"{row_id}\n{dom}, patch {p}, x = {v:.3g}", fontsize=8)
-        shown.append((row_id, dom, p, v))
-    status = f"{review.disposition} ({review.reviewer}, {review.date})" if review else "awaiting review"
-    fig.suptitle(f"atom {j}: {label}, reliance score {score:.3g} (rank {rank}) - {status}", fontsize=9, y=1.04)
-    return fig, shown
+def _suspect_note(state) -> str:
+    if state.review is None or not state.awaiting:
+        return ""
+    r = state.review
+    return (f" Its review ({r.disposition} by {r.reviewer} on {r.date}) is {state.text()}, so the atom awaits "
+            f"review again.")
