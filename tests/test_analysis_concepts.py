@@ -7,7 +7,7 @@ import pytest
 
 from evidence.analysis.concept_coverage import (area_weights, patch_coverage, patch_weights, presence,
                                                 presence_kind, presence_thresholds)
-from evidence.analysis.concepts import (bootstrap_best_iou, candidate_concepts, code_entries, concept_iou,
+from evidence.analysis.concepts import (bootstrap_best_iou, chance_iou, candidate_concepts, code_entries, concept_iou,
                                         concept_iou_sparse, count_tables, dense_active, iou_from_counts,
                                         resampled_iou)
 from evidence.analysis.resampling import resample_weights
@@ -219,3 +219,17 @@ def test_presence_thresholds_by_kind():
     assert presence(frac, t).tolist() == [[True, False, True], [False, True, False]]
     with pytest.raises(AnalysisInputError, match="presence_thin"):
         presence_thresholds(["x"], 0.25, 0.0, 0.5)
+
+
+def test_chance_iou_is_the_iou_of_random_firing():
+    # closed form: a = 10, c = 20 of T = 100 tokens: overlap 2, union 28
+    np.testing.assert_allclose(chance_iou([10, 0], [20, 0], 100), [[2 / 28, 0.0], [0.0, 0.0]])
+    rng = np.random.default_rng(4)
+    T, a, c = 2000, 300, 500
+    concept = np.zeros((T, 1), bool)
+    concept[:c] = True
+    ious = [concept_iou(np.isin(np.arange(T), rng.choice(T, a, replace=False))[:, None], concept).iou[0, 0]
+            for _ in range(200)]
+    assert np.mean(ious) == pytest.approx(chance_iou([a], [c], T)[0, 0], rel=0.02)
+    with pytest.raises(AnalysisInputError, match="n_tokens"):
+        chance_iou([5], [3], 4)

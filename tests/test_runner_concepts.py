@@ -108,6 +108,9 @@ def test_concepts_stage_matches_an_independent_recomputation(tmp_path, pipeline,
     classes = pipeline["classes"]
     c = names.index("runway_surface")
     assert m["contentful_iou_runway_surface"]["value"] == pytest.approx(want.iou[classes.contentful, c].max())
+    a, cc, T = active.sum(0)[classes.contentful], present[:, c].sum(), active.shape[0]
+    chance = (a * cc / T) / (a + cc - a * cc / T)
+    assert m["iou_null_runway_surface"]["value"] == pytest.approx(chance.max())
     assert m["top_causal_n"]["value"] == 4
     assert 0 <= m["runway_reliance_share_null"]["value"] <= 1
     assert {t["title"] for t in item["tables"]} >= {"Concepts and the atoms grounded in them", "Atoms: best concept"}
@@ -129,7 +132,7 @@ def test_artifact_reader_refuses_inconsistent_labels(tmp_path, pipeline, one_thr
     ctx, _ = _run(tmp_path, pipeline["dirs"], {"n_bootstrap": 3}, name="c3")
     labels = read_concept_labels(ctx.out_dir)
     path = ctx.out_dir / "atom_concepts.npz"
-    keys = ("names", "family", "presence", "n_present", "iou", "best", "best_iou", "best_iou_ci", "best_agreement",
+    keys = ("names", "family", "presence", "n_present", "n_fires", "iou", "best", "best_iou", "best_iou_ci", "best_agreement",
             "precision", "grounded", "min_iou", "n_resamples", "split", "n_tokens")
     d = read_npz(path, "x", keys, "concepts")
     bad = tmp_path / "bad.npz"

@@ -96,6 +96,24 @@ def iou_from_counts(intersection, atom_count, concept_count) -> ConceptIoU:
                       a.astype(np.int64), c.astype(np.int64))
 
 
+def chance_iou(atom_count, concept_count, n_tokens: int) -> np.ndarray:
+    """float64 [K, C]: the IoU atom j would have with concept c if it fired on as many tokens, drawn at random.
+
+    With ``a`` tokens firing among ``n_tokens`` T and ``c`` showing the concept, the
+    expected overlap is ``i = a c / T`` and the IoU at that overlap is ``i / (a + c - i)``
+    (0 where a or c is 0): the chance level a measured IoU is read against.
+    """
+    a = check.real(atom_count, "atom_count", ndim=1, shape_doc="[K]")
+    c = check.real(concept_count, "concept_count", ndim=1, shape_doc="[C]")
+    T = check.integer(n_tokens, "n_tokens", min_value=1)
+    if (a < 0).any() or (c < 0).any() or (a > T).any() or (c > T).any():
+        raise AnalysisInputError(f"atom_count, concept_count: expected token counts in [0, n_tokens = {T}]")
+    inter = a[:, None] * c[None, :] / T
+    union = a[:, None] + c[None, :] - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+
+
 def concept_iou(active, concepts) -> ConceptIoU:
     """IoU of every atom with every concept from dense masks (the definition; memory T x K).
 

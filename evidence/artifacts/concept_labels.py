@@ -13,6 +13,7 @@ array              dtype    shape / meaning
 ``presence``       float64  [C] patch fraction from which a concept counts as present
                             (NaN for a group: present where a member is)
 ``n_present``      int64    [C] tokens that show the concept
+``n_fires``        int64    [K] tokens where the atom fires (x_j != 0)
 ``iou``            float64  [K, C] IoU of atom j's tokens with concept c's tokens
 ``best``           int64    [K] column of the largest IoU (-1: the atom overlaps nothing)
 ``best_iou``       float64  [K] that IoU (0 where best is -1)
@@ -41,8 +42,8 @@ FILENAME = "atom_concepts.npz"
 #: the stage whose folder holds the file
 STAGE = "concepts"
 _WHAT = "atom concept labels"
-_KEYS = ("names", "family", "presence", "n_present", "iou", "best", "best_iou", "best_iou_ci", "best_agreement",
-         "precision", "grounded", "min_iou", "n_resamples", "split", "n_tokens")
+_KEYS = ("names", "family", "presence", "n_present", "n_fires", "iou", "best", "best_iou", "best_iou_ci",
+         "best_agreement", "precision", "grounded", "min_iou", "n_resamples", "split", "n_tokens")
 FAMILIES = ("runway", "background", "style", "artifact")
 
 
@@ -54,6 +55,7 @@ class ConceptLabels:
     family: np.ndarray
     presence: np.ndarray
     n_present: np.ndarray
+    n_fires: np.ndarray
     iou: np.ndarray
     best: np.ndarray
     best_iou: np.ndarray
@@ -86,7 +88,7 @@ def write_concept_labels(where: str | Path, labels: ConceptLabels) -> Path:
     _validate(path, data)
     for k in ("presence", "iou", "best_iou", "best_iou_ci", "best_agreement", "precision", "min_iou"):
         data[k] = data[k].astype(np.float64)
-    for k in ("n_present", "best", "n_resamples", "n_tokens"):
+    for k in ("n_present", "n_fires", "best", "n_resamples", "n_tokens"):
         data[k] = data[k].astype(np.int64)
     write_npz(path, data)
     return path
@@ -133,6 +135,9 @@ def _validate(path: Path, d: dict[str, np.ndarray]) -> None:
     K = iou.shape[0]
     if K == 0 or (iou < 0).any() or (iou > 1).any():
         raise ArtifactError(f"{path}: iou: expected one row per atom with values in [0, 1]")
+    check_array(path, "n_fires", d["n_fires"], "iu", (K,))
+    if (d["n_fires"] < 0).any() or (d["n_fires"] > n_tok).any():
+        raise ArtifactError(f"{path}: n_fires: expected token counts in [0, n_tokens = {n_tok}]")
     best, best_iou = d["best"], d["best_iou"]
     check_array(path, "best", best, "iu", (K,))
     check_array(path, "best_iou", best_iou, "f", (K,), finite=True)
@@ -153,8 +158,9 @@ def _validate(path: Path, d: dict[str, np.ndarray]) -> None:
             _first_bad(path, k, ~(np.isnan(d[k]) | ((d[k] >= 0) & (d[k] <= 1))), "expected a share in [0, 1] or NaN")
     _first_bad(path, "best_agreement", np.isnan(d["best_agreement"]) != (best < 0),
                "expected NaN exactly where the atom has no best concept")
-    _first_bad(path, "precision", (best >= 0) & np.isnan(d["precision"]),
-               "expected a share wherever the atom has a best concept")
+    _first_bad(path, "precision", np.isnan(d["precision"]) != (d["n_fires"] == 0),
+               "expected NaN exactly where the atom never fires")
+    _first_bad(path, "best", (best >= 0) & (d["n_fires"] == 0), "expected -1 where the atom never fires")
     check_array(path, "grounded", d["grounded"], "b", (K,))
     _first_bad(path, "grounded", d["grounded"] != ((best >= 0) & (best_iou >= min_iou)),
                f"expected True exactly where best_iou >= min_iou ({min_iou:g})")

@@ -9,13 +9,16 @@ from __future__ import annotations
 import numpy as np
 
 from ..artifacts.classes import CONTENTFUL, STYLISTIC
+from ..analysis.concepts import chance_iou
 from .base import metric, pyplot, table
 from .image_resampling import resample_description
 
 #: the metrics the item may carry (per-concept names by pattern)
 METRICS = ("n_tokens", "n_images", "n_concepts", "n_grounded", "n_grounded_contentful", "n_grounded_stylistic",
-           "runway_reliance_share", "runway_reliance_share_null", "n_style_in_top_causal", "top_causal_n",
-           "contentful_iou_*", "stylistic_iou_*")
+           "runway_reliance_share", "runway_reliance_share_null", "*_reliance_share", "*_reliance_share_null",
+           "n_style_in_top_causal", "top_causal_n", "contentful_iou_*", "stylistic_iou_*", "iou_null_*")
+#: concept families, in the order their shares are reported
+FAMILIES = ("runway", "background", "style", "artifact")
 #: families whose concepts are appearance, not runway structure
 _STYLE_FAMILIES = ("style", "artifact")
 #: atoms shown in the heat map (highest reliance score first)
@@ -34,16 +37,20 @@ def emit_labels(ctx, cfg, labels, classes, scores: np.ndarray, effects, tc) -> N
     classed = classes.active
     label_names = classes.labels()
     fam = np.where(labels.grounded, labels.family[np.maximum(labels.best, 0)], "")
-    runway = labels.grounded & (fam == "runway")
     total = float(scores.sum())
-    share = float(scores[runway].sum() / total) if total > 0 else float("nan")
     n_classed = int(classed.sum())
-    # permuting the grounding over the classed atoms puts each label on every atom equally often: the
-    # expected share is the runway-grounded fraction of the classed atoms (unclassed atoms score 0)
-    null = float((runway & classed).sum() / n_classed) if n_classed else float("nan")
+    shares, nulls = {}, {}
+    for f in FAMILIES:
+        on = labels.grounded & (fam == f)
+        shares[f] = float(scores[on].sum() / total) if total > 0 else float("nan")
+        # permuting the grounding over the classed atoms puts each label on every atom equally often: the
+        # expected share is the fraction of the classed atoms grounded in the family (unclassed atoms score 0)
+        nulls[f] = float((on & classed).sum() / n_classed) if n_classed else float("nan")
+    share, null = shares["runway"], nulls["runway"]
     top = effects.top_by_effect(cfg.top_causal)
     top_style = [int(j) for j in top if labels.grounded[j] and fam[j] in _STYLE_FAMILIES]
     c_iou, s_iou = _max_over(labels.iou, content), _max_over(labels.iou, style)
+    chance = _max_over(chance_iou(labels.n_fires, labels.n_present, labels.n_tokens), content)
     n_g = int(labels.grounded.sum())
     n_gc, n_gs = int((labels.grounded & content).sum()), int((labels.grounded & style).sum())
     metrics = {
@@ -53,15 +60,18 @@ def emit_labels(ctx, cfg, labels, classes, scores: np.ndarray, effects, tc) -> N
         "n_grounded": metric(n_g, "atoms", description=f"atoms whose best IoU is >= min_iou {labels.min_iou:g}"),
         "n_grounded_contentful": metric(n_gc, "atoms"),
         "n_grounded_stylistic": metric(n_gs, "atoms"),
-        "runway_reliance_share": metric(share, "", description=(
-            "share of the total reliance score on atoms grounded in a runway-family concept")),
-        "runway_reliance_share_null": metric(null, "", description=(
-            "its expectation with the grounding permuted over the classed atoms (runway-grounded share of them)")),
         "n_style_in_top_causal": metric(len(top_style), "atoms", description=(
             "atoms grounded in a style or artifact concept among the top_causal_n atoms by removal effect")),
         "top_causal_n": metric(int(top.size), "atoms", description="atoms ranked by removal effect (ablation.atoms)"),
     }
+    for f in FAMILIES:
+        metrics[f"{f}_reliance_share"] = metric(shares[f], "", description=(
+            f"share of the total reliance score on atoms grounded in a {f}-family concept"))
+        metrics[f"{f}_reliance_share_null"] = metric(nulls[f], "", description=(
+            f"its expectation with the grounding permuted over the classed atoms ({f}-grounded share of them)"))
     for c, name in enumerate(labels.names):
+        metrics[f"iou_null_{name}"] = metric(float(chance[c]), "", description=(
+            f"largest IoU a contentful atom would have with {name} firing on as many tokens drawn at random"))
         metrics[f"contentful_iou_{name}"] = metric(float(c_iou[c]), "", description=(
             f"largest IoU of a contentful atom with {name}"))
         metrics[f"stylistic_iou_{name}"] = metric(float(s_iou[c]), "", description=(
@@ -77,7 +87,8 @@ def emit_labels(ctx, cfg, labels, classes, scores: np.ndarray, effects, tc) -> N
     ctx.emit(
         id="concepts.labels",
         title="Concept labels of the atoms",
-        summary=_summary(labels, tc, n_g, n_gc, n_gs, n_classed, share, null, top, top_style, c_iou, s_iou),
+        summary=_summary(labels, tc, n_g, n_gc, n_gs, n_classed, share, null, top, top_style, c_iou, s_iou,
+                         chance),
         objectives=["EXP-02", "EXP-03"],
         metrics=metrics,
         tables=[
@@ -147,7 +158,7 @@ def _fmt(x: float) -> str:
     return "undefined" if not np.isfinite(x) else f"{x:.3f}"
 
 
-def _summary(labels, tc, n_g, n_gc, n_gs, n_classed, share, null, top, top_style, c_iou, s_iou) -> str:
+def _summary(labels, tc, n_g, n_gc, n_gs, n_classed, share, null, top, top_style, c_iou, s_iou, chance) -> str:
     names = [str(n) for n in labels.names]
     best_c = int(np.nanargmax(np.nan_to_num(c_iou, nan=-1))) if np.isfinite(c_iou).any() else -1
     best_s = int(np.nanargmax(np.nan_to_num(s_iou, nan=-1))) if np.isfinite(s_iou).any() else -1
@@ -156,7 +167,8 @@ def _summary(labels, tc, n_g, n_gc, n_gs, n_classed, share, null, top, top_style
            f"{n_g} of {labels.n_atoms} atoms are grounded (best IoU >= {labels.min_iou:g}): {n_gc} contentful, "
            f"{n_gs} stylistic, of {n_classed} active atoms. ")
     if best_c >= 0:
-        out += f"The largest IoU of a contentful atom is {c_iou[best_c]:.3f} ({names[best_c]}); "
+        out += (f"The largest IoU of a contentful atom is {c_iou[best_c]:.3f} ({names[best_c]}; "
+                f"{chance[best_c]:.3f} by chance); ")
     if best_s >= 0:
         out += f"of a stylistic atom {s_iou[best_s]:.3f} ({names[best_s]}). "
     out += (f"Atoms grounded in a runway concept carry a share {_fmt(share)} of the reliance score; with the "
@@ -185,4 +197,7 @@ def _method(cfg, labels, tc) -> str:
             f"Classes from content_style, reliance score ||W d_j|| E|x_j| as the reliance stage computes it, "
             f"removal effects of the ablation stage's per-atom item; the top {cfg.top_causal} atoms by removal "
             f"effect are counted. runway_reliance_share_null is the exact mean of the share under random permutation "
-            f"of the grounding over the active atoms. See docs/method.md, Concept labels.")
+            f"of the grounding over the active atoms (and likewise for the background, style and artifact families); "
+            f"iou_null_<c> is the largest over contentful atoms of the IoU at the expected overlap of an atom firing "
+            f"on as many tokens drawn at random, a c / T, i.e. (a c / T) / (a + c - a c / T). See docs/method.md, "
+            f"Concept labels.")
