@@ -2,7 +2,7 @@
 
 The generator promises the same bytes for the same arguments. This test pins that
 promise to recorded sha256 digests of every file ``generate_dataset`` writes (the
-three CSVs, ``synth_summary.json`` and every PNG) for a small dataset, plus the
+three CSVs, ``synth_summary.json``, every PNG, every concept map and ``concept_maps.json``) for a small dataset, plus the
 target-runway masks of ``render_item``, so a refactoring of the generator that
 changes any pixel, label digit or mask bit fails here.
 
@@ -80,6 +80,61 @@ FILES = {
     "synth_summary.json":
         "6086be7849994c74d3ce5451e3277730854f8a09c7dc77a96f6f968a5e85b4ce",
 }
+#: the concept maps and their legend (evidence.data.concept_maps), recorded when they were added;
+#: the images above did not change with them
+CONCEPT_FILES = {
+    "concept_maps.json":
+        "3702e18ee1a18177ad8143f431de9d5fb43bfeb0f039ef4024642d86d949bec9",
+    "concepts/test/arcgis/757c26a8-d8d6-419a-8f71-a04d8093ef40.png":
+        "3868ea713e437a033aa1447b9b194c379e2065a865615de751154df6af0db56f",
+    "concepts/test/bingmaps/91ba524c-832d-4503-ab0a-b882d4f5f776.png":
+        "3868ea713e437a033aa1447b9b194c379e2065a865615de751154df6af0db56f",
+    "concepts/test/ges/9c789ec6-476f-4438-b6e4-60c58c2ea175.png":
+        "7c700f3224f7ce02ab982716e1de2e193f898390f423deae4f2c042023ab1e9b",
+    "concepts/test/xplane/69420fa2-9987-488a-900c-dd19da1b80f0.png":
+        "3868ea713e437a033aa1447b9b194c379e2065a865615de751154df6af0db56f",
+    "concepts/train/arcgis/07e169c7-d290-41be-9c53-34f5dd9326cd.png":
+        "171fff223f1e24fc8105bdc9c286bed9a9dd809397f4bebee6e4847c892a9ced",
+    "concepts/train/arcgis/4f7101a8-22bf-4095-a792-aaacf2981411.png":
+        "eff56b38015e4c2972cce2ce433a1568f12f75cf306d728d45ba347ec1e4b972",
+    "concepts/train/arcgis/61762265-b298-4aed-be5c-a949e4572efb.png":
+        "4bd58aaa11ddd46d18588ce9ed5e98fdfabb14bfca6e245be57d85648f969f03",
+    "concepts/train/arcgis/b91897b5-1100-4874-9492-5155a09ef41b.png":
+        "7680be0160f0276a4da059c30a5d095884d4e5c729213570ff149c1c5ef31424",
+    "concepts/train/bingmaps/33305c21-aeea-4d97-85bd-ac74f9055d04.png":
+        "171fff223f1e24fc8105bdc9c286bed9a9dd809397f4bebee6e4847c892a9ced",
+    "concepts/train/bingmaps/7b2017ca-5c38-4f69-9729-19cee6053b32.png":
+        "4bd58aaa11ddd46d18588ce9ed5e98fdfabb14bfca6e245be57d85648f969f03",
+    "concepts/train/bingmaps/97079b16-74d4-44fb-8f88-7d79994b707b.png":
+        "eff56b38015e4c2972cce2ce433a1568f12f75cf306d728d45ba347ec1e4b972",
+    "concepts/train/bingmaps/e90b6d32-5dfc-4341-ad11-b5f35edc0c96.png":
+        "7680be0160f0276a4da059c30a5d095884d4e5c729213570ff149c1c5ef31424",
+    "concepts/train/ges/40ef26f5-a987-42f6-b68d-2e55ce1e3647.png":
+        "a3e374d3e7c25406a3b04b97dc9d87cd781e7f1342e6334ac568c47276814f29",
+    "concepts/train/ges/4fb4298c-1883-4895-a3f1-6f4561ea3189.png":
+        "3f8adb7c3ac33eead13233ab2d6f1d3cced9a386aca62327b7d5aa9c093f900c",
+    "concepts/train/ges/67be3e7f-691d-457c-99da-e9954b1fb927.png":
+        "4272f64e7c3d91f5ed3e1f807634005c9c40af6ea029734232e56e4abbeb7ccb",
+    "concepts/train/ges/94b26be1-7cc1-4a05-ae90-7fe9f2d81ecc.png":
+        "88750b4b0a27e81f050f3e63d6f47fd4e63edb2398d674abb57f15a2ac4268fa",
+    "concepts/train/xplane/12a804f3-530b-4772-abce-fc1fa53e043d.png":
+        "eff56b38015e4c2972cce2ce433a1568f12f75cf306d728d45ba347ec1e4b972",
+    "concepts/train/xplane/48eb4edd-f90f-403c-ab45-471dcee485a4.png":
+        "7680be0160f0276a4da059c30a5d095884d4e5c729213570ff149c1c5ef31424",
+    "concepts/train/xplane/825db49c-a25b-4d0b-a8a6-01d011783e1e.png":
+        "171fff223f1e24fc8105bdc9c286bed9a9dd809397f4bebee6e4847c892a9ced",
+    "concepts/train/xplane/bcbc3966-7505-48bc-93b8-6d9f54fa6375.png":
+        "4bd58aaa11ddd46d18588ce9ed5e98fdfabb14bfca6e245be57d85648f969f03",
+    "concepts/val/arcgis/4b651f7b-69e0-4bf9-a135-7966fedebc06.png":
+        "ce58eae2bc0d983be93ee04041348cc45ff6024632daa7a4033d6fef211a1198",
+    "concepts/val/bingmaps/17d83d2f-ce33-4a73-b5f1-b5275e9d7ea5.png":
+        "ce58eae2bc0d983be93ee04041348cc45ff6024632daa7a4033d6fef211a1198",
+    "concepts/val/ges/3e267628-0747-47a4-b9f5-59460276f520.png":
+        "826ec9d05e018fbfee25fe568be5238578654c7bb1e82c99ba1213133b17a0fe",
+    "concepts/val/xplane/a056c724-400a-4b7a-b8a2-3a0466c77810.png":
+        "ce58eae2bc0d983be93ee04041348cc45ff6024632daa7a4033d6fef211a1198",
+}
+FILES.update(CONCEPT_FILES)
 MASKS = {
     "train/0": "7adf48d10ab4c6130d3f364498f695ad1ee28e140f7a2744289f3de0058951a1",
     "train/1": "6607e04e7982ccfd25f9e2915fd9db534ccafdb8c680f949ca368b7142174fbb",

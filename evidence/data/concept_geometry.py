@@ -94,19 +94,19 @@ def polygon_coverage(poly: np.ndarray, width: int, height: int, ss: int = SUPERS
     return out
 
 
-def horizon_distance(M: np.ndarray, width: int, height: int) -> np.ndarray | None:
-    """(H, W) float32 signed distance (px) of each pixel centre from the horizon, > 0 above it.
+def horizon_distance(M: np.ndarray, width: int, height: int, rows: slice = slice(None)) -> np.ndarray | None:
+    """(h, W) float32 signed distance (px) of each pixel centre from the horizon, > 0 above it.
 
     ``M``: (3, 3) pixel -> world ray matrix (:func:`evidence.data.camera.pixel_ray_matrix`);
-    the horizon is the line ``d_z = 0`` of the rays. None when the optical axis is
-    vertical (no horizon line in the image plane).
+    the horizon is the line ``d_z = 0`` of the rays; ``rows``: the image rows wanted
+    (default all). None when the optical axis is vertical (no horizon line in the image).
     """
     gz = math.hypot(M[2, 0], M[2, 1])
     if gz < 1e-12:
         return None
     f32 = np.float32
     u = (np.arange(width, dtype=np.float32) + 0.5)[None, :]
-    v = (np.arange(height, dtype=np.float32) + 0.5)[:, None]
+    v = (np.arange(height, dtype=np.float32) + 0.5)[rows, None]
     # the same expression (and float32 rounding) as the generator's sky alpha
     return f32(M[2, 0] / gz) * u + (f32(M[2, 1] / gz) * v + f32(M[2, 2] / gz))
 

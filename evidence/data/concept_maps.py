@@ -84,12 +84,29 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
 
-def encode_concept_map(bits: np.ndarray) -> bytes:
-    """uint32 ``[H, W]`` concept bits (< 2**24) -> lossless 8-bit RGB PNG bytes (R = bits 0-7).
+def _palette_rows(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(palette values (n,) uint32, indices (H, W) uint8) of a map with at most 256 distinct values, else None.
 
-    Every row is written with the PNG ``Sub`` filter and deflated with zlib's run-length
-    strategy: a map is runs of equal pixels, which the filter turns into zeros
-    (several times faster than a general-purpose PNG encoder on these).
+    Found run by run along the raster (a map is long runs of one value), so only the
+    runs' values are sorted.
+    """
+    flat = bits.ravel()
+    starts = np.flatnonzero(flat[1:] != flat[:-1]) + 1
+    starts = np.concatenate([np.zeros(1, dtype=starts.dtype), starts])
+    vals, inv = np.unique(flat[starts], return_inverse=True)
+    if vals.size > 256:
+        return None
+    lengths = np.diff(np.append(starts, flat.size))
+    return vals, np.repeat(inv.astype(np.uint8), lengths).reshape(bits.shape)
+
+
+def encode_concept_map(bits: np.ndarray) -> bytes:
+    """uint32 ``[H, W]`` concept bits (< 2**24) -> lossless 8-bit PNG bytes, pixel (R, G, B) = bits 0-7, 8-15, 16-23.
+
+    Indexed colour (a palette of the map's distinct values, one byte per pixel) when the
+    map has at most 256, else 8-bit truecolour RGB: either decodes to the same RGB
+    pixels. Rows carry the PNG ``Sub`` filter and are deflated with zlib's run-length
+    strategy: a map is runs of equal pixels, which the filter turns into zeros.
     """
     bits = np.asarray(bits)
     if bits.ndim != 2 or bits.dtype != np.uint32 or 0 in bits.shape:
@@ -97,16 +114,23 @@ def encode_concept_map(bits: np.ndarray) -> bytes:
     if int(bits.max()) >> 24:
         raise ValueError("concept bits: values above 2**24 - 1 do not fit 8-bit RGB")
     H, W = bits.shape
-    rgb = np.ascontiguousarray(bits, dtype="<u4").view(np.uint8).reshape(H, W * 4)
-    rgb = rgb.reshape(H, W, 4)[..., :3].reshape(H, W * 3)
-    rows = np.empty((H, 1 + 3 * W), dtype=np.uint8)
+    pal = _palette_rows(bits)
+    if pal is not None:
+        vals, px = pal
+        bpp, colour = 1, 3
+        plte = np.ascontiguousarray(vals, dtype="<u4").view(np.uint8).reshape(-1, 4)[:, :3].tobytes()
+    else:
+        px = np.ascontiguousarray(bits, dtype="<u4").view(np.uint8).reshape(H, W, 4)[..., :3].reshape(H, W * 3)
+        bpp, colour, plte = 3, 2, b""
+    rows = np.empty((H, 1 + px.shape[1]), dtype=np.uint8)
     rows[:, 0] = 1  # filter type Sub: each byte minus the byte one pixel to its left
-    rows[:, 1:4] = rgb[:, :3]
-    np.subtract(rgb[:, 3:], rgb[:, :-3], out=rows[:, 4:])
+    rows[:, 1:1 + bpp] = px[:, :bpp]
+    np.subtract(px[:, bpp:], px[:, :-bpp], out=rows[:, 1 + bpp:])
     z = zlib.compressobj(1, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
     idat = z.compress(rows.tobytes()) + z.flush()
-    ihdr = struct.pack(">IIBBBBB", W, H, 8, 2, 0, 0, 0)  # 8-bit truecolour, no interlace
-    return PNG_SIGNATURE + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", idat) + _png_chunk(b"IEND", b"")
+    ihdr = struct.pack(">IIBBBBB", W, H, 8, colour, 0, 0, 0)  # 8-bit, no interlace
+    return (PNG_SIGNATURE + _png_chunk(b"IHDR", ihdr) + (_png_chunk(b"PLTE", plte) if plte else b"")
+            + _png_chunk(b"IDAT", idat) + _png_chunk(b"IEND", b""))
 
 
 def decode_concept_map(data: bytes, where: str, *, n_bits: int = len(CONCEPTS),

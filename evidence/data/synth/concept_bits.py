@@ -23,10 +23,12 @@ a few array operations per image and never changes the image:
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
-from ..concept_geometry import corner_radius_px, disc_block, horizon_half_width_px
+from ..concept_geometry import corner_radius_px, disc_block, horizon_distance, horizon_half_width_px
 from ..concept_maps import BIT, CORNERS, PIXEL_COVERAGE
 from .markings import MARKING_TYPES
 
@@ -37,18 +39,18 @@ _U8 = np.uint8
 class ConceptSink:
     """Concept bits of one image, filled by the rendering steps; :meth:`finish` returns (H, W) uint32.
 
-    ``dist``: (H, W) float32 signed pixel distance from the horizon (> 0 above);
-    ``alpha``: the sky alpha of the renderer; ``clouds``: whether the domain draws clouds.
-    The bits are kept as three uint8 planes (bits 0-7, 8-15, 16-23: the map's R, G, B):
-    a bool mask ORs into a plane without a widening cast.
+    ``M``: the (3, 3) pixel -> ray matrix (the horizon); ``alpha``: the sky alpha of the
+    renderer; ``clouds``: whether the domain draws clouds.
+    A bool mask ORs into the bits as one shift with a widening cast (``_or``): contiguous
+    full-image operations only, the cheap kind.
     """
 
-    def __init__(self, width: int, height: int, dist: np.ndarray, alpha: np.ndarray, clouds: bool,
+    def __init__(self, width: int, height: int, M: np.ndarray, alpha: np.ndarray, clouds: bool,
                  pixel_coverage: float = PIXEL_COVERAGE):
         self.W, self.H = int(width), int(height)
         self.thr = np.float32(pixel_coverage)
-        self.dist, self.alpha = dist, alpha
-        self.planes = np.zeros((4, self.H, self.W), dtype=np.uint8)  # the 4th stays 0: a little-endian uint32
+        self.M, self.alpha = M, alpha
+        self.bits = np.zeros((self.H, self.W), dtype=np.uint32)
         self.runway_any = np.zeros((self.H, self.W), dtype=np.float32)
         h2, w2 = (self.H + 1) // 2, (self.W + 1) // 2
         self.strip_half = np.zeros((h2, w2), dtype=np.float32)
@@ -56,9 +58,8 @@ class ConceptSink:
         self.cloud_half = np.zeros((h2, w2), dtype=np.float32) if clouds else None
 
     def _or(self, name: str, cond: np.ndarray, block: tuple[slice, slice] = (slice(None), slice(None))) -> None:
-        i = BIT[name]
-        plane = self.planes[i >> 3][block]
-        plane |= cond.view(_U8) << _U8(i & 7)
+        bits = self.bits[block]
+        np.bitwise_or(bits, np.left_shift(cond.view(_U8), _U(BIT[name]), dtype=_U), out=bits)
 
     def strip(self, rows: slice, cols: slice, cover: np.ndarray) -> None:
         """Record a strip's geometric cover (h, w) float32 of the half-res block ``rows, cols``."""
@@ -89,29 +90,55 @@ class ConceptSink:
         b |= ((vis * rubber) >= thr).astype(_U) << _U(BIT["rubber"])
         for name in MARKING_TYPES:
             b |= ((vis * marks[name]) >= thr).astype(_U) << _U(BIT[name])
-        for j in range(3):
-            self.planes[j][rows, cols] |= ((b >> _U(8 * j)) & _U(0xFF)).astype(_U8)
+        self.bits[rows, cols] |= b
+
+    def _background(self, W: int, H: int, thr: np.float32) -> None:
+        """Sky, horizon band and (before the strips) ground: per pixel only in the rows near the horizon.
+
+        The distance from the horizon is ``a u + b v + c``, so along a row it is extreme at
+        the two end pixels and the row's extremes are linear in ``v``: the rows wholly
+        above the band (all sky) and wholly below it (all ground) are two runs of rows.
+        """
+        hw = np.float32(horizon_half_width_px(W))
+        d_ends = _row_ends(self.M, W, H)
+        if d_ends is None:  # no horizon in the image plane: all ground
+            self._or("ground", (np.float32(1.0) - self.alpha) >= thr)
+            return
+        lo, hi = d_ends
+        margin = hw + np.float32(1e-3)  # float32 rounding between the ends and the pixels
+        sky_rows, gnd_rows = np.flatnonzero(lo > margin), np.flatnonzero(hi < -margin)
+        for rows, name in ((sky_rows, "sky"), (gnd_rows, "ground")):
+            if rows.size:  # a run of rows (the extremes are linear in v)
+                self.bits[rows[0]:rows[-1] + 1] |= _U(1 << BIT[name])
+        mid = np.flatnonzero(~((lo > margin) | (hi < -margin)))
+        if mid.size:
+            rs = (slice(int(mid[0]), int(mid[-1]) + 1), slice(None))
+            d = horizon_distance(self.M, W, H, rs[0])
+            a = self.alpha[rs]
+            self._or("sky", a >= thr, rs)
+            self._or("horizon", np.abs(d) <= hw, rs)
+            self._or("ground", (np.float32(1.0) - a) >= thr, rs)
 
     def finish(self, corners: np.ndarray, artifact: np.ndarray | None = None) -> np.ndarray:
         """The (H, W) uint32 bits, given the target's label corners (4, 2) px (TR, TL, BL, BR)."""
-        W, H, thr = self.W, self.H, self.thr
+        W, H, thr, bits = self.W, self.H, self.thr, self.bits
         alpha = self.alpha
-        self._or("sky", alpha >= thr)
-        self._or("horizon", np.abs(self.dist) <= np.float32(horizon_half_width_px(W)))
-        below = np.float32(1.0) - alpha
+        self._background(W, H, thr)
         # ground: the share below the horizon that neither a runway nor a strip covers; off the
         # strips' block no runway lies either (each runway lies inside its strip)
-        ground = below >= thr
         if self.strip_box is not None:
             r0, r1, c0, c1 = self.strip_box
             blk = (slice(2 * r0, min(H, 2 * r1)), slice(2 * c0, min(W, 2 * c1)))
             strip = cv2.resize(self.strip_half, (W, H), interpolation=cv2.INTER_LINEAR)[blk]
-            rw, bl = self.runway_any[blk], below[blk]
-            self._or("airfield_strip", (bl * np.maximum(strip - rw, np.float32(0.0))) >= thr, blk)
-            ground[blk] = (bl * (np.float32(1.0) - np.maximum(strip, rw))) >= thr
         elif self.runway_any.any():
-            ground = (below * (np.float32(1.0) - self.runway_any)) >= thr
-        self._or("ground", ground)
+            blk, strip = (slice(None), slice(None)), np.zeros((H, W), np.float32)
+        else:
+            blk = None
+        if blk is not None:
+            rw, bl = self.runway_any[blk], np.float32(1.0) - alpha[blk]
+            bits[blk] &= ~_U(1 << BIT["ground"])
+            self._or("airfield_strip", (bl * np.maximum(strip - rw, np.float32(0.0))) >= thr, blk)
+            self._or("ground", (bl * (np.float32(1.0) - np.maximum(strip, rw))) >= thr, blk)
         if self.cloud_half is not None:
             cl = cv2.resize(self.cloud_half, (W, H), interpolation=cv2.INTER_LINEAR)
             self._or("clouds", (cl * alpha) >= thr)
@@ -122,4 +149,21 @@ class ConceptSink:
                 self._or(name, blk[1], blk[0])
         if artifact is not None:
             self._or("shared_artifact", artifact)
-        return np.ascontiguousarray(np.moveaxis(self.planes, 0, -1)).view("<u4")[..., 0].astype(np.uint32)
+        return self.bits
+
+
+def _row_ends(M: np.ndarray, W: int, H: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lowest, highest) horizon distance (px) of each image row, (H,) float32 each; None without a horizon.
+
+    The expression of :func:`~evidence.data.concept_geometry.horizon_distance` at the
+    first and the last pixel column (the same float32 values).
+    """
+    gz = math.hypot(M[2, 0], M[2, 1])
+    if gz < 1e-12:
+        return None
+    f32 = np.float32
+    v = np.arange(H, dtype=np.float32) + f32(0.5)
+    rest = f32(M[2, 1] / gz) * v + f32(M[2, 2] / gz)
+    d0 = f32(M[2, 0] / gz) * f32(0.5) + rest
+    d1 = f32(M[2, 0] / gz) * f32(W - 0.5) + rest
+    return np.minimum(d0, d1), np.maximum(d0, d1)

@@ -40,7 +40,6 @@ import numpy as np
 from ..camera import Intrinsics, Pose, pixel_ray_matrix
 from ..runways import Airport
 from .looks import DOMAIN_LOOKS, DomainLook, StyleParams
-from ..concept_geometry import horizon_distance
 from .artifact import paint_artifact
 from .concept_bits import ConceptSink
 from .markings import _box_cov, _marking_coverage, _marking_coverages, _max_coverage, _Marking
@@ -107,9 +106,7 @@ def render_scene(airport: Airport, target: str, pose: Pose, intr: Intrinsics, st
     alpha = _sky_alpha(view)
     sink = None
     if concepts:
-        dist = horizon_distance(view.M, intr.width, intr.height)
-        sink = ConceptSink(intr.width, intr.height, dist if dist is not None else np.full_like(alpha, np.inf),
-                           alpha, look.clouds > 0)
+        sink = ConceptSink(intr.width, intr.height, view.M, alpha, look.clouds > 0)
     ground, sky = _shade_half_res(view, airport, look, style, inv_vis, texture_seed, sink)
     grade = _grade_matrix(look, style)
     ground = _graded(ground, grade)

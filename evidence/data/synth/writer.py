@@ -2,8 +2,11 @@
 
 Layout: ``DIR/metadata_synth_<split>.csv`` (train, val, test, ``;``-separated,
 the LARDv2 header), ``DIR/images/<split>/<domain>/<uuid>.png`` and
-``DIR/synth_summary.json``. Images are written first, then the summary, then the
-CSVs atomically, so a crashed run never leaves a CSV pointing at missing images.
+``DIR/synth_summary.json``, and per image its concept map
+``DIR/concepts/<split>/<domain>/<uuid>.png`` with the legend ``DIR/concept_maps.json``
+(:mod:`evidence.data.concept_maps`). Images and maps are written first, then the
+legend and the summary, then the CSVs atomically, so a crashed run never leaves a CSV
+pointing at missing images or maps.
 
 CSV quantities (LARDv2 units and signs): ``slant_distance`` and
 ``along_track_distance`` in nautical miles from the landing threshold point
@@ -32,8 +35,10 @@ import numpy as np
 
 from ...errors import UserError
 from ...fsutil import WRITE_ERRNOS, WriteError, write_bytes_atomic, write_json_atomic, write_text_atomic
+from ..concept_maps import LEGEND_NAME, encode_concept_map, legend_dict
 from ..lard import DOMAINS, V2_COLUMNS
 from ..runways import load_airports
+from .artifact import ARTIFACTS
 from .plan import SPLITS, ItemSpec, _check_fractions, check_images_per_split, item_uuid, plan_dataset, render_item
 from .render import Scene
 
@@ -112,25 +117,32 @@ def _write_png(path: Path, rgb: np.ndarray) -> None:
 
 def generate_dataset(out_dir: Path, images_per_domain: int, seed: int, size: tuple[int, int] = (512, 512),
                      split_fractions=(0.7, 0.15, 0.15), force: bool = False,
-                     progress: Callable[[str], None] | None = None, images_per_split=None) -> dict:
+                     progress: Callable[[str], None] | None = None, images_per_split=None,
+                     artifact: str = "none") -> dict:
     """Write a LARDv2-format synthetic dataset to ``out_dir`` and return a summary.
 
     ``images_per_domain``: images per domain over all splits; ``size``: (width, height)
     pixels; ``split_fractions``: (train, val, test) shares of both the airports and the
     images; ``images_per_split``: optional split -> images per domain, replacing the
-    share of the images (not of the airports) for the splits it names. Refuses a non-empty ``out_dir`` unless ``force`` (which first removes the
-    ``metadata_synth_*.csv``, ``synth_summary.json`` and ``images/`` of an earlier run
-    and nothing else). Images are written first, then ``synth_summary.json``, then the
-    three CSVs atomically, so a crashed run never leaves a CSV pointing at missing images.
+    share of the images (not of the airports) for the splits it names; ``artifact``: the
+    shared artifact option (:data:`evidence.data.synth.artifact.ARTIFACTS`, default
+    ``"none"``). Refuses a non-empty ``out_dir`` unless ``force`` (which first removes the
+    ``metadata_synth_*.csv``, ``synth_summary.json``, ``concept_maps.json``, ``images/``
+    and ``concepts/`` of an earlier run and nothing else). Images and their concept maps
+    are written first, then ``concept_maps.json`` and ``synth_summary.json``, then the
+    three CSVs atomically, so a crashed run never leaves a CSV pointing at missing files.
 
     Summary: ``{"generator", "seed", "size", "images_per_domain", "split_fractions",
     "airports": {split: [ICAO]}, "counts": {split: {domain: n_images}}, "rows": {split: n_rows},
     "csv": {split: path}, "out_dir", "images_per_second", "seconds"}``, plus
-    ``"images_per_split"`` (the override as given) when one is set; the same minus the
+    ``"images_per_split"`` (the override as given) when one is set and ``"synth_artifact"``
+    when the artifact option is on; the same minus the
     timings, with CSV file names, is written to ``synth_summary.json``.
     """
     out_dir = Path(out_dir)
     override = check_images_per_split(images_per_split)  # before anything is removed
+    if artifact not in ARTIFACTS:
+        raise UserError(f"artifact: expected one of {', '.join(ARTIFACTS)}, got {artifact!r}")
     _clear_previous_run(out_dir, force)
     specs, assign = plan_dataset(images_per_domain, seed, tuple(size), split_fractions, override)
     created = not out_dir.exists()
@@ -139,7 +151,8 @@ def generate_dataset(out_dir: Path, images_per_domain: int, seed: int, size: tup
     except OSError as e:
         raise WriteError.from_os_error(out_dir, e, action="cannot create the folder") from None
     try:
-        return _generate(out_dir, specs, assign, seed, size, images_per_domain, split_fractions, override, progress)
+        return _generate(out_dir, specs, assign, seed, size, images_per_domain, split_fractions, override, progress,
+                         artifact)
     except (WriteError, OSError) as e:
         # a full disk, a size limit...: remove what this run wrote (the folder was empty, or
         # cleared by force), so that no image without its CSV row is left and the same
@@ -161,10 +174,10 @@ def generate_dataset(out_dir: Path, images_per_domain: int, seed: int, size: tup
 
 def _generate(out_dir: Path, specs: list[ItemSpec], assign: dict, seed: int, size: tuple[int, int],
               images_per_domain: int, split_fractions, override: dict | None,
-              progress: Callable[[str], None] | None) -> dict:
+              progress: Callable[[str], None] | None, artifact: str = "none") -> dict:
     """The body of :func:`generate_dataset` once the plan is made and ``out_dir`` exists."""
     t0 = time.perf_counter()
-    rows, counts = _write_images(out_dir, specs, progress)
+    rows, counts = _write_images(out_dir, specs, progress, artifact)
     elapsed = time.perf_counter() - t0
     csv_paths = {s: str(out_dir / f"metadata_synth_{s}.csv") for s in SPLITS}
     manifest = {
@@ -175,6 +188,9 @@ def _generate(out_dir: Path, specs: list[ItemSpec], assign: dict, seed: int, siz
     }
     if override:  # only then: a dataset made without it keeps the bytes of its summary
         manifest["images_per_split"] = override
+    if artifact != "none":  # likewise: the option off keeps the bytes
+        manifest["synth_artifact"] = artifact
+    write_json_atomic(out_dir / LEGEND_NAME, legend_dict(artifact))
     # the file holds no timings or absolute paths: same arguments, same bytes
     write_json_atomic(out_dir / "synth_summary.json", manifest)
     summary = dict(manifest, out_dir=str(out_dir), csv=csv_paths,
@@ -199,25 +215,37 @@ def _clear_previous_run(out_dir: Path, force: bool) -> None:
             raise UserError(f"{out_dir}: directory is not empty; pass force (--force) to overwrite")
         for p in out_dir.glob("metadata_synth_*.csv"):
             p.unlink()
-        if (out_dir / "synth_summary.json").exists():
-            (out_dir / "synth_summary.json").unlink()
-        if (out_dir / "images").is_dir():
-            shutil.rmtree(out_dir / "images")
+        for name in ("synth_summary.json", LEGEND_NAME):
+            if (out_dir / name).exists():
+                (out_dir / name).unlink()
+        for name in ("images", "concepts"):
+            if (out_dir / name).is_dir():
+                shutil.rmtree(out_dir / name)
 
 
-def _write_images(out_dir: Path, specs: list[ItemSpec], progress: Callable[[str], None] | None
-                  ) -> tuple[dict[str, list[dict[str, str]]], dict[str, dict[str, int]]]:
-    """Render and write every image of ``specs`` -> (CSV records per split, image counts per split and domain)."""
+def _write_images(out_dir: Path, specs: list[ItemSpec], progress: Callable[[str], None] | None,
+                  artifact: str = "none") -> tuple[dict[str, list[dict[str, str]]], dict[str, dict[str, int]]]:
+    """Render and write every image of ``specs`` and its concept map.
+
+    Returns (CSV records per split, image counts per split and domain).
+    """
     rows: dict[str, list[dict[str, str]]] = {s: [] for s in SPLITS}
     counts = {s: {d: 0 for d in DOMAINS} for s in SPLITS}
     t0 = time.perf_counter()
     step = max(1, len(specs) // 100)
+    made: set[Path] = set()
     for k, spec in enumerate(specs):
-        scene = render_item(spec, with_mask=False)
+        scene = render_item(spec, with_mask=False, concepts=True, artifact=artifact)
         rel = f"images/{spec.split}/{spec.domain}/{item_uuid(spec)}.png"
         path = out_dir / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.parent not in made:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            (out_dir / "concepts" / spec.split / spec.domain).mkdir(parents=True, exist_ok=True)
+            made.add(path.parent)
         _write_png(path, scene.image)
+        # like the images: no fsync, the CSVs written last publish them
+        write_bytes_atomic(out_dir / "concepts" / spec.split / spec.domain / path.name,
+                           encode_concept_map(scene.concepts), sync=False)
         rows[spec.split].extend(csv_rows(spec, scene, rel))
         counts[spec.split][spec.domain] += 1
         if progress is not None and ((k + 1) % step == 0 or k + 1 == len(specs)):
