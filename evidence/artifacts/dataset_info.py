@@ -5,7 +5,10 @@ Fields: ``schema_version`` (1), ``source`` (``synth`` | ``lard``), ``root`` and
 (a single CSV inside the root, or null), ``default_split``, ``type_map``, ``domains``
 (the configured domains, in order), ``crop`` (``size``, ``patch``, ``margin``,
 ``strict``, ``seed``), ``csv_sha256`` (CSV name -> hex digest, checked when the
-dataset is reloaded), ``summary`` and ``n_images_used``.
+dataset is reloaded), ``summary``, ``n_images_used`` and ``concepts`` (the per-pixel
+concepts the dataset carries: ``source`` ``maps`` | ``labels``, ``names`` in bit order,
+``pixel_coverage``; absent in a record written before concept maps existed; read it
+with :func:`dataset_concepts`).
 
 Downstream stages reload the dataset through
 :func:`evidence.data.dataset.load_stage_dataset`, which reads this record.
@@ -57,6 +60,26 @@ def dataset_root(stage_dir: str | Path, info: dict[str, Any] | None = None) -> P
     return Path(stage_dir) / root if info["root_relative"] else root
 
 
+def dataset_concepts(info: dict[str, Any]) -> dict[str, Any] | None:
+    """``{"source", "names", "pixel_coverage"}`` of a checked record, or None when it has none."""
+    c = info.get("concepts")
+    return None if c is None else {"source": c["source"], "names": list(c["names"]),
+                                   "pixel_coverage": float(c["pixel_coverage"])}
+
+
+def _validate_concepts(path: Path, c: Any) -> None:
+    if not isinstance(c, dict):
+        raise ArtifactError(f"{path}: concepts: expected an object")
+    if c.get("source") not in ("maps", "labels"):
+        raise ArtifactError(f"{path}: concepts.source: expected 'maps' or 'labels', got {c.get('source')!r}")
+    names = c.get("names")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
+        raise ArtifactError(f"{path}: concepts.names: expected a list of distinct concept names")
+    pc = c.get("pixel_coverage")
+    if isinstance(pc, bool) or not isinstance(pc, (int, float)) or not 0 < pc <= 1:
+        raise ArtifactError(f"{path}: concepts.pixel_coverage: expected a number in (0, 1], got {pc!r}")
+
+
 def _validate(path: Path, info: Any) -> None:
     if not isinstance(info, dict):
         raise ArtifactError(f"{path}: expected a JSON object")
@@ -73,5 +96,7 @@ def _validate(path: Path, info: Any) -> None:
             raise ArtifactError(f"{path}: crop.{key}: expected {want}, got {v!r}")
     if not all(isinstance(d, str) for d in info["domains"]) or not info["domains"]:
         raise ArtifactError(f"{path}: domains: expected a non-empty list of domain names")
+    if "concepts" in info:
+        _validate_concepts(path, info["concepts"])
     if info.get("schema_version", SCHEMA_VERSION) != SCHEMA_VERSION:
         raise ArtifactError(f"{path}: schema_version: expected {SCHEMA_VERSION}, got {info.get('schema_version')!r}")

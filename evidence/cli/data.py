@@ -53,6 +53,9 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
     s.add_argument("--images-per-split", action="append", default=[], metavar="SPLIT=N",
                    help="N images per domain in SPLIT (train, val or test) instead of its share of "
                         "--images-per-domain; the airports keep their split (repeatable)")
+    s.add_argument("--artifact", default="none", choices=("none", "hud_symbol"),
+                   help="paint an artifact identical in every domain's image of a pose (hud_symbol: a HUD-like "
+                        "symbol; its pixels carry the shared_artifact concept; default none)")
     s.add_argument("--force", action="store_true", help="replace an existing dataset at DIR")
     s.set_defaults(func=cmd_synth)
     return p
@@ -117,7 +120,8 @@ def cmd_synth(args) -> int:
         per_split = _parse_split_counts(args.images_per_split)
         check_output_path(args.out, "--out", want_dir=True)
         summary = generate_dataset(args.out, args.images_per_domain, args.seed, size=size,
-                                   force=args.force, progress=line_printer(), images_per_split=per_split or None)
+                                   force=args.force, progress=line_printer(), images_per_split=per_split or None,
+                                   artifact=args.artifact)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

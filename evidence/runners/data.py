@@ -6,7 +6,8 @@
 its CSVs (and, with ``hash_images``, every image) into the cache key.
 
 Artifacts: ``dataset.json`` (dataset root - relative to the stage directory
-for synth -, CSV hashes, crop settings, domains, summary) which downstream stages
+for synth -, CSV hashes, crop settings, domains, summary, the per-pixel concepts the
+dataset carries: docs/concept-maps.md) which downstream stages
 read through :func:`evidence.data.dataset.load_stage_dataset` /
 :func:`evidence.data.dataset.stage_crop_dataset`; ``crop_stats.json``.
 
@@ -27,7 +28,8 @@ from ..errors import UserError
 from ..fsutil import sha256_file, write_json_atomic
 from .base import Runner, register
 from .data_config import DataConfig, synth_counts
-from .data_report import emit_composition, emit_crops, emit_labels, emit_samples, emit_split_independence
+from .data_report import (concept_shares, emit_composition, emit_crops, emit_labels, emit_samples,
+                          emit_split_independence)
 
 __all__ = ["DataRunner"]
 
@@ -41,10 +43,21 @@ def _csv_name(root: Path, p: Path) -> str:
     return str(Path(p).resolve().relative_to(Path(root).resolve()))
 
 
+def _concepts(root: Path, chosen) -> dict:
+    """The per-pixel concepts of the dataset: where they come from, their names, their pixel shares."""
+    from ..data.concept_maps import PIXEL_COVERAGE, read_legend
+
+    legend = read_legend(root)
+    names, shares, n, split = concept_shares(root, chosen, legend)
+    return {"source": "maps" if legend is not None else "labels", "names": names,
+            "pixel_coverage": legend.pixel_coverage if legend is not None else PIXEL_COVERAGE,
+            "shares": [float(v) for v in shares], "n_images": n, "split": split}
+
+
 @register
 class DataRunner(Runner):
     name = "data"
-    version = "1"
+    version = "2"  # 2: concept maps and info["concepts"]
     description = "dataset composition, split independence, label sanity, crop statistics, samples"
     config_class = DataConfig
     # the data and crops are fixed across retraining seeds (synth_seed / crop_seed say how):
@@ -57,7 +70,7 @@ class DataRunner(Runner):
                                          (("train", "test"), ("train", "val"), ("val", "test"))
                                          for kind in ("airport", "scenario", "image")),
         "data.labels": ("n_runways", "frac_target_all_corners_inside", "runways_partly_outside",
-                        "runways_all_outside", "invalid_geometry", "threshold_above_far"),
+                        "runways_all_outside", "invalid_geometry", "threshold_above_far", "n_concepts"),
         "data.crops": ("median_downscale", "min_downscale", "frac_downscaled", "bogo_skipped",
                        "inverse_skipped", "inverse_skipped_frac"),
         "data.samples": ("n_crops_shown",),
@@ -91,7 +104,8 @@ class DataRunner(Runner):
             # the stage directory is fresh scratch owned by this stage: replacing is safe
             generate_dataset(root, cfg.images_per_domain, cfg.synth_seed, size=tuple(cfg.synth_size),
                              split_fractions=tuple(cfg.split_fractions), force=True,
-                             progress=throttled(ctx.log), images_per_split=cfg.images_per_split or None)
+                             progress=throttled(ctx.log), images_per_split=cfg.images_per_split or None,
+                             artifact=cfg.synth_artifact)
             ds = load_lard(root, verify="header")
             rel_root, root_str, csv_path = True, "dataset", None
         else:
@@ -105,6 +119,7 @@ class DataRunner(Runner):
         summary = dataset_summary(ds)
         csv_sha = {_csv_name(root, p): sha256_file(p) for p in ds.csv_files}
         chosen = [s for s in ds.samples if s.domain in cfg.domains]
+        concepts = _concepts(root, chosen)
         crop = {"size": cfg.crop_size, "patch": cfg.patch, "margin": cfg.margin, "strict": cfg.strict,
                 "seed": cfg.crop_seed}
         write_dataset_info(ctx.out_dir, {
@@ -112,13 +127,14 @@ class DataRunner(Runner):
             "csv_path": csv_path, "default_split": cfg.split, "type_map": dict(cfg.type_map),
             "domains": list(cfg.domains), "crop": crop, "csv_sha256": csv_sha, "summary": summary,
             "n_images_used": len(chosen),
+            "concepts": {k: concepts[k] for k in ("source", "names", "pixel_coverage")},
         })
         if not chosen:
             raise UserError(f"data: no image of the configured domains ({', '.join(cfg.domains)}) in the "
                             f"dataset (it has: {', '.join(ds.domains) or 'none'})")
         emit_composition(ctx, cfg, ds, summary, chosen)
         emit_split_independence(ctx, chosen)
-        emit_labels(ctx, cfg, chosen)
+        emit_labels(ctx, cfg, chosen, concepts)
         stats = emit_crops(ctx, cfg, chosen)
         write_json_atomic(ctx.out_dir / "crop_stats.json", stats)
         emit_samples(ctx, cfg, ds)

@@ -41,6 +41,9 @@ class DataConfig:
                 "share of images_per_domain; the airports are still cut by split_fractions"})
     synth_seed: int = field(default=0, metadata={"min": 0, "max": MAX_SEED, "help": "synth: generator seed (fixed across "
                                                                     "retraining seeds)"})
+    synth_artifact: Literal["none", "hud_symbol"] = field(default="none", metadata={
+        "help": "synth: an artifact painted identically into every domain's image of a pose (hud_symbol: a "
+                "HUD-like symbol at a per-pose position; its pixels carry the shared_artifact concept); none: off"})
     crop_size: int = field(default=224, metadata={"min": 8, "max": 2048, "help": "crop side S in px (= model.img_size)"})
     patch: int = field(default=14, metadata={"min": 1, "max": 256, "help": "ViT patch side; the cue is patch//2 square"})
     margin: float = field(default=8.0, metadata={"min": 0, "max": 1024, "help": "BOGO margin around the runway, output px"})

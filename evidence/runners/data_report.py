@@ -133,10 +133,42 @@ def emit_split_independence(ctx, chosen: list[Sample]) -> None:
     )
 
 
-def emit_labels(ctx, cfg: DataConfig, chosen: list[Sample]) -> None:
+#: images of the test split whose concept maps the ``data.labels`` concept table reads
+CONCEPT_SAMPLE = 16
+
+
+def concept_shares(root: Path, chosen: list[Sample], legend, n_max: int = CONCEPT_SAMPLE
+                   ) -> tuple[list[str], np.ndarray, int, str]:
+    """Share of pixels each carried concept covers on an evenly spaced sample of the test split.
+
+    ``legend``: :func:`evidence.data.concept_maps.read_legend` of ``root`` (None: the maps are
+    derived from the labels). Returns (concept names, shares [C] float64, images read, split used);
+    the split is ``test`` when it has images, else every split.
+    """
+    from ..data.concept_maps import BIT, concept_map_for, concept_names_for, has_pose
+
+    pool = [s for s in chosen if s.split == "test"] or list(chosen)
+    split = "test" if pool and pool[0].split == "test" else "all"
+    pool = sorted(pool, key=lambda s: s.sample_id)
+    picked = [pool[int(i)] for i in np.unique(np.linspace(0, len(pool) - 1, min(n_max, len(pool))).round())] \
+        if pool else []
+    names = list(concept_names_for(legend, with_horizon=all(has_pose(s) for s in picked) if picked else False))
+    counts = np.zeros(len(names))
+    total = 0
+    for s in picked:
+        bits = concept_map_for(root, s, legend)
+        total += bits.size
+        for k, n in enumerate(names):
+            counts[k] += np.count_nonzero(bits & np.uint32(1 << BIT[n]))
+    return names, counts / max(total, 1), len(picked), split
+
+
+def emit_labels(ctx, cfg: DataConfig, chosen: list[Sample], concepts: dict | None = None) -> None:
     """``data.labels``: every runway label's corners against its image, and its quadrilateral's geometry.
 
     Counts in runway rows per domain and split (:func:`evidence.data.check.label_flags`).
+    ``concepts``: ``{"source", "names", "pixel_coverage", "shares", "n_images", "split"}``
+    (the per-pixel concepts the dataset carries, :func:`concept_shares`), or None.
     """
     from ..data.check import label_flags
 
@@ -166,6 +198,7 @@ def emit_labels(ctx, cfg: DataConfig, chosen: list[Sample]) -> None:
     tot = {k: sum(int(c[k]) for c in cells.values()) for k in keys + ["targets"]}
     invalid = tot["degenerate"] + tot["self_intersecting"]
     frac_t = 1.0 - tot["target_not_inside"] / max(tot["targets"], 1)
+    metrics_c, tables_c, text_c = _concept_parts(concepts)
     ctx.emit(
         id="data.labels",
         title="Label sanity: corners inside the image and runway geometry",
@@ -174,7 +207,7 @@ def emit_labels(ctx, cfg: DataConfig, chosen: list[Sample]) -> None:
                  f"(LARDv2 allows corners outside the image; those keypoints are invisible in every crop). "
                  f"Target runways fully inside: {frac_t:.1%}. Invalid geometry (area < 1 px^2 or crossing "
                  f"sides, i.e. corners out of order): {invalid}. Threshold edge above the far edge "
-                 f"(suspect ordering for a forward camera): {tot['threshold_above_far']}."),
+                 f"(suspect ordering for a forward camera): {tot['threshold_above_far']}.{text_c}"),
         objectives=["DM-02-SL"],
         metrics={
             "n_runways": metric(tot["runways"], "rows"),
@@ -184,11 +217,31 @@ def emit_labels(ctx, cfg: DataConfig, chosen: list[Sample]) -> None:
             "invalid_geometry": metric(invalid, "rows", higher_is_better=False,
                                        description="degenerate or self-intersecting corner quadrilaterals"),
             "threshold_above_far": metric(tot["threshold_above_far"], "rows", higher_is_better=False),
+            **metrics_c,
         },
         tables=[table("Label checks per domain and split", ["domain", "split"] + keys, rows,
                       note="inside = within [0, W) x [0, H); corners in geometric order TR, TL, BL, BR."),
-                table("Flagged labels (first 20)", ["row", "runway", "flags"], examples)],
+                table("Flagged labels (first 20)", ["row", "runway", "flags"], examples)] + tables_c,
     )
+
+
+def _concept_parts(concepts: dict | None) -> tuple[dict, list, str]:
+    """(metrics, tables, summary sentence) of the per-pixel concepts for ``data.labels``."""
+    if not concepts:
+        return {}, [], ""
+    from ..data.concept_maps import CONCEPT_FAMILY
+
+    how = ("concept maps written by the generator" if concepts["source"] == "maps"
+           else "derived from the labels (docs/concept-maps.md, Real LARD data)")
+    text = (f" Per-pixel concepts: {len(concepts['names'])} ({how}; a pixel counts when a concept covers at "
+            f"least {concepts['pixel_coverage']:.0%} of it).")
+    rows = [[n, CONCEPT_FAMILY[n], f"{100 * float(v):.3f}"] for n, v in zip(concepts["names"], concepts["shares"])]
+    note = (f"share of the pixels of {concepts['n_images']} images ({concepts['split']} split, evenly spaced "
+            f"by row id) on which the concept's bit is set")
+    return ({"n_concepts": metric(len(concepts["names"]), "concepts",
+                                  description=f"per-pixel concepts the dataset carries ({concepts['source']})")},
+            [table("Per-pixel concepts and the share of pixels each covers", ["concept", "family", "pixels %"],
+                   rows, note=note)], text)
 
 
 def emit_crops(ctx, cfg: DataConfig, chosen: list[Sample]) -> dict:
