@@ -33,7 +33,7 @@ from ..artifacts.figures import PNG_DPI
 from .base import pyplot
 
 #: smallest displayed side of one example tile, px (the crop window is enlarged by a whole factor to reach it)
-_TILE_PX = 120
+_TILE_PX = 140
 #: gap between tiles and the band for the label between the two rows, px of the mosaic
 _GAP_PX, _BAND_PX = 8, 8
 #: bins of the activation histogram
@@ -162,6 +162,17 @@ def image_tile(image: np.ndarray, plan, grid: int, patch: int, p: int, radius: i
     return tile.astype(np.uint8), rect, box[2] - box[0]
 
 
+def _outline(tile: np.ndarray, box) -> np.ndarray:
+    """``tile`` with a red frame 2 px wide on the edge of ``box`` (x, y, w, h in tile px), clipped to the tile."""
+    x0, y0 = int(round(box[0])), int(round(box[1]))
+    x1, y1 = int(round(box[0] + box[2])), int(round(box[1] + box[3]))
+    ring = np.zeros(tile.shape[:2], bool)
+    ring[max(y0 - 1, 0):max(y1 + 1, 0), max(x0 - 1, 0):max(x1 + 1, 0)] = True
+    ring[max(y0 + 1, 0):max(y1 - 1, 0), max(x0 + 1, 0):max(x1 - 1, 0)] = False
+    tile[ring] = (230, 0, 0)
+    return tile
+
+
 def read_views(ds, index: int):
     """The crop the model saw, its plan and the original image of dataset item ``index`` (one read)."""
     from ..data import crops as C
@@ -187,16 +198,15 @@ def caption(j, label, score, rank, review, concept: str, cfg, split: str) -> str
     also = f" and the tokens at the {qs}th percentiles of its nonzero |coefficient|" if cfg.quantiles else ""
     return (f"Atom {j} ({label}, reliance score {score:.3g}, rank {rank}), {concept}. Its top patches{also} on the "
             f"{split} split; upper row: in their {k}x{k}-patch context of the crop the model saw; lower row: the "
-            f"same place in the original image at its resolution ({m}x{m} patches); target outlined in red, hatched "
-            f"beyond the crop or image border. Below: its nonzero coefficients per domain (shared bins). {status}.")
+            f"same place in the original image at its resolution ({m}x{m} patches; in brackets the patch's side "
+            f"there); target outlined in red, hatched beyond the crop or image border. Below: its nonzero "
+            f"coefficients per domain (shared bins). {status}.")
 
 
 def atom_figure(j, label, score, rank, review, concept: str, stats, tokens: SplitTokens, codes, ds, index_of,
                 cfg) -> tuple[Any, list]:
     """The figure of atom ``j``; returns it and (row id, domain, patch, value) of each top patch shown."""
     plt = pyplot()
-    from matplotlib.patches import Rectangle
-
     examples, coef = atom_examples(j, stats, tokens, cfg.n_patches, cfg.quantiles)
     P, G = ds.patch, codes.grid
     full = (2 * cfg.context + 1) * P
@@ -204,7 +214,7 @@ def atom_figure(j, label, score, rank, review, concept: str, stats, tokens: Spli
     n = len(examples)
     width = n * side + (n - 1) * _GAP_PX + (_GAP_PX if cfg.quantiles and cfg.n_patches else 0)
     mosaic = np.full((2 * side + _BAND_PX, width, 3), 255, np.uint8)
-    boxes, labels, shown = [], [], []
+    labels, shown = [], []
     x = 0
     for r, ex in enumerate(examples):
         if r == cfg.n_patches and r:
@@ -218,13 +228,11 @@ def atom_figure(j, label, score, rank, review, concept: str, stats, tokens: Spli
                                     f"re-run the codes stage")
             crop, plan, img = read_views(ds, index_of[row_id])
             tile, box = crop_tile(crop, G, P, ex.patch, cfg.context, side)
-            mosaic[:side, x:x + side] = tile
-            boxes.append((x + box[0], box[1], box[2], box[3]))
+            mosaic[:side, x:x + side] = _outline(tile, box)
             tile, box, ppx = image_tile(img, plan, G, P, ex.patch, cfg.image_context, side)
-            mosaic[side + _BAND_PX:, x:x + side] = tile
-            boxes.append((x + box[0], side + _BAND_PX + box[1], box[2], box[3]))
+            mosaic[side + _BAND_PX:, x:x + side] = _outline(tile, box)
             dom = str(codes.domains[codes.image_domain[ex.image]])
-            labels.append((x, f"{ex.tag}: x = {ex.value:.3g}\n{row_id}\n{dom}, patch {ex.patch} = {ppx:.3g} px"))
+            labels.append((x, f"{ex.tag}: x = {ex.value:.3g}\n{dom}, patch {ex.patch} ({ppx:.3g} px)\n{row_id}"))
             if r < cfg.n_patches:
                 shown.append((row_id, dom, ex.patch, ex.value))
         x += side + _GAP_PX
@@ -238,10 +246,8 @@ def atom_figure(j, label, score, rank, review, concept: str, stats, tokens: Spli
     ax = fig.add_axes((0.2 / fw, (fh - sum(heights[:3])) / fh, mw / fw, mh / fh))
     ax.imshow(mosaic, interpolation="nearest")
     ax.set_axis_off()
-    for bx, by, bw, bh in boxes:
-        ax.add_patch(Rectangle((bx - 0.5, by - 0.5), bw, bh, fill=False, edgecolor="red", linewidth=1.5))
     for lx, text in labels:
-        ax.text(lx + side / 2, -4, text, ha="center", va="bottom", fontsize=6.5)
+        ax.text(lx + side / 2, -4, text, ha="center", va="bottom", fontsize=6)
     _histogram(fig.add_axes((0.6 / fw, heights[5] / fh, min(6.0, mw - 1.6) / fw, heights[4] / fh)), coef, tokens, codes, examples[cfg.n_patches:])
     status = f"{review.disposition} ({review.reviewer}, {review.date})" if review else "awaiting review"
     fig.suptitle(f"atom {j}: {label}, reliance score {score:.3g} (rank {rank}) - {status}\n{concept}", fontsize=9,
@@ -267,4 +273,6 @@ def _histogram(ax, coef: np.ndarray, tokens: SplitTokens, codes, quantile_exampl
     ax.set_xlabel("coefficient x_j (nonzero tokens of the split)", fontsize=7)
     ax.set_ylabel("tokens", fontsize=7)
     ax.tick_params(labelsize=6)
+    ax.locator_params(axis="x", nbins=5)
+    ax.locator_params(axis="y", nbins=3)
     ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
