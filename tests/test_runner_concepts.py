@@ -132,8 +132,8 @@ def test_artifact_reader_refuses_inconsistent_labels(tmp_path, pipeline, one_thr
     ctx, _ = _run(tmp_path, pipeline["dirs"], {"n_bootstrap": 3}, name="c3")
     labels = read_concept_labels(ctx.out_dir)
     path = ctx.out_dir / "atom_concepts.npz"
-    keys = ("names", "family", "presence", "n_present", "n_fires", "iou", "best", "best_iou", "best_iou_ci", "best_agreement",
-            "precision", "grounded", "min_iou", "n_resamples", "split", "n_tokens")
+    keys = ("names", "family", "presence", "n_present", "n_fires", "iou", "best", "best_iou", "best_iou_ci",
+            "best_agreement", "precision", "grounded", "min_iou", "n_resamples", "split", "n_tokens")
     d = read_npz(path, "x", keys, "concepts")
     bad = tmp_path / "bad.npz"
     for key, value, msg in (("grounded", ~d["grounded"], "grounded"), ("best", np.full_like(d["best"], 99), "best"),

@@ -110,7 +110,8 @@ class ConceptsRunner(Runner):
         boot = bootstrap_best_iou(tables, weights, cfg.level)
         labels = ConceptLabels(
             names=np.array(tc.names), family=np.array(tc.family), presence=tc.presence,
-            n_present=tc.present.sum(0).astype(np.int64), n_fires=ciou.atom_count, iou=ciou.iou, best=ciou.best, best_iou=ciou.best_iou,
+            n_present=tc.present.sum(0).astype(np.int64), n_fires=ciou.atom_count, iou=ciou.iou, best=ciou.best,
+            best_iou=ciou.best_iou,
             best_iou_ci=np.clip(boot.ci, 0.0, 1.0), best_agreement=boot.agreement, precision=ciou.precision,
             grounded=(ciou.best >= 0) & (ciou.best_iou >= cfg.min_iou), min_iou=cfg.min_iou,
             n_resamples=cfg.n_bootstrap, split=split, n_tokens=int(tc.tokens.size))

@@ -140,8 +140,8 @@ def _figure(ctx, labels, atoms: np.ndarray, label_names, scores) -> dict:
     ax.set_xticks(range(len(labels.names)))
     ax.set_xticklabels([str(s) for s in labels.names], rotation=60, ha="right", fontsize=7)
     ax.set_yticks(range(atoms.size))
-    ax.set_yticklabels([f"{int(j)} ({'C' if label_names[j] == CONTENTFUL else 'S' if label_names[j] == STYLISTIC else '-'})"
-                        for j in atoms], fontsize=7)
+    mark = {CONTENTFUL: "C", STYLISTIC: "S"}
+    ax.set_yticklabels([f"{int(j)} ({mark.get(str(label_names[j]), '-')})" for j in atoms], fontsize=7)
     for r, j in enumerate(atoms):
         if labels.grounded[j]:
             ax.plot(labels.best[j], r, marker="o", markersize=4, markerfacecolor="none", markeredgecolor="red")
