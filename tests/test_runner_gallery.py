@@ -245,7 +245,7 @@ def test_figures_show_the_quantile_tokens_of_the_stored_codes(tmp_path, pipeline
         assert [e.tag for e in examples[:2] if e] == ["top 1", "top 2"][:sum(e is not None for e in examples[:2])]
     caps = [f["caption"] for f in item["figures"]]
     assert all("25, 50, 90, 100th percentiles of its nonzero |coefficient|" in c for c in caps)
-    assert all("original image at its resolution (5x5 patches)" in c for c in caps)
+    assert all("original image at its resolution (5x5 patches;" in c for c in caps)
     assert all("concepts not computed" in c for c in caps)  # no concepts stage upstream
     for f in item["figures"]:
         assert (ctx.out_dir / f["path"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -286,10 +286,10 @@ def _labels(K, grounded_atom, other_atom):
     best_iou = np.where(best >= 0, iou.max(1), 0.0)
     ci = np.zeros((K, 2))
     ci[grounded_atom], ci[other_atom] = (0.28, 0.34), (0.01, 0.08)
-    precision = np.where(best >= 0, 0.6, np.nan)
+    precision = np.where(best >= 0, 0.6, 0.0)  # every atom fires on 10 tokens; 0 where it overlaps no concept
     return cl, cl.ConceptLabels(
         names=names, family=np.array(["runway", "runway", "background"]), presence=np.full(3, 0.1),
-        n_present=np.array([5, 5, 5]), iou=iou, best=best, best_iou=best_iou, best_iou_ci=ci,
+        n_present=np.array([5, 5, 5]), n_fires=np.full(K, 10), iou=iou, best=best, best_iou=best_iou, best_iou_ci=ci,
         best_agreement=np.where(best >= 0, 1.0, np.nan), precision=precision, grounded=best_iou >= 0.2,
         min_iou=0.2, n_resamples=10, split="val", n_tokens=100)
 
