@@ -224,7 +224,7 @@ def _method(cfg: GalleryConfig, split: str) -> str:
 
 
 def _panels(j, stats, codes, n: int) -> list[tuple[str, int, float]]:
-    """(image row id, patch, coefficient) of the panels :func:`.gallery_figures.atom_figure` shows as top patches for atom ``j``, in order."""
+    """(image row id, patch, coefficient) of the top patches :func:`.gallery_figures.atom_figure` shows for ``j``."""
     return [(str(codes.row_ids[img]), int(stats.top_patch[j, r]), float(stats.top_val[j, r]))
             for r in range(min(n, stats.n_viz)) for img in [int(stats.top_image[j, r])] if img >= 0]
 
