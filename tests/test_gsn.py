@@ -140,7 +140,9 @@ def test_overlay_text_prints_where_the_svg_text_prints(argument, tmp_path):
             assert abs(float(y0) - float(y1)) < 0.25, word  # the same baseline
             # where each line starts (SVG text advances letter by letter, so later words drift by a point)
             if previous is None or float(x0) < previous or abs(float(y0) - previous_y) > 1:
-                assert abs(float(x0) - float(x1)) < 0.3, word
+                # 0.47 pt measured for a bold label with Debian 12's pango and harfbuzz of 2026-12-25 (0.3 before):
+                # the shaping differs by a fraction of a glyph, a misplaced line is off by several points
+                assert abs(float(x0) - float(x1)) < 0.6, word
             previous, previous_y = float(x0), float(y0)
 
 

@@ -73,7 +73,7 @@ def print_overlay(svg: str) -> str:
         top = y * s - _BASELINE_EM * size - (step - size) / 2 * (len(lines) > 1)
         style = f"top:{top:.2f}pt;"
         if len(lines) > 1:
-            style += f"line-height:{step:.2f}pt;"
+            style += f"line-height:{step:.3f}pt;"  # 3 places: line i is i steps down, errors add up
         if anchor == "middle":  # a box centred on x, wide enough for any label
             style += f"left:{x * s - 120:.2f}pt;width:240pt;text-align:center;"
         else:
