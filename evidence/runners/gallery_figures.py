@@ -14,8 +14,9 @@ Each figure holds, for one atom, a row of examples and a histogram:
 * in the title and caption the concept the concepts stage grounds it in, when that stage
   is upstream.
 
-All examples of a figure are drawn into one image (one ``imshow``), which keeps a figure
-at a few tenths of a second: an axes per example costs about three times as much.
+All examples of a figure are drawn into one image (one ``imshow``, the outlines painted
+into it), which keeps a figure at a few tenths of a second of CPU: 16 examples as one
+axes each took 0.9 s a figure against 0.6 s as one image, on the same machine.
 """
 
 from __future__ import annotations
@@ -248,7 +249,8 @@ def atom_figure(j, label, score, rank, review, concept: str, stats, tokens: Spli
     ax.set_axis_off()
     for lx, text in labels:
         ax.text(lx + side / 2, -4, text, ha="center", va="bottom", fontsize=6)
-    _histogram(fig.add_axes((0.6 / fw, heights[5] / fh, min(6.0, mw - 1.6) / fw, heights[4] / fh)), coef, tokens, codes, examples[cfg.n_patches:])
+    hist = fig.add_axes((0.6 / fw, heights[5] / fh, min(6.0, mw - 1.6) / fw, heights[4] / fh))
+    _histogram(hist, coef, tokens, codes, examples[cfg.n_patches:])
     status = f"{review.disposition} ({review.reviewer}, {review.date})" if review else "awaiting review"
     fig.suptitle(f"atom {j}: {label}, reliance score {score:.3g} (rank {rank}) - {status}\n{concept}", fontsize=9,
                  y=1 - 0.05 / fh, va="top")
