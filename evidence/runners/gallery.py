@@ -6,7 +6,9 @@ the largest coefficients on the codes stage's gallery split (``AtomStats.top_*``
 shown inside their ``(2 context + 1)``-patch neighbourhood of the BOGO crop the model
 saw, the target patch outlined in red, each labelled with its image id, domain and
 coefficient (docs/method.md, Galleries). One PNG per atom, enlarged by pixel
-repetition so that nothing is blurred.
+repetition so that nothing is blurred; the figures (with the activation-quantile
+examples, the original-image views, the per-domain histogram and the atom's concept)
+are drawn by :mod:`evidence.runners.gallery_figures`.
 
 A reviewer records a judgement of each atom in ``reviews.yaml`` (``gallery.reviews``,
 relative to the config file; the README shows an example)::
@@ -216,7 +218,12 @@ def _method(cfg: GalleryConfig, split: str) -> str:
             f"content_style stage) or listed in gallery.atoms. For each, the codes stage's top coefficients x_j on the "
             f"{split} split give (image, patch); the patch is shown in the BOGO crop the model saw, with "
             f"{cfg.context} patch(es) of context on each side, cut (not shifted) at the crop border, enlarged by "
-            f"repeating pixels (no interpolation). A disposition (accepted / rejected / unclear) is one reviewer's "
+            f"repeating pixels (no interpolation), and below it in the original image at its resolution "
+            f"({cfg.image_context} patch(es) of context, mapped back through the crop's downscale and position). "
+            f"Beside the top patches: the tokens at the {', '.join(f'{q:g}' for q in cfg.quantiles) or 'no'} "
+            f"percentile(s) of the atom's nonzero |x_j| on the split (nearest rank), and a histogram of its nonzero "
+            f"coefficients per domain; the concept it is grounded in when the concepts stage is upstream. A "
+            f"disposition (accepted / rejected / unclear) is one reviewer's "
             f"judgement of whether the atom's patches show what its class says (runway structure for contentful, "
             f"domain appearance for stylistic); it records the fingerprint (sha256 of the atom's dictionary column and "
             f"of its panels) of what was judged, and is suspect once either differs from the atom's now, since "
