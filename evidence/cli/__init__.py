@@ -17,7 +17,7 @@ from ..errors import UserError
 
 #: command modules, each adding its sub-commands with ``add_commands(subparsers)``, in help order
 COMMAND_MODULES = ("evidence.cli.run", "evidence.cli.bundle", "evidence.cli.data", "evidence.cli.training",
-                   "evidence.cli.monitor", "evidence.cli.signing", "evidence.cli.summary",
+                   "evidence.cli.model", "evidence.cli.monitor", "evidence.cli.signing", "evidence.cli.summary",
                    "evidence.cli.seeds", "evidence.cli.diff", "evidence.cli.argument", "evidence.cli.review")
 
 
