@@ -43,7 +43,8 @@ def _read(path):
 def test_layout_counts_and_summary(dataset):
     out, summary, messages = dataset
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["images", "synth_summary.json"] + [f"metadata_synth_{s}.csv" for s in SPLITS])
+        ["images", "concepts", "concept_maps.json", "synth_summary.json"]
+        + [f"metadata_synth_{s}.csv" for s in SPLITS])
     total = 0
     for s in SPLITS:
         assert Path(summary["csv"][s]) == out / f"metadata_synth_{s}.csv"
@@ -51,6 +52,7 @@ def test_layout_counts_and_summary(dataset):
             n = summary["counts"][s][d]
             assert n >= 1
             assert len(list((out / "images" / s / d).glob("*.png"))) == n
+            assert len(list((out / "concepts" / s / d).glob("*.png"))) == n  # a concept map per image
             total += n
     assert all(sum(summary["counts"][s][d] for s in SPLITS) == N for d in DOMAINS)
     assert total == N * len(DOMAINS)

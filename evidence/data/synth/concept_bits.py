@@ -56,6 +56,7 @@ class ConceptSink:
         self.strip_half = np.zeros((h2, w2), dtype=np.float32)
         self.strip_box: list[int] | None = None  # half-res rows / cols [r0, r1, c0, c1] the strips touch
         self.cloud_half = np.zeros((h2, w2), dtype=np.float32) if clouds else None
+        self.cloud_rows = 0
 
     def _or(self, name: str, cond: np.ndarray, block: tuple[slice, slice] = (slice(None), slice(None))) -> None:
         bits = self.bits[block]
@@ -74,6 +75,7 @@ class ConceptSink:
         """Record the cloud cover (s1, w2) float32 in [0, 1] of the half-res sky rows ``:s1``."""
         if self.cloud_half is not None:
             self.cloud_half[:s1] = cover
+            self.cloud_rows = s1
 
     def runway(self, r0: int, c0: int, idx: tuple[np.ndarray, np.ndarray], rc: np.ndarray, target: bool,
                rubber: np.ndarray, marks: dict[str, np.ndarray]) -> None:
@@ -128,8 +130,7 @@ class ConceptSink:
         # strips' block no runway lies either (each runway lies inside its strip)
         if self.strip_box is not None:
             r0, r1, c0, c1 = self.strip_box
-            blk = (slice(2 * r0, min(H, 2 * r1)), slice(2 * c0, min(W, 2 * c1)))
-            strip = cv2.resize(self.strip_half, (W, H), interpolation=cv2.INTER_LINEAR)[blk]
+            blk, strip = _upsampled_block(self.strip_half, r0, r1, c0, c1, W, H)
         elif self.runway_any.any():
             blk, strip = (slice(None), slice(None)), np.zeros((H, W), np.float32)
         else:
@@ -139,9 +140,9 @@ class ConceptSink:
             bits[blk] &= ~_U(1 << BIT["ground"])
             self._or("airfield_strip", (bl * np.maximum(strip - rw, np.float32(0.0))) >= thr, blk)
             self._or("ground", (bl * (np.float32(1.0) - np.maximum(strip, rw))) >= thr, blk)
-        if self.cloud_half is not None:
-            cl = cv2.resize(self.cloud_half, (W, H), interpolation=cv2.INTER_LINEAR)
-            self._or("clouds", (cl * alpha) >= thr)
+        if self.cloud_half is not None and self.cloud_rows:
+            cblk, cl = _upsampled_block(self.cloud_half, 0, self.cloud_rows, 0, self.cloud_half.shape[1], W, H)
+            self._or("clouds", (cl * alpha[cblk]) >= thr, cblk)
         r = corner_radius_px(W)
         for name, c in zip(CORNERS, np.asarray(corners, dtype=np.float64)):
             blk = disc_block(c, r, W, H)
@@ -167,3 +168,20 @@ def _row_ends(M: np.ndarray, W: int, H: int) -> tuple[np.ndarray, np.ndarray] | 
     d0 = f32(M[2, 0] / gz) * f32(0.5) + rest
     d1 = f32(M[2, 0] / gz) * f32(W - 0.5) + rest
     return np.minimum(d0, d1), np.maximum(d0, d1)
+
+
+def _upsampled_block(half: np.ndarray, r0: int, r1: int, c0: int, c1: int, W: int, H: int
+                     ) -> tuple[tuple[slice, slice], np.ndarray]:
+    """The full-res block of half-res rows ``r0:r1``, cols ``c0:c1`` and its bilinear upsampling.
+
+    Equal to ``cv2.resize(half, (W, H))`` on that block: for even sizes only the block and
+    one half-res sample around it are resampled (bilinear reads one neighbour each side).
+    """
+    blk = (slice(2 * r0, min(H, 2 * r1)), slice(2 * c0, min(W, 2 * c1)))
+    h2, w2 = half.shape
+    if W != 2 * w2 or H != 2 * h2:
+        return blk, cv2.resize(half, (W, H), interpolation=cv2.INTER_LINEAR)[blk]
+    e0, e1, f0, f1 = max(0, r0 - 1), min(h2, r1 + 1), max(0, c0 - 1), min(w2, c1 + 1)
+    up = cv2.resize(half[e0:e1, f0:f1], (2 * (f1 - f0), 2 * (e1 - e0)), interpolation=cv2.INTER_LINEAR)
+    return blk, up[2 * (r0 - e0):2 * (r0 - e0) + (blk[0].stop - blk[0].start),
+                   2 * (c0 - f0):2 * (c0 - f0) + (blk[1].stop - blk[1].start)]

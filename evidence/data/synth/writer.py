@@ -27,6 +27,8 @@ import csv
 import io
 import shutil
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -234,20 +236,43 @@ def _write_images(out_dir: Path, specs: list[ItemSpec], progress: Callable[[str]
     t0 = time.perf_counter()
     step = max(1, len(specs) // 100)
     made: set[Path] = set()
-    for k, spec in enumerate(specs):
-        scene = render_item(spec, with_mask=False, concepts=True, artifact=artifact)
-        rel = f"images/{spec.split}/{spec.domain}/{item_uuid(spec)}.png"
-        path = out_dir / rel
-        if path.parent not in made:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            (out_dir / "concepts" / spec.split / spec.domain).mkdir(parents=True, exist_ok=True)
-            made.add(path.parent)
-        _write_png(path, scene.image)
-        # like the images: no fsync, the CSVs written last publish them
-        write_bytes_atomic(out_dir / "concepts" / spec.split / spec.domain / path.name,
-                           encode_concept_map(scene.concepts), sync=False)
-        rows[spec.split].extend(csv_rows(spec, scene, rel))
-        counts[spec.split][spec.domain] += 1
-        if progress is not None and ((k + 1) % step == 0 or k + 1 == len(specs)):
-            progress(_bar(k + 1, len(specs), t0))
+    # PNG encoding and writing run on one worker thread (zlib and OpenCV release the GIL) while
+    # the next image renders; leaving the `with` waits for every write, so a failure's clean-up
+    # (generate_dataset) never races a write still under way
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending: deque = deque()
+        for k, spec in enumerate(specs):
+            _write_one(out_dir, spec, made, pool, pending, rows, counts, artifact)
+            while len(pending) > _MAX_PENDING:
+                pending.popleft().result()
+            if progress is not None and ((k + 1) % step == 0 or k + 1 == len(specs)):
+                progress(_bar(k + 1, len(specs), t0))
+        while pending:
+            pending.popleft().result()
     return rows, counts
+
+
+#: rendered images waiting for the writer thread at most (bounds the memory they hold)
+_MAX_PENDING = 4
+
+
+def _write_files(path: Path, image: np.ndarray, concept_path: Path, concepts: np.ndarray) -> None:
+    """Encode and write one image and its concept map (the writer thread's work)."""
+    _write_png(path, image)
+    # like the images: no fsync, the CSVs written last publish them
+    write_bytes_atomic(concept_path, encode_concept_map(concepts), sync=False)
+
+
+def _write_one(out_dir: Path, spec: ItemSpec, made: set, pool, pending: deque, rows, counts, artifact: str) -> None:
+    """Render one item, queue its files on the writer thread, record its CSV rows."""
+    scene = render_item(spec, with_mask=False, concepts=True, artifact=artifact)
+    rel = f"images/{spec.split}/{spec.domain}/{item_uuid(spec)}.png"
+    path = out_dir / rel
+    cdir = out_dir / "concepts" / spec.split / spec.domain
+    if path.parent not in made:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cdir.mkdir(parents=True, exist_ok=True)
+        made.add(path.parent)
+    pending.append(pool.submit(_write_files, path, scene.image, cdir / path.name, scene.concepts))
+    rows[spec.split].extend(csv_rows(spec, scene, rel))
+    counts[spec.split][spec.domain] += 1
