@@ -26,6 +26,8 @@ import numpy as np
 from ..validation import SPARSE as check, SparseInputError
 from . import _kernels
 from ._parallel import default_threads, matmul, worker_pool
+from ._merge import merge_duplicates
+from .backend import resolve_backend, check_device
 
 #: rows per chunk: one GEMM C = Z_chunk @ D per chunk (chunk x K), whose rows are then
 #: split across worker threads for the k elementwise steps (numpy releases the GIL)
@@ -40,6 +42,20 @@ _BLOCK_ROWS = 8192
 _STEP_ROWS = 512
 
 CODERS = ("mp", "omp")
+
+
+def make_coder(D: np.ndarray, k: int, method: str, dtype, backend: str = "auto", device: str = "cpu"):
+    """An encoder of dictionary ``D`` [d, K] at ``k`` non-zeros on the resolved backend.
+
+    ``backend``/``device`` as in :func:`evidence.sparse.backend.resolve_backend`. Returns an
+    object with ``encode(Z [n, d], chunk_size, energy=False)`` and ``D``: :class:`_Coder`
+    (numpy + numba) or :class:`evidence.sparse.torch_engine.TorchCoder` (torch).
+    """
+    if resolve_backend(backend, device, method, dtype) == "torch":
+        from .torch_engine import TorchCoder
+
+        return TorchCoder(D, k, check_device(device))
+    return _Coder(D, k, method, dtype)
 
 
 class _Coder:
@@ -221,52 +237,6 @@ class _Coder:
         return idx, values, np.einsum("ij,ij->i", y, y)
 
 
-def merge_duplicates(indices: np.ndarray, values: np.ndarray, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:
-    """Merge repeated atoms of each row and pad with unused atoms of value 0.
-
-    Matching pursuit may pick the same atom again (standard MP); its coefficients
-    add up. Output rows keep their first-selection order, distinct atoms first, then
-    pads: the smallest atom indices not used by the row, with value exactly 0.
-
-    indices [n, k] int, values [n, k] -> (indices [n, k] int64, values [n, k]).
-    """
-    n, k = indices.shape
-    idx = indices.astype(np.int64, copy=True)
-    val = values.copy()
-    # only the (few) rows with a repeat need work: equal neighbours once sorted
-    srt = np.sort(idx, axis=1)
-    rows = np.flatnonzero((srt[:, 1:] == srt[:, :-1]).any(axis=1))
-    if not rows.size:
-        return idx, val
-    ri, rv = idx[rows], val[rows]
-    rd = np.zeros(ri.shape, dtype=bool)
-    for t in range(1, k):
-        for s in range(t):
-            same = (ri[:, t] == ri[:, s]) & ~rd[:, s] & ~rd[:, t]
-            if same.any():
-                rv[same, s] += rv[same, t]
-                rd[same, t] = True
-    # distinct atoms first (stable), pads after
-    order = np.argsort(rd, axis=1, kind="stable")
-    ri = np.take_along_axis(ri, order, axis=1)
-    rv = np.take_along_axis(rv, order, axis=1)
-    rd = np.take_along_axis(rd, order, axis=1)
-    # pad candidates 0..min(K, 2k)-1: a row with p pads uses k-p distinct atoms, so at
-    # least min(K, 2k) - (k - p) >= p candidates are free (K >= k is checked upstream)
-    cand = np.arange(min(n_atoms, 2 * k))
-    used = ((ri[:, :, None] == cand[None, None, :]) & ~rd[:, :, None]).any(axis=1)  # [r, c]
-    free_rank = np.where(used, -1, np.cumsum(~used, axis=1) - 1)  # p-th free candidate has rank p
-    n_pad = rd.sum(axis=1)
-    for p in range(int(n_pad.max())):
-        sel = np.flatnonzero(n_pad > p)
-        slot = k - n_pad[sel] + p  # pads occupy the last n_pad slots of each row
-        choice = cand[(free_rank[sel] == p).argmax(axis=1)]
-        ri[sel, slot] = choice
-        rv[sel, slot] = 0
-    idx[rows], val[rows] = ri, rv
-    return idx, val
-
-
 def _prepare(Z, D, k, name: str, chunk_size: int):
     D = check.dictionary(D, "D")
     Z = check.float_matrix(Z, "Z", n_cols=D.shape[0], cols_name="d", allow_empty=True)
@@ -277,7 +247,8 @@ def _prepare(Z, D, k, name: str, chunk_size: int):
     return Z.astype(dtype, copy=False), D, k, dtype
 
 
-def matching_pursuit(Z, D, k: int, *, chunk_size: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
+def matching_pursuit(Z, D, k: int, *, chunk_size: int = DEFAULT_CHUNK, backend: str = "auto",
+                     device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
     """Matching pursuit codes of the rows of ``Z`` with ``k`` steps.
 
     Z [n, d] float; D [d, K] unit-norm columns; returns ``(indices [n, k] int64,
@@ -289,9 +260,12 @@ def matching_pursuit(Z, D, k: int, *, chunk_size: int = DEFAULT_CHUNK) -> tuple[
     atoms are merged (coefficients summed) and the freed slots padded with value 0
     (see :func:`merge_duplicates`). On an orthonormal dictionary this is the exact
     projection onto the ``k`` atoms of largest ``|D^T z|``.
+
+    ``backend`` / ``device``: see :mod:`evidence.sparse.backend` (``auto`` on ``cpu`` is
+    the numpy + numba path; float32 on a CUDA device runs the torch path there).
     """
     Z, D, k, dtype = _prepare(Z, D, k, "matching_pursuit", chunk_size)
-    return _Coder(D, k, "mp", dtype).encode(Z, chunk_size)
+    return make_coder(D, k, "mp", dtype, backend, device).encode(Z, chunk_size)
 
 
 def omp(Z, D, k: int, *, chunk_size: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
@@ -306,10 +280,11 @@ def omp(Z, D, k: int, *, chunk_size: int = DEFAULT_CHUNK) -> tuple[np.ndarray, n
     return _Coder(D, k, "omp", dtype).encode(Z, chunk_size)
 
 
-def sparse_encode(Z, D, k: int, coder: str = "mp", *, chunk_size: int = DEFAULT_CHUNK):
-    """:func:`matching_pursuit` (``coder="mp"``) or :func:`omp` (``coder="omp"``)."""
+def sparse_encode(Z, D, k: int, coder: str = "mp", *, chunk_size: int = DEFAULT_CHUNK, backend: str = "auto",
+                  device: str = "cpu"):
+    """:func:`matching_pursuit` (``coder="mp"``, on ``backend``/``device``) or :func:`omp` (numpy)."""
     if check.option(coder, "coder", CODERS) == "mp":
-        return matching_pursuit(Z, D, k, chunk_size=chunk_size)
+        return matching_pursuit(Z, D, k, chunk_size=chunk_size, backend=backend, device=device)
     return omp(Z, D, k, chunk_size=chunk_size)
 
 

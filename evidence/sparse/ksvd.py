@@ -46,7 +46,9 @@ import numpy as np
 
 from ..validation import SPARSE as check, Interval, Options, SparseInputError
 from ._parallel import default_threads, matmul, worker_pool
-from .coding import CODERS, DEFAULT_CHUNK, _Coder, variance_explained
+from .backend import resolve_backend
+from .coding import CODERS, DEFAULT_CHUNK, make_coder, variance_explained
+from .torch_engine import atom_update
 
 _DISTINCT_COS = 1.0 - 1e-6
 #: two atoms closer than this explain one direction twice; one of them is re-seeded
@@ -69,6 +71,13 @@ class KSVD:
         chunk_size: rows per encoding chunk (memory bound of the coder).
         record_after: also record each batch's VE after its update (``ve_after``);
             costs two extra GEMMs per batch and does not change the dictionary.
+        backend: "auto", "numpy" or "torch" (:mod:`evidence.sparse.backend`): with
+            "auto", MP coding and the one-group atom update run in torch on a CUDA
+            ``device`` and on the numpy + numba path on the CPU. OMP coding and the
+            Gauss-Seidel groups (``atom_groups > 1``) always run on the numpy path.
+        device: torch device of the torch backend ("cpu", "cuda", "cuda:N").
+            ``backend`` and ``device`` say where the fit runs, not what it computes, so
+            they are not in :meth:`get_params` (nor in the history written from it).
 
     Attributes after :meth:`fit`:
         dictionary_: [d, K] float32, unit-norm columns.
@@ -80,11 +89,13 @@ class KSVD:
         reseed_counts_: [K] int, how often each atom was re-seeded.
         n_reseeded_: total re-seeds; n_random_init_: atoms initialised at random.
         n_features_in_: d. fit_seconds_: wall time of the fit.
+        backend_: the backend that ran ("numpy" or "torch").
     """
 
     def __init__(self, n_atoms: int = 512, nnz: int = 8, batch_size: int = 8192, epochs: int = 3,
                  coder: str = "mp", seed: int = 0, atom_groups: int = 1,
-                 chunk_size: int = DEFAULT_CHUNK, record_after: bool = False) -> None:
+                 chunk_size: int = DEFAULT_CHUNK, record_after: bool = False, backend: str = "auto",
+                 device: str = "cpu") -> None:
         self.n_atoms = n_atoms
         self.nnz = nnz
         self.batch_size = batch_size
@@ -94,6 +105,8 @@ class KSVD:
         self.atom_groups = atom_groups
         self.chunk_size = chunk_size
         self.record_after = record_after
+        self.backend = backend
+        self.device = device
 
     def get_params(self) -> dict:
         """Constructor parameters as given (scikit-learn convention)."""
@@ -120,6 +133,7 @@ class KSVD:
     def fit(self, Z, y=None) -> "KSVD":
         """Learn the dictionary from ``Z`` [n, d] (finite floats; float32 internally). Returns self."""
         self._check_params()
+        self.backend_ = resolve_backend(self.backend, self.device, self.coder, np.float32)
         Z = check.float_matrix(Z, "Z", dtype=np.float32)
         t0 = time.perf_counter()
         n, d = Z.shape
@@ -191,9 +205,11 @@ class KSVD:
         """
         m = Zb.shape[0]
         K = D.shape[1]
-        coder = _Coder(D, k, self.coder, np.float32)
+        backend = resolve_backend(self.backend, self.device, self.coder, np.float32)
+        coder = make_coder(D, k, self.coder, np.float32, backend, self.device)
         idx, val, energy = coder.encode(Zb, int(self.chunk_size), energy=True)
         n_groups = int(self.atom_groups)
+        on_torch = backend == "torch" and n_groups == 1
         # the updated codes are consumed only by the next group (Gauss-Seidel) or by the
         # after-update VE; with one group and no record they would be computed for nothing
         need_codes = n_groups > 1 or bool(self.record_after)
@@ -202,7 +218,10 @@ class KSVD:
         res_ss = np.maximum(zss - energy, 0.0)
         # the code products Z^T X [K, d] and X^T X [K, K] off its diagonal, and the column
         # sums of the batch (compiled, one pass over the codes and rows)
-        ZtX, off, colsum = _code_products(idx, val, Zb, K)
+        if on_torch:  # the update forms R itself (torch_engine.atom_update); only the mean is needed here
+            colsum = Zb.sum(axis=0, dtype=np.float64)
+        else:
+            ZtX, off, colsum = _code_products(idx, val, Zb, K)
         mean = colsum / m
         total = float(zss.sum())
         den = total - m * float(mean @ mean)  # ||Zb - mean||_F^2
@@ -224,12 +243,18 @@ class KSVD:
         sq_all = np.bincount(idx.ravel(), weights=(val.astype(np.float64) ** 2).ravel(), minlength=K)
         # codes as a CSR matrix [m, K] (k non-zeros per row): products with it cost m*k*d
         # instead of dense GEMMs' m*K*d; a dense copy only for the Gauss-Seidel groups
-        Xs = _csr(idx, val, K) if need_codes else None
-        R = Zb - Xs @ Dt if need_codes else None  # residual [m, d]
+        Xs = _csr(idx, val, K) if need_codes and not on_torch else None
+        R = Zb - Xs @ Dt if Xs is not None else None  # residual [m, d]
         X = Xs.toarray() if n_groups > 1 else None
         groups = [np.arange(K)] if n_groups == 1 else np.array_split(np.arange(K), n_groups)
         D_new = D.copy()
         new_val = val.copy()
+        if on_torch:
+            # the same step as batched GEMMs on the device (no CSR products, no float64 GEMM)
+            D_new, upd_codes = atom_update(Zb, idx, val, D, used_counts > 0, self.device, codes=need_codes)
+            if need_codes:
+                new_val = upd_codes
+            groups = []
         for g in groups:
             Xg = Xs if n_groups == 1 else X[:, g]
             # U[:, j] = E_j x_j = R_w^T x_{j,w} + d_j ||x_j||^2 for every atom of the group, [d, |g|]
@@ -301,7 +326,8 @@ class KSVD:
         """
         self._check_fitted()
         Z = check.float_matrix(Z, "Z", n_cols=self.n_features_in_, dtype=np.float32, allow_empty=True)
-        return _Coder(self.dictionary_, int(self.nnz), self.coder, np.float32).encode(Z, int(self.chunk_size))
+        return make_coder(self.dictionary_, int(self.nnz), self.coder, np.float32, self.backend,
+                          self.device).encode(Z, int(self.chunk_size))
 
     def score(self, Z) -> float:
         """Variance explained of ``Z`` [n, d] by :meth:`transform` codes (higher is better)."""

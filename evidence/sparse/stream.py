@@ -32,7 +32,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from ..validation import SPARSE as check, Options, SparseInputError
-from .coding import CODERS, DEFAULT_CHUNK, _Coder
+from .coding import CODERS, DEFAULT_CHUNK, make_coder
 
 _INDEX_DTYPES = ("int64", "int32", "uint16")
 _VALUE_DTYPES = ("float32", "float16")
@@ -57,13 +57,16 @@ class StreamingEncoder:
             only as they fill), so :meth:`codes` needs no consolidation copy.
         track_fit: accumulate the reconstruction sums of :meth:`variance_explained`
             (one extra gather-and-add of k atoms per token).
+        backend / device: where the coding runs (:mod:`evidence.sparse.backend`; "auto"
+            codes float32 MP with torch on a CUDA device, on the numpy path on the CPU).
+            The statistics are kept in numpy either way.
     """
 
     def __init__(self, dictionary, nnz: int, domains: Sequence[str] | int = 1, *, coder: str = "mp",
                  top_k: int = 4, top_by: str = "value", store_codes: bool = False,
                  index_dtype: str = "int64", value_dtype: str = "float32",
                  chunk_size: int = DEFAULT_CHUNK, block_tokens: int = 1 << 18,
-                 track_fit: bool = False) -> None:
+                 track_fit: bool = False, backend: str = "auto", device: str = "cpu") -> None:
         D = check.dictionary(dictionary, "dictionary", dtype=np.float32)
         self.d, self.K = D.shape
         self.nnz = check.integer(nnz, "nnz", min_value=1, max_value=self.K)
@@ -86,7 +89,7 @@ class StreamingEncoder:
         self.value_dtype = np.dtype(value_dtype)
         self.chunk_size = check.integer(chunk_size, "chunk_size", min_value=1)
         self._block_tokens = check.integer(block_tokens, "block_tokens", min_value=1)
-        self._coder = _Coder(D, self.nnz, coder, np.float32)
+        self._coder = make_coder(D, self.nnz, coder, np.float32, backend, device)
         self.dictionary = self._coder.D
         S, K = len(self.domains), self.K
         self.n_tokens = 0
