@@ -11,7 +11,7 @@ project:
   dataset: procedural LARDv2-format approaches, four visual domains
 run:
   seed: 0
-  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ablation, gallery, ooms]
+  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ablation, concepts, gallery, ooms]
   device: cpu
   threads: 1            # 1 compute thread + 1 DataLoader worker keeps both cores busy without stalls
 data:

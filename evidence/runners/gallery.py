@@ -83,7 +83,7 @@ class GalleryConfig:
 class GalleryRunner(Runner):
     name = "gallery"
     version = "1"
-    requires = ("data", "training", "ksvd", "codes", "content_style")
+    requires = ("data", "training", "ksvd", "codes", "content_style", "concepts")
     description = "atom galleries (top patches in context) with the reviewers' dispositions"
     config_class = GalleryConfig
     emits = {"gallery.atoms": ("n_atoms_shown", "n_patches_shown", "n_images_shown", "n_images_split",
