@@ -159,7 +159,9 @@ def decode_concept_map(data: bytes, where: str, *, n_bits: int = len(CONCEPTS),
     if shape is not None and tuple(arr.shape[:2]) != tuple(shape):
         raise ImageError(where, f"concept map is {arr.shape[1]} x {arr.shape[0]} px; the image is "
                                 f"{shape[1]} x {shape[0]} px")
-    bits = arr[..., 2].astype(np.uint32) | (arr[..., 1].astype(np.uint32) << 8) | (arr[..., 0].astype(np.uint32) << 16)
+    # BGR -> RGBA in one C pass, then each pixel's 4 bytes read as one little-endian uint32 (alpha masked off)
+    rgba = cv2.cvtColor(arr, cv2.COLOR_BGR2RGBA)
+    bits = rgba.view("<u4")[..., 0].astype(np.uint32) & np.uint32(0xFFFFFF)
     extra = bits >> np.uint32(n_bits) if n_bits < 32 else np.zeros_like(bits)
     if extra.any():
         i, j = (int(k[0]) for k in np.nonzero(extra))
