@@ -41,7 +41,7 @@ def seeds(tmp_path):
 def test_aggregate_of_bundles(tmp_path, seeds):
     rep = aggregate_runs(seeds, tmp_path / "agg", render=False, log=lambda m: None)
     assert rep.seeds == [0, 1, 2] and not rep.stability
-    assert any("bare bundle" in n for n in rep.notes)  # dictionaries are stage artifacts
+    assert any("no attached dictionary" in n for n in rep.notes)  # hand-made bundles attach none
     problems, b = check_bundle(rep.bundle)  # a normal bundle: verifies and validates
     assert not problems and b.manifest["seed"] is None and b.manifest["aggregate"]["seeds"] == [0, 1, 2]
     assert "seeds.stability" not in b.items
@@ -208,21 +208,13 @@ def test_run_seeds_shares_the_data_stage_and_resumes(tmp_path, monkeypatch, one_
     # resumable: finished seeds are kept as they are
     _, again = seed_runs.run_seeds(cfg, [0, 1], tmp_path / "study", render=False, quiet=True)
     assert [r.skipped for r in again] == [True, True] and calls == [0]
-    # a stage re-run after its bundle was assembled: its dictionary is not the bundle's evidence
-    staged = s1 / "stages" / "ksvd" / "items" / "ksvd.fit.json"
-    original = staged.read_text()
-    item = json.loads(original)
-    item["provenance"]["started"] = "2099-01-01T00:00:00+00:00"
-    staged.write_text(json.dumps(item))
-    rep = aggregate_runs([s0, s1], tmp_path / "stale", render=False, log=lambda m: None)
-    assert not rep.stability
-    assert any("not the item ksvd.fit of" in n and "seed-1" in n for n in rep.notes)
-    # one seed's dictionary copied over the other's: not two trainings, refused naming both
-    staged.write_text(original)
-    dictionary = s1 / "stages" / "ksvd" / "dictionary.npy"
-    dictionary.write_bytes((s0 / "stages" / "ksvd" / "dictionary.npy").read_bytes())
-    with pytest.raises(BundleError, match=r"(?s)seed-0/stages/ksvd/dictionary.npy and .*seed-1.* are identical"):
-        aggregate_runs([s0, s1], tmp_path / "copied", render=False, log=lambda m: None)
+    # the aggregate reads the bundles alone: stages changed after assembly change nothing
+    stab = b.items["seeds.stability"]
+    (s1 / "stages" / "ksvd" / "dictionary.npy").write_bytes((s0 / "stages" / "ksvd" / "dictionary.npy").read_bytes())
+    rep = aggregate_runs([s0, s1], tmp_path / "later", render=False, log=lambda m: None)
+    _, later = check_bundle(rep.bundle)
+    assert rep.stability and later.items["seeds.stability"]["metrics"] == stab["metrics"]
+    assert later.items["seeds.stability"]["tables"] == stab["tables"]
 
 
 def test_run_seed_overrides_run_seed(tmp_path):

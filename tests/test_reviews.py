@@ -170,6 +170,18 @@ def test_carry_with_a_planted_matching_and_a_larger_reference():
         carry_reviews({9: r[0]}, {7: (np.array([5, -1, 1]), np.zeros(3))}, 0.9)
 
 
+def _with_stability_inputs(root, run):
+    """Bundle ``root`` written again with the stability inputs of run folder ``run`` attached."""
+    from evidence.artifacts.stability_inputs import MANIFEST_FIELD, write_stability_inputs
+    from evidence.bundle.store import read_bundle, write_bundle
+
+    b = read_bundle(root)
+    files, field = write_stability_inputs(run, ["ksvd"], run / "work")
+    return write_bundle(root, list(b.items.values()), {i: root for i in b.items}, b.trace,
+                        b.manifest["config_sha256"], b.manifest["seed"], force=True,
+                        extra={MANIFEST_FIELD: field}, attachments=files)
+
+
 def test_the_stability_item_carries_the_reference_seeds_reviews(tmp_path):
     from evidence.artifacts.dictionary import write_dictionary
     from evidence.study.review_carry import CARRIED_TABLE
@@ -187,6 +199,7 @@ def test_the_stability_item_carries_the_reference_seeds_reviews(tmp_path):
         run = tmp_path / f"seed-{seed}"
         root, _ = gallery_bundle(run, Dk, reviews if seed == 3 else {}, name="bundle", seed=seed)
         write_dictionary(run / "stages" / "ksvd", Dk, np.zeros(0, np.int64))
+        root = _with_stability_inputs(root, run)  # the dictionary travels in the bundle
         sources.append(Source(root, read_bundle(root), run))
     notes = []
     from conftest import PROV

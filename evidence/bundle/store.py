@@ -7,6 +7,7 @@ Layout (the contract is docs/bundle-format.md)::
     BUNDLE/figures/...            figures referenced by items
     BUNDLE/trace/catalogue.yaml   the objective catalogue the items were traced to
     BUNDLE/trace/claims.yaml      the claims (assurance argument, default gate checks)
+    BUNDLE/attachments/...        evidence files no item shows (the seeds' stability inputs)
     BUNDLE/dossier.html|pdf       written by ``evidence render``
     BUNDLE/junit.xml              written by ``evidence gate``
 
@@ -55,15 +56,22 @@ def item_filename(item_id: str) -> str:
     return f"items/{item_id}.json"
 
 
+#: the bundle folder of attached evidence files (listed and hashed like every evidence file)
+ATTACHMENTS_DIR = "attachments"
+
+
 def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, Path], trace: Trace,
                  config_sha256: str, seed: int | None, force: bool = False,
-                 extra: Mapping[str, object] | None = None) -> Path:
+                 extra: Mapping[str, object] | None = None,
+                 attachments: Mapping[str, Path] | None = None) -> Path:
     """Assemble a bundle at ``dest`` from validated ``items``.
 
     ``figure_roots`` maps each item id to the directory its ``figures/...`` paths are
-    relative to (a stage's artifact dir). Written to a temporary sibling directory and
-    renamed into place, so a crash never leaves a half bundle; refuses to replace an
-    existing bundle unless ``force``.
+    relative to (a stage's artifact dir). ``attachments`` maps bundle paths under
+    ``attachments/`` to the files copied there: evidence no item shows, listed in the
+    manifest and hashed into the bundle id like the rest. Written to a temporary sibling
+    directory and renamed into place, so a crash never leaves a half bundle; refuses to
+    replace an existing bundle unless ``force``.
     """
     dest = Path(dest)
     if dest.exists() and any(dest.iterdir()) and not force:
@@ -94,6 +102,12 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(src, target)
             write_json_atomic(tmp / item_filename(iid), item)
+        for rel, src in sorted((attachments or {}).items()):
+            if not rel.startswith(ATTACHMENTS_DIR + "/") or ".." in rel.split("/"):
+                raise BundleError(f"attachment {rel!r}: expected a path under {ATTACHMENTS_DIR}/ without '..'")
+            target = safe_join(tmp, rel)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, target)
         write_text_atomic(tmp / TRACE_CATALOGUE, trace.catalogue_text)
         write_text_atomic(tmp / TRACE_CLAIMS, trace.claims_text)
         if trace.spec is not None:
@@ -115,6 +129,12 @@ def write_bundle(dest: Path, items: Iterable[dict], figure_roots: Mapping[str, P
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return dest
+
+
+def read_listed(root: str | Path, rel: str, manifest: Mapping | None) -> bytes:
+    """The bytes of bundle file ``rel``, never through a symlink; with ``manifest`` (the one the
+    caller verified the bundle against), they must hash to its entry. BundleError otherwise."""
+    return _read_listed(Path(root), rel, manifest)
 
 
 def _read_listed(root: Path, rel: str, manifest: Mapping | None) -> bytes:

@@ -4,23 +4,34 @@
 (:func:`evidence.bundle.store.write_bundle`); a run in which every stage was cached keeps
 the bundle it finds when that one verifies and was made from the same stages, config and
 trace, so its dossier, junit.xml and signature stay.
+
+The bundle attaches what the aggregate of retraining seeds needs from this run (the
+dictionary, the atom classes and a fixed sample of the dictionary pool,
+:mod:`evidence.artifacts.stability_inputs`; docs/bundle-format.md, "Stability inputs"), so
+bundles copied from different machines aggregate without their run folders.
 """
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
+from ..artifacts.stability_inputs import MANIFEST_FIELD, write_stability_inputs
 from ..bundle.manifest import TRACE_CATALOGUE, TRACE_CLAIMS, TRACE_SPEC
-from ..bundle.store import check_bundle, check_bundle_replaceable, write_bundle
+from ..bundle.store import ATTACHMENTS_DIR, check_bundle, check_bundle_replaceable, write_bundle
 from ..config import Config
 from ..errors import UserError
-from ..fsutil import load_json
+from ..fsutil import load_json, make_temp_dir, sha256_file
 from .stage_keys import config_sha256_without_seed
 from ..assurance.trace import Trace
 
 
 def bundle_is_current(dest: Path, config: Config, trace: Trace, stage_names: list[str]) -> bool:
-    """Whether ``dest`` is a verified bundle of exactly these stages, config and trace."""
+    """Whether ``dest`` is a verified bundle of exactly these stages, config, trace and attachments.
+
+    The attachments are built again from the stages and compared by sha256: a bundle of
+    an older evidence, without them, is not current.
+    """
     if not (dest / "manifest.json").is_file():
         return False
     try:
@@ -32,8 +43,19 @@ def bundle_is_current(dest: Path, config: Config, trace: Trace, stage_names: lis
                       == trace.spec_text)
     except (UserError, OSError, UnicodeDecodeError):
         return False
-    return (not problems and same_trace and manifest.get("config_sha256") == config.sha256()
-            and manifest.get("stages") == stage_names)
+    if problems or not same_trace or manifest.get("config_sha256") != config.sha256() \
+            or manifest.get("stages") != stage_names:
+        return False
+    work = make_temp_dir(dest.parent, f".{dest.name}.attachments-")
+    try:
+        files, field = write_stability_inputs(dest.parent, stage_names, work)
+        attached = {rel: sha256_file(path) for rel, path in files.items()}
+    except UserError:
+        return False
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    listed = {rel: h for rel, h in manifest["files"].items() if rel.startswith(ATTACHMENTS_DIR + "/")}
+    return listed == attached and (manifest.get(MANIFEST_FIELD) or {}) == field
 
 
 def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str], force: bool = False,
@@ -41,7 +63,8 @@ def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str], fo
     """Collect the items and figures of the completed stages into ``OUT/bundle``.
 
     The previous bundle is replaced, but not when it holds files its manifest does not
-    list (someone put them there): those are named and kept, unless ``force``.
+    list (someone put them there): those are named and kept, unless ``force``. The stages'
+    stability inputs are attached (:func:`~evidence.artifacts.stability_inputs.write_stability_inputs`).
     """
     dest = out / "bundle"
     check_bundle_replaceable(dest, force)
@@ -53,6 +76,14 @@ def assemble(config: Config, trace: Trace, out: Path, stage_names: list[str], fo
             items.append(item)
             roots[item["id"]] = sdir
     project = {k: v for k, v in vars(config.project).items()}
-    return write_bundle(dest, items, roots, trace, config.sha256(), config.run.seed, force=True,
-                        extra={"project": project, "stages": stage_names, "stage_timings": timings or [],
-                               "config_sha256_without_seed": config_sha256_without_seed(config)})
+    extra = {"project": project, "stages": stage_names, "stage_timings": timings or [],
+             "config_sha256_without_seed": config_sha256_without_seed(config)}
+    work = make_temp_dir(out, ".bundle-attachments-")
+    try:
+        attachments, field = write_stability_inputs(out, stage_names, work)
+        if field:
+            extra[MANIFEST_FIELD] = field
+        return write_bundle(dest, items, roots, trace, config.sha256(), config.run.seed, force=True,
+                            extra=extra, attachments=attachments)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)

@@ -11,9 +11,10 @@ is null and its ``aggregate`` lists the seeds' values with null statistics and
 (:mod:`evidence.study.stability`) and the frontier overlay figure on ``ooms.frontier``.
 The contract is docs/bundle-format.md, "Aggregate bundles".
 
-The inputs are read and verified by :mod:`evidence.study.sources`; given bare bundles
-rather than run folders, the aggregate is written without ``seeds.stability`` and the
-report says why.
+The inputs are read and verified by :mod:`evidence.study.sources`: run folders or bare
+bundles (copied from other machines, say) aggregate alike, ``seeds.stability`` included,
+because it reads what each bundle attaches; a bundle that attaches no dictionary (no
+``ksvd`` stage, or an older evidence) gives an aggregate without it and the report says why.
 """
 
 from __future__ import annotations

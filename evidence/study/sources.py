@@ -20,7 +20,11 @@ from ..fsutil import load_json
 
 @dataclass
 class Source:
-    """One input: a verified bundle and, when given as a run folder, that folder."""
+    """One input: a verified bundle and, when given as a run folder, that folder.
+
+    Nothing is read from the run folder itself: the aggregate reads the bundle alone
+    (its attached stability inputs included), so a bundle copied elsewhere gives the same result.
+    """
 
     path: Path  #: as given on the command line
     bundle: Bundle

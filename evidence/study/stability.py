@@ -3,22 +3,22 @@ averaged: the retraining seeds' K-SVD dictionaries matched atom to atom (raw, an
 aligning the seeds' embedding spaces), the content/style class agreement of the matched
 atoms, and the spread of the headline metrics (docs/bundle-format.md, "Aggregate bundles").
 
-The dictionaries, atom classes and pools are stage artifacts, not bundle files: they are
-read from run folders (``DIR/seed-N``) through their owners in :mod:`evidence.artifacts`,
-after checking that each folder's stages are the ones its bundle was assembled from.
+Its inputs are each seed's bundle alone: the dictionary, the atom classes and a fixed
+sample of the dictionary pool every bundle attaches (docs/bundle-format.md, "Stability
+inputs"; :mod:`evidence.artifacts.stability_inputs`), listed in its manifest, hashed into its
+id, covered by its signature and verified as they are read. A run folder is read through its
+bundle, so bundles copied from different machines give the same item as the run folders.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from ..analysis.seeds import PARTNER_THRESHOLD, dictionary_stability
-from ..artifacts import classes, dictionary, pool
 from ..artifacts.figures import pyplot, save_figure
-from ..artifacts.layout import artifact_file, read_stage_items
+from ..artifacts.stability_inputs import DICTIONARY, read_stability_inputs, shared_token_features
 from ..bundle.items import build_item
 from ..errors import BundleError
 from ..runners.base import metric, table
@@ -48,81 +48,37 @@ PAIRS_TABLE = "Dictionary pairs"  #: one row per pair of seeds
 SPREAD_TABLE = "Spread of the headline metrics"  #: one row per HEADLINE metric
 
 
-def _shared_features(sources: list[Source]) -> tuple[list[np.ndarray] | None, str]:
-    """Per seed the embeddings of the tokens every seed's dictionary pool holds, rows aligned.
+def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, list | None, str | None, str]:
+    """(dictionaries, labels or None, alignment features or None, why no stability, why not aligned).
 
-    Tokens are identified by (image row id, patch, CLS or not): the seeds share their data
-    and crops, so their pools hold the same tokens. (None, why) when a pool is missing.
+    Read from each bundle's attachments alone (:mod:`evidence.artifacts.stability_inputs`),
+    through the manifest the bundle was verified against.
     """
-    files = [artifact_file(s.run_dir, pool.STAGE, pool.FILENAME) for s in sources]  # type: ignore[arg-type]
-    if not all(f.is_file() for f in files):
-        return None, f"no {pool.STAGE} stage ({pool.FILENAME}) in every run folder"
-    pools = [pool.read_pool(f) for f in files]
-    keys = [list(zip(p.row_ids[p.image].tolist(), p.patch.tolist(), p.is_cls.tolist())) for p in pools]
-    common = set(keys[0]).intersection(*keys[1:])
-    if not common:
-        return None, "the seeds' dictionary pools share no token"
-    order = [k for k in keys[0] if k in common]
-    feats = []
-    for p, ks in zip(pools, keys):
-        index = {k: i for i, k in enumerate(ks)}
-        feats.append(p.Z[[index[k] for k in order]].astype(np.float64))
-    return feats, ""
-
-
-def _without_claims(item: dict) -> dict:
-    return {k: v for k, v in item.items() if k != "claims"}
-
-
-def _stale_stages(source: Source, stages: Sequence[str]) -> list[str]:
-    """Where ``source``'s run folder holds stages other than those its bundle was assembled from.
-
-    Each stage folder keeps the items it emitted (``stages/<stage>/items/<id>.json``);
-    the bundle holds the same items, with only ``claims`` filled in at assembly. An item
-    that differs otherwise (other metrics, other start time) means the stage ran again
-    since, so its artifacts (dictionary, classes, pool) are not the bundle's evidence.
-    """
-    out = []
-    for stage in stages:
-        for path, staged in read_stage_items(source.run_dir, stage):  # type: ignore[arg-type]
-            iid = path.stem
-            bundled = source.bundle.items.get(iid)
-            if bundled is None or not isinstance(staged, dict) or _without_claims(staged) != _without_claims(bundled):
-                out.append(f"{path} is not the item {iid} of {source.path}")
-    return out
-
-
-def _stability_inputs(sources: list[Source]) -> tuple[list, list | None, str | None]:
-    """(dictionaries, labels or None, why not) read from the run folders' stages."""
-    bare = [str(s.path) for s in sources if s.run_dir is None]
-    if bare:
-        return [], None, (f"seeds.stability not computed: {', '.join(bare)} is a bare bundle; the dictionaries "
-                          f"are stage artifacts, so pass the run folders (DIR/seed-N) instead")
-    files = [artifact_file(s.run_dir, dictionary.STAGE, dictionary.FILENAME) for s in sources]  # type: ignore[arg-type]
-    missing = [str(s.run_dir) for s, f in zip(sources, files) if not f.is_file()]
-    if missing:
-        where = artifact_file("", dictionary.STAGE, dictionary.FILENAME)  # stages/ksvd/dictionary.npy
-        return [], None, f"seeds.stability not computed: no {where} in {', '.join(missing)}"
-    stale = [why for s in sources for why in _stale_stages(s, (pool.STAGE, dictionary.STAGE, classes.STAGE))]
-    if stale:
-        return [], None, ("seeds.stability not computed: " + "; ".join(stale) + " (a stage re-run after its bundle "
-                          "was assembled; run `evidence run` on that folder again so that bundle and stages agree)")
-    dicts = [dictionary.read_dictionary(f) for f in files]
+    inputs = [read_stability_inputs(s.bundle.root, s.bundle.manifest, verified=not s.problems) for s in sources]
+    lacking = [f"{s.path} ({inp.missing['dictionary']})" for s, inp in zip(sources, inputs)
+               if inp.dictionary is None]
+    if lacking:
+        return [], None, None, (f"seeds.stability not computed: no attached dictionary in {', '.join(lacking)}; "
+                                f"a bundle assembled from a ksvd stage attaches {DICTIONARY} (run `evidence run` "
+                                f"on a bundle of an older evidence again)"), ""
+    dicts = [inp.dictionary for inp in inputs]
     for i in range(len(dicts)):
         for j in range(i):
             if dicts[i].shape == dicts[j].shape and np.array_equal(dicts[i], dicts[j]):
                 # two trainings never give the same dictionary to the bit: one was copied
-                raise BundleError(f"{files[j]} and {files[i]} are identical; seed stability needs the dictionaries "
-                                  f"of separate trainings, not copies of one")
+                raise BundleError(f"{sources[j].bundle.root / DICTIONARY} and {sources[i].bundle.root / DICTIONARY} "
+                                  f"are identical; seed stability needs the dictionaries of separate trainings, "
+                                  f"not copies of one")
     if len({D.shape[0] for D in dicts}) > 1:
-        return [], None, "seeds.stability not computed: the dictionaries have different feature dimensions"
-    cls_files = [artifact_file(s.run_dir, classes.STAGE, classes.FILENAME) for s in sources]  # type: ignore[arg-type]
-    labels = None
-    if all(f.is_file() for f in cls_files):
-        labels = [classes.read_classes(f).labels() for f in cls_files]
-        if any(lab.shape[0] != D.shape[1] for lab, D in zip(labels, dicts)):
-            labels = None
-    return dicts, labels, None
+        return [], None, None, "seeds.stability not computed: the dictionaries have different feature dimensions", ""
+    labels = [inp.labels for inp in inputs]
+    tokens = [inp.tokens for inp in inputs]
+    if any(t is None for t in tokens):
+        why = "; ".join(f"{s.path}: {inp.missing['alignment_tokens']}" for s, inp in zip(sources, inputs)
+                        if inp.tokens is None)
+        return dicts, None if any(lab is None for lab in labels) else labels, None, None, why
+    feats, why = shared_token_features(tokens)  # type: ignore[arg-type]
+    return dicts, None if any(lab is None for lab in labels) else labels, feats, None, why
 
 
 def stability_item(sources: list[Source], items: list[dict], staging: Path, prov: dict,
@@ -131,18 +87,15 @@ def stability_item(sources: list[Source], items: list[dict], staging: Path, prov
 
     ``items``: the aggregate items already built (their ``aggregate`` entries give the
     spread of :data:`HEADLINE`); figures are written under ``staging``; ``prov`` is the
-    aggregate's provenance. Reads each run folder's dictionary [d, K], atom classes [K]
-    and pool [n, d] through their owners in :mod:`evidence.artifacts`.
+    aggregate's provenance. Reads each bundle's attached dictionary [d, K], atom classes
+    [K] and alignment tokens [n, d] (:func:`~evidence.artifacts.stability_inputs.read_stability_inputs`).
     """
-    dicts, labels, why = _stability_inputs(sources)
+    dicts, labels, feats, why, why_not_aligned = _stability_inputs(sources)
     if why:
         notes.append(why)
         return None
     stab = dictionary_stability(dicts, labels, PARTNER_THRESHOLD)
     sims = stab.similarities
-    feats, why_not_aligned = _shared_features(sources)
-    if feats is not None and feats[0].shape[1] != dicts[0].shape[0]:
-        feats, why_not_aligned = None, "the pooled embeddings and the dictionaries differ in dimension"
     aligned = dictionary_stability(dicts, labels, PARTNER_THRESHOLD, features=feats) if feats else None
     if aligned is None:
         notes.append(f"seeds.stability: no aligned matching ({why_not_aligned})")
@@ -179,7 +132,7 @@ def stability_item(sources: list[Source], items: list[dict], staging: Path, prov
                     f"active, {agree:.0%} keep their content/style class. ")
     if aligned is not None:
         summary += (f"After rotating each seed's embedding space onto the other's (orthogonal Procrustes on "
-                    f"{feats[0].shape[0]} tokens both pools hold; models trained from different seeds need not "
+                    f"{feats[0].shape[0]} attached tokens every seed holds; models trained from different seeds need not "
                     f"share a basis), the median matched similarity is {np.median(al_sims):.3f}, "
                     f"{aligned.frac_above:.0%} of the atoms have a partner >= {PARTNER_THRESHOLD:g}"
                     + (f" and {aligned.class_agreement:.0%} of those keep their class. "
@@ -224,7 +177,7 @@ def stability_item(sources: list[Source], items: list[dict], staging: Path, prov
         "variance_explained_std": metric(headline("ksvd.fit", "variance_explained").get("std"), "", False),
         "auroc_at_lambda_ref_std": metric(headline("ooms.frontier", "auroc_at_lambda_ref").get("std"), "", False),
         "n_alignment_tokens": metric(feats[0].shape[0] if feats else None, "tokens",
-                                     description="tokens of both pools behind the Procrustes rotation"),
+                                     description="attached tokens every seed holds, behind the Procrustes rotation"),
         "aligned_matched_similarity_mean": metric(float(al_sims.mean()) if aligned else None, "|cos|", True),
         "aligned_matched_similarity_median": metric(float(np.median(al_sims)) if aligned else None, "|cos|", True),
         "aligned_frac_partner_above_threshold": metric(aligned.frac_above if aligned else None, "", True,
@@ -261,11 +214,15 @@ def stability_item(sources: list[Source], items: list[dict], staging: Path, prov
                               f"matching) when |cos| >= {PARTNER_THRESHOLD:g}: a proposal for that seed's "
                               f"reviewer to confirm, not a review of it.")] if carried else [])],
         figures=[fig], provenance=dict(prov),
-        method=("docs/bundle-format.md, Aggregate bundles. Every pair of the seeds' K-SVD dictionaries is matched "
-                "by the Hungarian algorithm on |D_a^T D_b| (scipy linear_sum_assignment, maximising the total "
-                "|cos|), once in the raw coordinates and once after rotating the second seed's space onto the "
-                "first's (orthogonal Procrustes on the embeddings both dictionary pools hold for the same tokens); "
-                "classes are those of each seed's content_style stage; std is the sample std (ddof 1)."))
+        method=("docs/bundle-format.md, Aggregate bundles and Stability inputs. Computed from the seeds' bundles "
+                "alone: the dictionary, classes and alignment tokens each bundle attaches are listed in its "
+                "manifest, hashed into its id and covered by its signature, and verified as they are read (signed "
+                "inputs only, unless an input was aggregated UNVERIFIED, as the manifest's notes then say). Every "
+                "pair of the seeds' K-SVD dictionaries is matched by the Hungarian algorithm on |D_a^T D_b| "
+                "(scipy linear_sum_assignment, maximising the total |cos|), once in the raw coordinates and once "
+                "after rotating the second seed's space onto the first's (orthogonal Procrustes on the attached "
+                "tokens every seed holds: a hashed sample of the dictionary pools, the same token ids in every "
+                "seed); classes are those of each seed's content_style stage; std is the sample std (ddof 1)."))
 
 
 def _stability_figure(stab, aligned, seeds: list[int], staging: Path) -> dict:
