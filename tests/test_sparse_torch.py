@@ -157,3 +157,33 @@ def test_ksvd_on_cuda_matches_numpy_dictionary():
     assert b.backend_ == "torch"
     cos = np.abs(np.einsum("ij,ij->j", a.dictionary_.astype(np.float64), b.dictionary_.astype(np.float64)))
     assert np.mean(cos > 1 - 1e-4) >= 0.99
+
+
+def test_ksvd_runner_with_backend_torch_on_cpu_matches_the_default(tmp_path):
+    # the config way to force the torch path on the CPU (ksvd.backend: torch), end to end
+    from evidence.config import config_from_dict
+    from evidence.errors import ConfigError
+    from evidence.runners.ksvd import KSVDRunner
+
+    from conftest import stage_context
+
+    P = planted_problem(1500, 24, 32, 3, noise_std=0.02, seed=1)
+    n = P.Z.shape[0]
+    up = tmp_path / "embeddings"
+    up.mkdir()
+    np.savez(up / "pool.npz", Z=P.Z, is_cls=np.arange(n) % 5 == 0, image=np.arange(n) // 5,
+             patch=np.where(np.arange(n) % 5 == 0, -1, np.arange(n) % 5), domain=(np.arange(n) // 5) % 2,
+             domains=np.array(["xplane", "ges"]), row_ids=np.array([f"r{i}" for i in range(n // 5)]))
+
+    def run(name, **over):
+        sec = {"n_atoms": 32, "nnz": 3, "batch_size": 500, "epochs": 3, **over}
+        cfg = config_from_dict({"run": {"stages": ["ksvd"], "device": "cpu"}, "ksvd": sec})
+        ctx = stage_context(tmp_path, "ksvd", cfg, {"embeddings": up}, name=name)
+        ctx.out_dir.mkdir(parents=True, exist_ok=True)
+        KSVDRunner().run(ctx)
+        return np.load(ctx.out_dir / "dictionary.npy")
+
+    a, b = run("numpy"), run("torch", backend="torch")
+    assert np.abs(np.einsum("ij,ij->j", a.astype(np.float64), b.astype(np.float64))).min() >= 1 - 1e-5
+    with pytest.raises(ConfigError, match="ksvd.backend: torch implements matching pursuit only"):
+        config_from_dict({"run": {"stages": ["ksvd"]}, "ksvd": {"backend": "torch", "coder": "omp"}})

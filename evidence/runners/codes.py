@@ -181,7 +181,7 @@ class CodesRunner(Runner):
                     D, k, n_domains, coder=coder, top_k=cfg.n_viz if split == cfg.gallery_split else 0,
                     top_by=cfg.top_by, store_codes=True, index_dtype=cfg.index_dtype,
                     value_dtype=cfg.value_dtype, block_tokens=max(1, n_img * n_patch),
-                    track_fit=split == cfg.stats_split)
+                    track_fit=split == cfg.stats_split, backend=ctx.config.ksvd.backend, device=ctx.device)
             img = np.arange(len(row_ids), len(row_ids) + B)
             dom = np.array([int(b["domain"]) for b in batch])
             row_ids.extend(b["row_id"] for b in batch)

@@ -43,6 +43,9 @@ class KSVDConfig:
                                         metadata={"help": "sparse coder: matching pursuit or OMP"})
     holdout_fraction: float = field(default=0.1, metadata={"gt": 0, "lt": 1,
                                                            "help": "fraction of pool images held out for VE"})
+    backend: Literal["auto", "numpy", "torch"] = field(
+        default="auto", metadata={"help": "sparse engine of ksvd and codes: auto = torch on CUDA, numpy + numba "
+                                          "on the CPU; torch forces the torch path (also on the CPU, for testing)"})
 
     #: the VE a claim asks for is a claim's check, never the runner's (evidence.config)
     REMOVED_KEYS = {"ve_threshold": threshold_key_removed("ksvd.fit.variance_explained")}
@@ -50,6 +53,9 @@ class KSVDConfig:
     def validate(self) -> list[str]:
         if self.nnz > self.n_atoms:
             return [f"nnz: expected at most n_atoms={self.n_atoms}, got {self.nnz}"]
+        if self.backend == "torch" and self.coder != "mp":
+            return [f"backend: torch implements matching pursuit only; set coder: mp, or backend: auto or numpy "
+                    f"(got coder: {self.coder})"]
         return []
 
 
@@ -90,7 +96,7 @@ class KSVDRunner(Runner):
         ctx.log(f"pool {Z.shape[0]} tokens x {Z.shape[1]}; fit on {Ztr.shape[0]}, hold out {Zho.shape[0]} "
                 f"({int(np.unique(image[held]).size)} images)")
         model = KSVD(n_atoms=cfg.n_atoms, nnz=cfg.nnz, batch_size=cfg.batch_size, epochs=cfg.epochs,
-                     coder=cfg.coder, seed=ctx.seed, record_after=True)
+                     coder=cfg.coder, seed=ctx.seed, record_after=True, backend=cfg.backend, device=ctx.device)
         try:
             model.fit(Ztr)
         except SparseInputError as e:
