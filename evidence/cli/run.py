@@ -19,6 +19,9 @@ def add_commands(sub) -> None:
     seeds.add_argument("--seeds", type=int, nargs="+", metavar="N",
                        help="one run per retraining seed (OUT/seed-N, data stage shared), then the aggregate "
                             "bundle OUT/aggregate; finished seeds are kept")
+    from .seed_flags import add_seed_flags
+
+    add_seed_flags(s)
     s.add_argument("--force", action="store_true", help="reuse an OUT that holds another config's run")
     s.add_argument("--no-render", action="store_true", help="assemble the bundle but do not render it")
     s.add_argument("--no-pdf", action="store_true", help="render HTML only")
@@ -40,11 +43,16 @@ def _cmd_run(a) -> int:
 
     cfg = load_config(a.config)
     check_output_path(a.out, "--out", want_dir=True)
+    from .seed_flags import check_seed_flags, submit_from_args
+
+    check_seed_flags(a)
+    if a.seeds and a.executor:
+        return submit_from_args(cfg, a)
     if a.seeds:
         from ..pipeline.seed_runs import run_seeds
 
         agg, runs = run_seeds(cfg, a.seeds, a.out, force=a.force, render=not a.no_render, pdf=not a.no_pdf,
-                              quiet=a.quiet)
+                              quiet=a.quiet, jobs=a.jobs)
         for r in runs:
             ran = sum(not s.cached for s in r.statuses)
             print(f"{r.run_dir / 'bundle'}  (seed {r.seed}: " + ("finished earlier, kept)" if r.skipped else
