@@ -272,7 +272,8 @@ def predict(model: nn.Module, ds: Dataset, batch_size: int = 64, device: torch.d
     model.eval()
     amp_dtype = _amp_dtype(device, amp)
     sub = Subset(ds, list(indices)) if indices is not None else ds
-    loader = DataLoader(sub, batch_size=batch_size, shuffle=False, num_workers=0)
+    # pinned host memory on CUDA: the copy to the GPU is then asynchronous (non_blocking)
+    loader = DataLoader(sub, batch_size=batch_size, shuffle=False, num_workers=0, pin_memory=device.type == "cuda")
     preds, tgts, viss, doms = [], [], [], []
     size = None
     for batch in loader:
@@ -280,7 +281,7 @@ def predict(model: nn.Module, ds: Dataset, batch_size: int = 64, device: torch.d
         size = int(img.shape[-1])
         with torch.autocast(device_type=device.type, dtype=amp_dtype or torch.float32,
                             enabled=amp_dtype is not None):
-            out = model(img.to(device).float())
+            out = model(img.to(device, non_blocking=True).float())
         preds.append(out["keypoints"].float().cpu().numpy())
         tgts.append(kp.float().numpy())
         viss.append(vis.numpy())
