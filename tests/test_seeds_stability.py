@@ -108,3 +108,33 @@ def test_a_rotated_representation_is_recovered_by_alignment():
     assert raw.frac_above < 0.5
     np.testing.assert_allclose(aligned.similarities, 1.0, atol=1e-9)
     assert aligned.frac_above == 1.0 and aligned.class_agreement == 1.0
+
+
+def test_alignment_on_the_tokens_every_seed_attached():
+    """Two seeds' attached samples overlap in part and in another order: the shared rows are
+    paired by token (brute force over the keys) and the rotation found on them is exact."""
+    from scipy.stats import special_ortho_group
+
+    from evidence.artifacts.stability_inputs import AlignmentTokens, shared_token_features
+
+    d, K, n = 8, 12, 120
+    rng = np.random.default_rng(11)
+    Q = special_ortho_group.rvs(d, random_state=12)
+    Z = rng.normal(size=(n, d)).astype(np.float32)
+    rows = np.array([f"img-{i}" for i in range(n // 2)])
+    image, patch = np.repeat(np.arange(n // 2), 2), np.tile([-1, 7], n // 2)
+    a_rows = rng.permutation(n)[:90]  # seed a attached 90 tokens, seed b 80, 50 of them shared at least
+    b_rows = np.r_[a_rows[:50], np.setdiff1d(np.arange(n), a_rows)][rng.permutation(80)]
+    tok = [AlignmentTokens(Z=Zs[r], image=image[r], patch=patch[r], row_ids=rows, n_pool=n, n_max=100)
+           for Zs, r in ((Z, a_rows), ((Z.astype(np.float64) @ Q.T).astype(np.float32), b_rows))]
+    feats, why = shared_token_features(tok)
+    shared = [r for r in a_rows if r in set(b_rows)]
+    assert not why and feats[0].shape == (len(shared), d) == feats[1].shape
+    np.testing.assert_array_equal(feats[0], Z[shared])  # the first seed's order, its own rows
+    np.testing.assert_allclose(feats[1], Z[shared].astype(np.float64) @ Q.T, atol=1e-5)
+    D = _dictionary(d, K, 13)
+    aligned = dictionary_stability([D, Q @ D], features=feats)
+    np.testing.assert_allclose(aligned.similarities, 1.0, atol=1e-5)
+    none, why = shared_token_features([tok[0], AlignmentTokens(Z=Z[:1], image=np.array([0]), patch=np.array([3]),
+                                                               row_ids=rows, n_pool=n, n_max=100)])
+    assert none is None and "share no token" in why

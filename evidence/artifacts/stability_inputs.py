@@ -86,7 +86,10 @@ class AlignmentTokens:
 
 
 def token_hashes(row_ids: np.ndarray, patch: np.ndarray) -> np.ndarray:
-    """uint64 [n]: the salted blake2b-64 of each token's ``(row id, patch)`` (``row_ids`` str [n], ``patch`` int [n])."""
+    """uint64 [n]: the keyed blake2b-64 of each token's ``(row id, patch)``.
+
+    ``row_ids`` str [n] (the token's image), ``patch`` int [n] (-1 for CLS).
+    """
     out = np.empty(len(patch), np.uint64)
     for i, (r, p) in enumerate(zip(np.asarray(row_ids).tolist(), np.asarray(patch).tolist())):
         h = hashlib.blake2b(f"{r}\x00{int(p)}".encode("utf-8"), digest_size=8, key=SAMPLE_SALT)

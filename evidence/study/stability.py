@@ -132,8 +132,8 @@ def stability_item(sources: list[Source], items: list[dict], staging: Path, prov
                     f"active, {agree:.0%} keep their content/style class. ")
     if aligned is not None:
         summary += (f"After rotating each seed's embedding space onto the other's (orthogonal Procrustes on "
-                    f"{feats[0].shape[0]} attached tokens every seed holds; models trained from different seeds need not "
-                    f"share a basis), the median matched similarity is {np.median(al_sims):.3f}, "
+                    f"{feats[0].shape[0]} attached tokens every seed holds; models trained from different seeds "
+                    f"need not share a basis), the median matched similarity is {np.median(al_sims):.3f}, "
                     f"{aligned.frac_above:.0%} of the atoms have a partner >= {PARTNER_THRESHOLD:g}"
                     + (f" and {aligned.class_agreement:.0%} of those keep their class. "
                        if aligned.class_agreement is not None else ". "))
