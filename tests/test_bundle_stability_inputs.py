@@ -302,3 +302,18 @@ def test_a_copied_dictionary_is_refused(runs, tmp_path):
     assemble(c1, load_trace(), work, STAGES)
     with pytest.raises(BundleError, match=r"dictionary.npz and .*r1/bundle/attachments.* are identical"):
         aggregate_runs([r0, work], tmp_path / "agg", render=False, log=lambda m: None)
+
+
+def test_a_bundle_without_its_attachments_is_not_current(runs, tmp_path):
+    """A cached run whose bundle an older evidence assembled (no attachments) assembles it again."""
+    _, _, [(r0, c0, _), _] = runs
+    work = tmp_path / "r0"
+    shutil.copytree(r0, work)
+    _, b = check_bundle(work / "bundle")
+    write_bundle(work / "bundle", list(b.items.values()), {i: work / "bundle" for i in b.items}, b.trace,
+                 b.manifest["config_sha256"], 0, force=True,
+                 extra={k: b.manifest[k] for k in ("project", "stages", "config_sha256_without_seed")})
+    assert not bundle_is_current(work / "bundle", c0, load_trace(), STAGES)
+    assemble(c0, load_trace(), work, STAGES)
+    assert bundle_is_current(work / "bundle", c0, load_trace(), STAGES)
+    assert (work / "bundle" / si.TOKENS).read_bytes() == (r0 / "bundle" / si.TOKENS).read_bytes()  # same bytes
