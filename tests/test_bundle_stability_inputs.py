@@ -163,6 +163,12 @@ def test_the_sample_depends_on_token_identity_alone():
     cls, pat = np.flatnonzero(patch < 0), np.flatnonzero(patch >= 0)
     assert list(pick[:20]) == list(cls[np.argsort(h[cls])][:20])  # half the budget CLS, lowest hash first
     assert list(pick[20:]) == list(pat[np.argsort(h[pat])][:20])
+    # a pool naming each image once hashes the same; planted ties are broken by row id, then patch
+    ids, image = np.unique(rows, return_inverse=True)
+    assert (si.image_token_hashes(ids, image, patch) == h).all()
+    tied = si.sample_tokens(rows[::-1], patch[::-1], 40, hashes=np.zeros(rows.size, np.uint64))
+    got = [(rows[::-1][i], patch[::-1][i]) for i in tied]
+    assert got[:20] == sorted(got[:20]) and got[20:] == sorted(got[20:])
     few = si.sample_tokens(rows[:6], patch[:6], 40)  # fewer tokens than the budget: all of them
     assert sorted(few) == list(range(6))
     assert len(si.sample_tokens(rows[patch < 0], patch[patch < 0], 40)) == 40  # no patch tokens: CLS fill it

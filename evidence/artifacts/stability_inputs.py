@@ -59,8 +59,9 @@ MANIFEST_FIELD = "stability_inputs"
 MAX_ALIGNMENT_TOKENS = 4096
 #: salt of the token hash; a new one would select other tokens (and change every bundle id)
 SAMPLE_SALT = b"evidence-alignment-tokens/1"
-SAMPLE_RULE = ("the pool's tokens ranked by blake2b-64 of the salt 'evidence-alignment-tokens/1', the row id "
-               "and the patch (lowest first): CLS tokens up to half the budget, patch tokens for the rest")
+SAMPLE_RULE = ("the pool's tokens ranked by a 64-bit hash of the row id (blake2b-64 keyed with "
+               "'evidence-alignment-tokens/1') mixed with the patch (splitmix64), lowest first: CLS tokens up to "
+               "half the budget, patch tokens for the rest")
 _DICT_KEYS = ("D",)
 _CLASS_KEYS = ("cv", "active", "contentful", "threshold")
 _TOKEN_KEYS = ("Z", "image", "patch", "row_ids", "n_pool", "n_max")
@@ -85,37 +86,54 @@ class AlignmentTokens:
 # ----------------------------------------------------------------------------- the sample
 
 
-def token_hashes(row_ids: np.ndarray, patch: np.ndarray) -> np.ndarray:
-    """uint64 [n]: the keyed blake2b-64 of each token's ``(row id, patch)``.
+def image_token_hashes(image_row_ids: np.ndarray, image: np.ndarray, patch: np.ndarray) -> np.ndarray:
+    """uint64 [n]: a keyed 64-bit hash of each token's ``(row id, patch)``, for a pool that names
+    its images once: ``image_row_ids`` str [m], ``image`` int [n] into it, ``patch`` int [n] (-1 = CLS).
 
-    ``row_ids`` str [n] (the token's image), ``patch`` int [n] (-1 for CLS).
+    Each row id is hashed once (keyed blake2b-64); the patch is mixed in with the splitmix64
+    finaliser, vectorised, so a pool of 330,000 tokens of 5,000 images costs milliseconds.
     """
-    out = np.empty(len(patch), np.uint64)
-    for i, (r, p) in enumerate(zip(np.asarray(row_ids).tolist(), np.asarray(patch).tolist())):
-        h = hashlib.blake2b(f"{r}\x00{int(p)}".encode("utf-8"), digest_size=8, key=SAMPLE_SALT)
-        out[i] = int.from_bytes(h.digest(), "big")
-    return out
+    per_row = np.array([int.from_bytes(hashlib.blake2b(str(r).encode("utf-8"), digest_size=8,
+                                                       key=SAMPLE_SALT).digest(), "big")
+                        for r in np.asarray(image_row_ids).tolist()], dtype=np.uint64).reshape(-1)
+    x = per_row[np.asarray(image, np.int64)] ^ ((np.asarray(patch, np.int64) + 1).astype(np.uint64)
+                                                 * np.uint64(0x9E3779B97F4A7C15))
+    # splitmix64's finaliser: uint64 arithmetic wraps, which is what it is defined with
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
 
 
-def sample_tokens(row_ids: np.ndarray, patch: np.ndarray, n_max: int = MAX_ALIGNMENT_TOKENS) -> np.ndarray:
+def token_hashes(row_ids: np.ndarray, patch: np.ndarray) -> np.ndarray:
+    """uint64 [n]: :func:`image_token_hashes` of tokens given with their row id each (``row_ids`` str [n])."""
+    rows, inverse = np.unique(np.asarray(row_ids), return_inverse=True)
+    return image_token_hashes(rows, inverse.reshape(-1), patch)
+
+
+def sample_tokens(row_ids: np.ndarray, patch: np.ndarray, n_max: int = MAX_ALIGNMENT_TOKENS,
+                  hashes: np.ndarray | None = None) -> np.ndarray:
     """int64 [<= n_max]: the rows of a pool (``row_ids`` str [n], ``patch`` int [n], -1 = CLS) to attach.
 
     CLS tokens first (up to ``n_max // 2``, more when there are fewer patch tokens), then
-    patch tokens, each group by ascending :func:`token_hashes` (ties by row id, patch).
-    The choice depends on the tokens' identities alone: two pools holding the same tokens
-    in any order give the same tokens; every seed's pool holds every image's CLS token.
+    patch tokens, each group by ascending :func:`token_hashes` (``hashes`` when given; ties,
+    which 64 bits make all but impossible, by row id and patch). The choice depends on the
+    tokens' identities alone: two pools holding the same tokens in any order give the same
+    tokens; every seed's pool holds every image's CLS token.
     """
     if n_max < 1:
         raise ValueError(f"n_max must be >= 1, got {n_max}")
     row_ids, patch = np.asarray(row_ids), np.asarray(patch, np.int64)
-    h = token_hashes(row_ids, patch)
+    h = token_hashes(row_ids, patch) if hashes is None else np.asarray(hashes, np.uint64)
     cls = np.flatnonzero(patch < 0)
     pat = np.flatnonzero(patch >= 0)
     n_cls = min(cls.size, max(n_max // 2, n_max - pat.size))
     n_pat = min(pat.size, n_max - n_cls)
 
     def lowest(rows: np.ndarray, n: int) -> np.ndarray:
-        order = np.lexsort((patch[rows], row_ids[rows], h[rows]))  # last key first: hash, row id, patch
+        hr = h[rows]
+        order = np.argsort(hr, kind="stable")
+        if np.any(hr[order[1:]] == hr[order[:-1]]):  # a tie: break it by the identity, not the pool order
+            order = np.lexsort((patch[rows], row_ids[rows], hr))  # last key first: hash, row id, patch
         return rows[order[:n]]
 
     return np.concatenate([lowest(cls, n_cls), lowest(pat, n_pat)]).astype(np.int64)
@@ -157,7 +175,8 @@ def write_stability_inputs(run_dir: str | Path, stages: Sequence[str], work: str
     pool_file = present(pool_artifact)
     if pool_file is not None:
         p = pool_artifact.read_pool(pool_file)
-        rows = sample_tokens(p.row_ids[p.image], p.patch, n_max)
+        rows = sample_tokens(p.row_ids[p.image], p.patch, n_max,
+                             hashes=image_token_hashes(p.row_ids, p.image, p.patch))
         images, image = np.unique(p.image[rows], return_inverse=True)
         files[TOKENS] = _write(work, TOKENS, {
             "Z": p.Z[rows], "image": image.astype(np.int64), "patch": p.patch[rows].astype(np.int64),
