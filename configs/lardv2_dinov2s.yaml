@@ -30,6 +30,8 @@
 #   reliance       seconds to a minute, CPU (bootstrap + 9999 permutations; estimate)
 #   ablation       one more forward over the test crops + coding as in codes (estimate 3-6 min),
 #                  30 + 30 single-atom removals as sparse head products (seconds)
+#   concepts       the concept maps of the test crops read and resized once, then IoU per atom on the
+#                  stored codes: CPU, estimate minutes (loader-bound like a forward pass)
 #   gallery        seconds (the top patches of 8 atoms)
 #   ooms           forward over 2 x 47,472 crops (BOGO + inverse; estimate 4-10 min loader-bound)
 #                  and 14 constrained L1 fits on ~66,000 samples, CPU (benchmarks/analysis.py)
@@ -39,7 +41,7 @@ project:
   dataset: LARDv2
 run:
   seed: 0
-  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ablation, gallery, ooms]
+  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ablation, concepts, gallery, ooms]
   device: auto          # cuda when available; mixed precision (bf16) on CUDA
   threads: 0
 data:
@@ -99,6 +101,11 @@ ablation:
   split: test
   batch_size: 256
   n_causal_atoms: 30
+  n_bootstrap: 200
+  resample: scenario
+concepts:
+  # atoms' concept labels on the codes of the test split (label-derived concept maps for real
+  # LARDv2, the generator's maps for generated data); CPU, the codes already stored
   n_bootstrap: 200
   resample: scenario
 gallery:

@@ -15,7 +15,7 @@ project:
   dataset: LARDv2
 run:
   seed: 0
-  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ablation, gallery, ooms]
+  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ablation, concepts, gallery, ooms]
   device: auto
   threads: 0
 data:
@@ -80,6 +80,11 @@ ablation:
   split: test
   batch_size: 256
   n_causal_atoms: 30
+  n_bootstrap: 200
+  resample: scenario
+concepts:
+  # atoms' concept labels on the codes of the test split (label-derived concept maps for real
+  # LARDv2, the generator's maps for generated data); CPU, the codes already stored
   n_bootstrap: 200
   resample: scenario
 gallery:

@@ -20,7 +20,7 @@ project:
   dataset: procedural LARDv2-format approaches (evidence data synth), read as LARDv2
 run:
   seed: 0
-  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ablation, gallery, ooms]
+  stages: [provenance, qualification, data, training, embeddings, ksvd, codes, content_style, reliance, ablation, concepts, gallery, ooms]
   device: cpu
   threads: 0
 data:
@@ -72,6 +72,11 @@ ablation:
   split: test
   batch_size: 32
   n_causal_atoms: 30
+  n_bootstrap: 200
+  resample: pose
+concepts:
+  # atoms' concept labels on the codes of the test split (label-derived concept maps for real
+  # LARDv2, the generator's maps for generated data); CPU, the codes already stored
   n_bootstrap: 200
   resample: pose
 gallery:

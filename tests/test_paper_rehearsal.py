@@ -35,6 +35,7 @@ SHRINK = {
     "ablation": {"batch_size": 16, "n_causal_atoms": 2, "n_random_splits": 5, "n_bootstrap": 20},
     # two poses of four domains in the test split: too few groups for the monitor's split, so its rows
     # are split one by one here (the config keeps group_by: pose)
+    "concepts": {"n_bootstrap": 20},
     "ooms": {"bootstrap": 50, "lambdas": [1, 10, 100], "batch_size": 16, "group_by": "row"},
     "qualification": {"repeats": 1, "ksvd_samples": 2000, "ksvd_heldout": 500, "cv_atoms": 256,
                       "reliance_images": 20, "ooms_samples": 500, "auroc_samples": 500},
