@@ -163,14 +163,23 @@ def submit_seeds(config: Config, seeds: list[int], out: str | Path, executor: st
         if executor == "slurm":
             agg_ex = _executor("slurm", folder, res, 1, "evidence-aggregate", 0)
             agg_ex.update_parameters(dependency=f"afterok:{array_id}")
-            agg = agg_ex.submit(aggregate_task, *agg_args)
+            try:
+                agg = agg_ex.submit(aggregate_task, *agg_args)
+            except (submitit.core.utils.FailedSubmissionError, submitit.core.utils.FailedJobError) as e:
+                raise UserError(f"the seeds were submitted as job array {array_id}, but sbatch refused the "
+                                f"aggregate: {str(e).strip()}; once the array has finished: evidence aggregate "
+                                f"{out}/seed-* --out {out}/aggregate") from None
             log(f"submitted the aggregate as job {agg.job_id} (after every task of {array_id} succeeded)")
             return Submission(executor, out / JOBS_DIR, [j.job_id for j in jobs], array_id, agg.job_id)
         agg = _executor("local", folder, res, 1, "evidence-aggregate", 0).submit(aggregate_task, *agg_args)
         path = Path(_result(agg, "the aggregate"))
         return Submission(executor, out / JOBS_DIR, [j.job_id for j in jobs], None, agg.job_id, path)
-    except submitit.core.utils.FailedSubmissionError as e:
-        raise UserError(f"--executor {executor}: the scheduler refused the submission: {e}") from None
+    except (submitit.core.utils.FailedSubmissionError, submitit.core.utils.FailedJobError) as e:
+        # sbatch's own message (a partition or account it does not know, a limit) or its output
+        raise UserError(f"--executor {executor}: sbatch refused the submission: {str(e).strip()}") from None
+    except RuntimeError as e:  # SlurmExecutor: no srun on PATH
+        raise UserError(f"--executor {executor}: {e} (submit from a Slurm login node, or use --executor local "
+                        f"or --jobs N on this machine)") from None
     except ValueError as e:  # submitit's check of the parameters
         raise UserError(f"--executor {executor}: {e}") from None
 
