@@ -13,7 +13,7 @@
 # Paths below are relative to this file. Departures from the paper configs, each for the size only:
 # 200 generated images (train 28, val 6, test 16 per domain), 1 epoch, and a dictionary pool of 16
 # patches per test image (64 x 17 = 1088 tokens, more than K; the paper pools 4 per image of 47,472).
-# Measured (one run, 2 shared cores, niced): see the figures at the end of this file.
+# Measured (one run, 2 shared cores, niced): the figures at the end of this file.
 project:
   title: Certification evidence dossier - paper-scale rehearsal (random DINOv2-layout weights, generated data)
   model: DINOv2 ViT-S/14 layout, RANDOM weights (evidence model init-dinov2) + soft-argmax head
@@ -90,3 +90,10 @@ ooms:
   group_by: pose
   bootstrap: 1000
   batch_size: 32
+# Measured once (2026-12-25, `nice /usr/bin/time -v evidence run`, 2 shared cores, the 12 stages
+# before concepts was added, PDF included): 15 min 14 s wall at a load average of 6-9 (other jobs
+# and tests ran beside it), 348 s CPU (user + sys; about 3-4 min on 2 idle cores, an estimate),
+# peak RSS 3.0 GB. Stages: training 467 s (one epoch, 112 crops, plus evaluating 112 + 64),
+# codes 111 s, ooms 95 s, ablation 86 s, embeddings 41 s, qualification 21 s, gallery 15 s,
+# reliance 13 s, data 11 s, content_style 8 s, ksvd 5 s, provenance 0.2 s. Data generation
+# (`evidence data synth`, 200 images at 512 px) 25 s; `evidence model init-dinov2` 4 s.
