@@ -95,6 +95,7 @@ def test_failed_seed_is_reported_the_others_finish_and_a_rerun_resumes(tmp_path,
     assert main(["run", str(cfg), "--seeds", "0", "1", "--out", str(out), "--no-render", "--jobs", "2"]) == 0
     captured = capsys.readouterr()
     assert "[seed 0] == seed 0 (1/2): finished earlier, kept" in captured.err
+    assert "run.threads is 0 (torch's default), so each seed runs" in captured.err  # results depend on it
     assert "(seed 0: finished earlier, kept)" in captured.out and "(seed 1: 1 stages: 1 run, 0 cached)" in captured.out
     assert json.loads((out / "aggregate" / "manifest.json").read_text())["aggregate"]["seeds"] == [0, 1]
 

@@ -11,6 +11,8 @@ prefix, to our stderr. A failed seed does not stop the others.
 Same results as one seed after another: a seed's stages read only the config, their
 seed and their upstream stages (every stage seeds its own generators), so which process
 runs them changes nothing but timestamps; tests/test_seed_jobs.py compares the bundles.
+One exception, said when it applies: with ``run.threads: 0`` on CPU a seed runs fewer
+torch threads than one process would, and torch's CPU sums depend on the thread count.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..config import Config
+from ..devices import resolve_device
 
 #: the worker reads its CPU share from these (set by :func:`slot_env`)
 CPUS_ENV = "EVIDENCE_SEED_CPUS"
@@ -119,6 +122,11 @@ def run_seed_processes(config: Config, seeds: list[int], out: str | Path, jobs: 
     gpus = cuda_devices(config.run.device)
     if config.run.threads and config.run.threads > len(shares[0]):
         log(f"note: run.threads {config.run.threads} per seed on {len(shares[0])} CPUs per job (--jobs {jobs})")
+    elif not config.run.threads and resolve_device(config.run.device) == "cpu":
+        # torch's CPU kernels split their sums by thread: another thread count, other roundings
+        log(f"note: run.threads is 0 (torch's default), so each seed runs {len(shares[0])} torch threads here "
+            f"against {len(available_cpus())} in one process; CPU results depend on the thread count and "
+            f"may differ from --jobs 1 in their last digits (set run.threads for the same bytes)")
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     slots: queue.Queue[int] = queue.Queue()
