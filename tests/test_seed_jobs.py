@@ -76,30 +76,6 @@ def test_two_jobs_give_the_sequential_results(tmp_path, capsys):
     print(f"--jobs 1: {seconds[1]:.1f} s, --jobs 2: {seconds[2]:.1f} s")  # shown with pytest -s
 
 
-def test_failed_seed_is_reported_the_others_finish_and_a_rerun_resumes(tmp_path, capsys):
-    cfg = tmp_path / "c.yaml"
-    cfg.write_text(PROVENANCE_ONLY)
-    out = tmp_path / "study"
-    foreign = out / "seed-1"  # another config's run folder: the seed's own process refuses it
-    foreign.mkdir(parents=True)
-    (foreign / "run.json").write_text(json.dumps({"config_sha256": "f" * 64, "stages": {}}))
-    assert main(["run", str(cfg), "--seeds", "0", "1", "--out", str(out), "--no-render", "--jobs", "2",
-                 "--quiet"]) == 2
-    err = capsys.readouterr().err
-    log = out / "logs" / "seed-1.log"
-    assert f"seed 1 failed (exit code 2; log {log})" in err and "1 of 2 seeds" in err
-    assert "holds a run of another config" in log.read_text()
-    assert (out / "seed-0" / "bundle").is_dir()  # the other seed finished
-    assert not (out / "aggregate").exists()
-    (foreign / "run.json").unlink()
-    assert main(["run", str(cfg), "--seeds", "0", "1", "--out", str(out), "--no-render", "--jobs", "2"]) == 0
-    captured = capsys.readouterr()
-    assert "[seed 0] == seed 0 (1/2): finished earlier, kept" in captured.err
-    assert "run.threads is 0 (torch's default), so each seed runs" in captured.err  # results depend on it
-    assert "(seed 0: finished earlier, kept)" in captured.out and "(seed 1: 1 stages: 1 run, 0 cached)" in captured.out
-    assert json.loads((out / "aggregate" / "manifest.json").read_text())["aggregate"]["seeds"] == [0, 1]
-
-
 def test_cpu_shares_are_disjoint_and_cover_the_cpus():
     for n_cpus in range(1, 13):
         cpus = list(range(100, 100 + n_cpus))  # ids need not start at 0

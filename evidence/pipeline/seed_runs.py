@@ -204,8 +204,8 @@ def run_seeds(config: Config, seeds: list[int], out: str | Path, force: bool = F
         if shared:  # once, before the seeds start, so that none of them computes it again
             log(f"== shared stages {', '.join(shared)} in {out / f'seed-{seeds[0]}'}")
             run_pipeline(first, out / f"seed-{seeds[0]}", force=force, render=False, quiet=quiet, stages=shared)
-        procs = run_seed_processes(config, seeds, out, jobs, force=force, render=render, pdf=pdf, quiet=quiet,
-                                   log=log)
+        procs = run_seed_processes(config, seeds, out, min(jobs, len(seeds)), force=force, render=render, pdf=pdf,
+                                   quiet=quiet, log=log)
         failed = [p for p in procs if p.returncode != 0]
         if failed:
             raise UserError("; ".join(f"seed {p.seed} failed (exit code {p.returncode}; log {p.log})" for p in failed)

@@ -126,6 +126,7 @@ def submit_seeds(config: Config, seeds: list[int], out: str | Path, executor: st
     and when the scheduler refuses a submission (its message included).
     """
     from .seed_runs import check_seeds
+    from .stage_keys import plan
     from ..bundle.store import check_bundle_replaceable
 
     if executor not in EXECUTORS:
@@ -134,6 +135,7 @@ def submit_seeds(config: Config, seeds: list[int], out: str | Path, executor: st
     out = Path(out).absolute()
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     check_seeds(config, seeds, out)
+    plan(config)  # unknown or misordered stages now, not on the nodes
     check_bundle_replaceable(out / "aggregate", force)  # now, not when the array has finished
     import submitit
 
