@@ -102,7 +102,7 @@ def keys(tmp_path):
 SLOW_MODULES = frozenset({
     "test_aggregate", "test_bad_inputs", "test_browser", "test_figure_format", "test_integrity", "test_pdfa",
     "test_pipeline", "test_render", "test_render_listing", "test_wheel", "test_write_errors",
-    "test_seed_jobs", "test_slurm", "test_paper_rehearsal",
+    "test_seed_jobs", "test_seed_jobs_failures", "test_slurm", "test_paper_rehearsal",
 })
 
 
