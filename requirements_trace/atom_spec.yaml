@@ -24,6 +24,8 @@ requirements:
   - id: AS-3
     statement: >-
       No atom grounded in a style-only concept (clouds) or in an artifact shared by all
-      domains is among the 10 atoms whose removal costs the most keypoint accuracy.
+      domains is among the 10 atoms whose removal costs the most keypoint accuracy, of those
+      the ablation stage measures (the most relied-on atoms and random controls); not
+      evaluated where the data shows no such concept.
     top_causal: 10
     max_style_atoms: 0

@@ -134,3 +134,24 @@ def test_a_bundle_carries_its_specification(tmp_path):
     (copy / "trace" / "atom_spec.yaml").unlink()
     with pytest.raises(BundleError, match="atom_spec.yaml: missing"):
         read_bundle(copy, verify=False) if "verify" in read_bundle.__code__.co_varnames else read_bundle(copy)
+
+
+def test_an_item_two_claims_cite_is_printed_once(tmp_path):
+    """ablation.atoms supports CLM-REL and CLM-SPEC: shown under the first, linked from the second (one id)."""
+    import re as _re
+
+    from evidence.render.context import build_context
+    from evidence.render import render_html
+
+    items = [make_item("ablation.atoms", {"effect_spearman_with_score": 0.7}, objectives=["HF-01"]),
+             make_item("concepts.labels", {"runway_reliance_share": 0.6, "runway_reliance_share_null": 0.1},
+                       objectives=["EXP-03"])]
+    b = read_bundle(bundle_from(tmp_path, items))
+    ctx = build_context(b, embed=True)
+    sections = {c["id"]: c for c in ctx["claims"]}
+    assert [it["id"] for it in sections["CLM-REL"]["evidence_items"]] == ["ablation.atoms"]
+    assert "ablation.atoms" not in [it["id"] for it in sections["CLM-SPEC"]["evidence_items"]]
+    assert [e["item"]["id"] for e in sections["CLM-SPEC"]["evidence_elsewhere"]] == ["ablation.atoms"]
+    html = render_html(b, embed=True, media="screen", ctx=ctx)
+    ids = _re.findall(r'id="([^"]+)"', html)
+    assert ids and len(ids) == len(set(ids))

@@ -323,3 +323,15 @@ def test_a_bundle_without_its_attachments_is_not_current(runs, tmp_path):
     assemble(c0, load_trace(), work, STAGES)
     assert bundle_is_current(work / "bundle", c0, load_trace(), STAGES)
     assert (work / "bundle" / si.TOKENS).read_bytes() == (r0 / "bundle" / si.TOKENS).read_bytes()  # same bytes
+
+
+def test_too_few_shared_tokens_give_no_alignment():
+    """A rotation in d dimensions needs at least d shared tokens; fewer: no aligned matching, and why."""
+    def tokens(n, d=8):
+        return si.AlignmentTokens(Z=np.ones((n, d), np.float32), image=np.arange(n), patch=np.full(n, -1),
+                                  row_ids=np.array([f"r{i}" for i in range(n)]), n_pool=n, n_max=4096)
+
+    feats, why = si.shared_token_features([tokens(7), tokens(7)])
+    assert feats is None and "fewer than the 8 dimensions" in why
+    feats, why = si.shared_token_features([tokens(8), tokens(9)])
+    assert why == "" and [f.shape for f in feats] == [(8, 8), (8, 8)]

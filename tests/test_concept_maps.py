@@ -322,3 +322,21 @@ def test_data_stage_records_the_concepts(tmp_path):
     assert c["source"] == "labels" and "sky" in c["names"] and "threshold_bars" not in c["names"]
     assert items["data.labels"]["metrics"]["n_concepts"]["value"] == len(c["names"])
     assert os.path.isfile(stage / "dataset.json")
+
+
+def test_a_datasets_legend_and_maps_enter_the_data_stage_key(tmp_path):
+    """Adding or changing a LARD dataset's concept maps re-runs the data stage (and so the concepts stage)."""
+    out = tmp_path / "ds"
+    generate_dataset(out, 3, seed=2, size=(64, 48))
+    section = {"source": "lard", "path": str(out), "crop_size": 42, "patch": 14, "margin": 4}
+    keys = DataRunner().input_files(config_from_dict({"run": {"stages": ["data"]}, "data": section}))
+    assert keys["legend:concept_maps.json"] == out / "concept_maps.json"
+    assert not [k for k in keys if k.startswith("concepts:")]  # the maps themselves only with hash_images
+    keys = DataRunner().input_files(config_from_dict({"run": {"stages": ["data"]},
+                                                      "data": {**section, "hash_images": True}}))
+    maps = sorted(k for k in keys if k.startswith("concepts:"))
+    assert len(maps) == len([k for k in keys if k.startswith("image:")]) > 0
+    assert all((out / k.split(":", 1)[1]).is_file() for k in maps)
+    (out / "concept_maps.json").unlink()
+    keys = DataRunner().input_files(config_from_dict({"run": {"stages": ["data"]}, "data": section}))
+    assert "legend:concept_maps.json" not in keys

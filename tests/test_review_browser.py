@@ -32,7 +32,9 @@ SET_JS = """
   set(2, "disposition", "rejected");
   set(2, "reviewer", "B. Other");
   set(2, "date", "2026-12-21");
-  // atom 1: its earlier review (suspect) is left untouched, so it keeps its recorded fingerprint
+  // atom 1: only the comment of its earlier (suspect) review is edited: that is no new judgement, so it
+  // keeps the fingerprint it recorded (none) and stays suspect
+  set(1, "comment", "typo fixed");
   const a = document.getElementById("download");
   return {href: a.href.slice(0, 5), errors: document.getElementById("problems").textContent};
 })()
@@ -92,6 +94,6 @@ def test_review_page_round_trip_in_chromium(tmp_path):
     reviews = load_reviews(path, set(ATOMS))  # the gallery stage's loader
     assert reviews[4] == Review("accepted", NAME, "2026-12-20", COMMENT, prints[4])
     assert reviews[2] == Review("rejected", "B. Other", "2026-12-21", "", prints[2])
-    assert reviews[1] == old  # untouched: no fingerprint invented for it
+    assert reviews[1] == old._replace(comment="typo fixed")  # not re-judged: no fingerprint invented for it
     assert {j: review_state(reviews[j], prints[j]).state for j in ATOMS} == {4: CURRENT, 2: CURRENT, 1: SUSPECT}
     assert text == dump_reviews(reviews)  # the page writes the Python writer's format, byte for byte

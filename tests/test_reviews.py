@@ -71,6 +71,13 @@ def test_bad_fingerprints_are_refused_by_name(tmp_path, entry, message):
     assert isinstance(e.value, UserError)  # exit 2
 
 
+def test_a_key_of_other_digits_is_refused_by_name(tmp_path):
+    p = tmp_path / "reviews.yaml"
+    p.write_text("'\u00b2':\n  disposition: accepted\n  reviewer: A\n  date: 2026-12-15\n", encoding="utf-8")
+    with pytest.raises(ReviewsError, match="expected an atom id"):
+        load_reviews(p, {2})
+
+
 # ----------------------------------------------------------------------------- fingerprints
 
 
@@ -287,3 +294,30 @@ def test_the_gallery_stage_binds_each_review_to_its_atom(tmp_path, one_thread):
     assert "atom 2 (dictionary vector changed)" in item["summary"]
     (fig,) = [f for f in item["figures"] if f["path"].endswith("gallery_atom_00002.png")]
     assert "suspect: dictionary vector changed" in fig["caption"] and "awaits review again" in fig["caption"]
+
+
+@pytest.mark.parametrize("case", ["short row", "null score", "string atom", "short fingerprint row", "number comment"])
+def test_a_malformed_gallery_table_is_refused_by_name(case):
+    """A gallery item's review tables with a wrong row (as `review --no-verify` may read) give a BundleError
+    naming the item and the row, never a crash."""
+    from evidence.artifacts.review_table import (FINGERPRINT_COLUMNS, FINGERPRINT_TABLE, REVIEW_COLUMNS, REVIEW_TABLE,
+                                                 read_gallery_item)
+    from evidence.errors import BundleError
+
+    fp = ["sha256:" + "0" * 64, "sha256:" + "1" * 64]
+    row = [3, "contentful", 1.0, 1, "accepted", "a", "2026-01-01", "c", "current"]
+    frow = [3, *fp, None, None]
+    if case == "short row":
+        row = row[:-1]
+    elif case == "null score":
+        row[2] = None
+    elif case == "string atom":
+        row[0] = frow[0] = "x"
+    elif case == "short fingerprint row":
+        frow = [3, fp[0]]
+    else:
+        row[7] = 5
+    item = {"tables": [{"title": REVIEW_TABLE, "columns": list(REVIEW_COLUMNS), "rows": [row]},
+                       {"title": FINGERPRINT_TABLE, "columns": list(FINGERPRINT_COLUMNS), "rows": [frow]}]}
+    with pytest.raises(BundleError, match="gallery.atoms.json: table"):
+        read_gallery_item(item, "B/items/gallery.atoms.json")

@@ -55,29 +55,35 @@ def presence(fraction, thresholds) -> np.ndarray:
     return f >= t[None, :]
 
 
-@functools.lru_cache(maxsize=1024)
-def _area_weights(n_src: int, n_dst: int) -> tuple[np.ndarray, np.ndarray]:
-    """OpenCV's 1-D area weights [n_src, n_dst] and their running sums along the resized axis [n_src, n_dst + 1]."""
+def _weights(n_src: int, n_dst: int) -> np.ndarray:
+    """OpenCV's 1-D area weights, float64 [n_src, n_dst] (not cached: n_src x n_dst can be large)."""
     import cv2
 
     if n_dst == n_src:
-        w = np.eye(n_src, dtype=np.float64)  # crops.resize_image leaves the image as it is
-    else:
-        # resizing the identity along one axis gives OpenCV's own 1-D area weights (the resize is separable)
-        w = cv2.resize(np.eye(n_src, dtype=np.float32), (n_dst, n_src), interpolation=cv2.INTER_AREA)
-        w = w.astype(np.float64)
+        return np.eye(n_src, dtype=np.float64)  # crops.resize_image leaves the image as it is
+    # resizing the identity along one axis gives OpenCV's own 1-D area weights (the resize is separable)
+    return cv2.resize(np.eye(n_src, dtype=np.float32), (n_dst, n_src), interpolation=cv2.INTER_AREA).astype(np.float64)
+
+
+#: a handful of sizes: a generated dataset has one image size and one downscale per size, while every real
+#: LARD image can have its own downscale, and each entry of a 2448 px axis holds several MB
+_CUM_CACHE_SIZE = 16
+
+
+@functools.lru_cache(maxsize=_CUM_CACHE_SIZE)
+def _area_cum(n_src: int, n_dst: int) -> np.ndarray:
+    """Running sums of :func:`_weights` along the resized axis, float64 [n_src, n_dst + 1] (read-only)."""
     cum = np.zeros((n_src, n_dst + 1))
-    np.cumsum(w, axis=1, out=cum[:, 1:])
-    for a in (w, cum):
-        a.setflags(write=False)
-    return w, cum
+    np.cumsum(_weights(n_src, n_dst), axis=1, out=cum[:, 1:])
+    cum.setflags(write=False)
+    return cum
 
 
 def area_weights(n_src: int, n_dst: int) -> np.ndarray:
     """float64 [n_src, n_dst]: weight of source pixel x in resized pixel u (``cv2.INTER_AREA``, n_dst <= n_src)."""
     n_src = check.integer(n_src, "n_src", min_value=1)
     n_dst = check.integer(n_dst, "n_dst", min_value=1, max_value=n_src)
-    return _area_weights(n_src, n_dst)[0]
+    return _weights(n_src, n_dst)
 
 
 def patch_weights(n_src: int, n_dst: int, offset: int, size: int, patch: int) -> np.ndarray:
@@ -92,7 +98,7 @@ def patch_weights(n_src: int, n_dst: int, offset: int, size: int, patch: int) ->
         raise AnalysisInputError(f"size: a crop of {size} px is not a whole number of {patch} px patches")
     n_src = check.integer(n_src, "n_src", min_value=1)
     n_dst = check.integer(n_dst, "n_dst", min_value=1, max_value=n_src)
-    _, cum = _area_weights(n_src, n_dst)
+    cum = _area_cum(n_src, n_dst)
     G = size // patch
     lo = np.clip(int(offset) + patch * np.arange(G), 0, n_dst)
     hi = np.clip(int(offset) + patch * np.arange(1, G + 1), 0, n_dst)
@@ -214,7 +220,7 @@ def patch_coverage(bits, n_concepts: int, resized_wh: tuple[int, int], x0: int, 
                                  f"{w2}x{h2}")
     G = S // P
     out = np.zeros((G, G, C))
-    seen = int(_coverage(np.ascontiguousarray(b), _area_weights(H, h2)[1], _area_weights(W, w2)[1], int(y0),
+    seen = int(_coverage(np.ascontiguousarray(b), _area_cum(H, h2), _area_cum(W, w2), int(y0),
                          int(x0), G, P, C, out))
     if seen >> C:
         raise AnalysisInputError(f"bits: concept bit {(seen >> C).bit_length() + C - 1} is set but the map has "

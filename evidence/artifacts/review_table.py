@@ -75,6 +75,22 @@ def _table(item: Mapping[str, Any], title: str, columns: Sequence[str], where: s
                       f"gallery stage again)")
 
 
+def _rows(rows: Any, title: str, columns: Sequence[str], where: str, types: Mapping[int, Any]) -> list:
+    """``rows`` checked: a list of rows of ``len(columns)`` cells, cell i of type ``types[i]`` (bool never an int)."""
+    if not isinstance(rows, list):
+        raise BundleError(f"{where}: table {title!r}: expected a list of rows")
+    for k, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != len(columns):
+            raise BundleError(f"{where}: table {title!r}, row {k}: expected {len(columns)} cells "
+                              f"({', '.join(columns)})")
+        for i, kind in types.items():
+            if isinstance(row[i], bool) or not isinstance(row[i], kind):
+                want = {int: "an integer", str: "text"}.get(kind, "a number")
+                raise BundleError(f"{where}: table {title!r}, row {k}: {columns[i]}: expected {want}, got "
+                                  f"{type(row[i]).__name__}")
+    return rows
+
+
 def read_gallery_item(item: Mapping[str, Any], where: str) -> list[ShownAtom]:
     """The shown atoms of a ``gallery.atoms`` item, in table order, their review state recomputed.
 
@@ -82,14 +98,21 @@ def read_gallery_item(item: Mapping[str, Any], where: str) -> list[ShownAtom]:
     Raises :class:`~evidence.errors.BundleError` when a table is missing, has other columns,
     or the two tables list different atoms.
     """
-    reviews = _table(item, REVIEW_TABLE, REVIEW_COLUMNS, where)
-    prints = {row[0]: row for row in _table(item, FINGERPRINT_TABLE, FINGERPRINT_COLUMNS, where)}
+    reviews = _rows(_table(item, REVIEW_TABLE, REVIEW_COLUMNS, where), REVIEW_TABLE, REVIEW_COLUMNS, where,
+                    {0: int, 1: str, 2: (int, float), 3: int, 4: str})
+    prints = {row[0]: row for row in _rows(_table(item, FINGERPRINT_TABLE, FINGERPRINT_COLUMNS, where),
+                                           FINGERPRINT_TABLE, FINGERPRINT_COLUMNS, where, {0: int})}
     if [r[0] for r in reviews] != list(prints):
         raise BundleError(f"{where}: the tables {REVIEW_TABLE!r} and {FINGERPRINT_TABLE!r} list different atoms")
     out = []
     for row in reviews:
         atom, label, score, rank, disp, reviewer, date, comment, _ = row
         fp = prints[atom]
+        if disp != AWAITING and not all(isinstance(v, str) for v in (reviewer, date, comment)):
+            raise BundleError(f"{where}: table {REVIEW_TABLE!r}: atom {atom}: reviewer, date and comment must be "
+                              f"text")
+        if not all(v is None or isinstance(v, str) for v in fp[1:5]):
+            raise BundleError(f"{where}: table {FINGERPRINT_TABLE!r}: atom {atom}: a fingerprint must be text")
         current = Fingerprint(*fp[1:3])
         recorded = Fingerprint(*fp[3:5]) if all(v is not None for v in fp[3:5]) else None
         review = None if disp == AWAITING else Review(disp, reviewer, date, comment, recorded)

@@ -178,7 +178,8 @@ def load_reviews(path: Path, shown: set[int]) -> dict[int, Review]:
 def _atom_id(path: Path, key: Any) -> int:
     if isinstance(key, int) and not isinstance(key, bool) and key >= 0:
         return key
-    if isinstance(key, str) and key.strip().isdigit():
+    # ASCII digits only: str.isdigit() accepts "²", which int() refuses
+    if isinstance(key, str) and re.fullmatch(r"[0-9]+", key.strip()):
         return int(key)
     raise ReviewsError(f"{path}: atom {key!r}: expected an atom id (an integer >= 0) as the key")
 

@@ -286,7 +286,8 @@ def parse_tokens(raw: bytes, where: str) -> AlignmentTokens:
 def shared_token_features(tokens: list[AlignmentTokens]) -> tuple[list[np.ndarray] | None, str]:
     """Per seed the float64 [n, d] rows of the tokens every seed attached, in the first seed's order.
 
-    (None, why) when the seeds share no token or their tokens differ in dimension.
+    (None, why) when the seeds share fewer tokens than the embedding has dimensions (the
+    Procrustes rotation would be underdetermined) or their tokens differ in dimension.
     """
     if len({t.Z.shape[1] for t in tokens}) > 1:
         return None, "the seeds' attached tokens differ in dimension"
@@ -294,6 +295,12 @@ def shared_token_features(tokens: list[AlignmentTokens]) -> tuple[list[np.ndarra
     common = set(keys[0]).intersection(*keys[1:])
     if not common:
         return None, "the seeds' attached alignment tokens share no token"
+    d = tokens[0].Z.shape[1]
+    if len(common) < d:
+        # the rotation between two seeds' d-dimensional embeddings is fitted on the shared tokens: with
+        # fewer than d of them it is underdetermined, and the aligned matching would look better than it is
+        return None, (f"the seeds share {len(common)} attached alignment tokens, fewer than the {d} dimensions "
+                      f"of the embedding the rotation is fitted in")
     order = [k for k in keys[0] if k in common]
     feats = []
     for t, ks in zip(tokens, keys):

@@ -272,15 +272,22 @@ def build_context(bundle: Bundle, embed: bool, checks=None, max_rows: int = DEFA
     spec = spec_view(trace, verdicts)
     claim_sections = []
     cited: set[str] = set()
+    shown_in: dict[str, str] = {}  #: item id -> the claim whose section prints it (each item is printed once)
     for v in verdicts:
         cited.update(v.claim.evidence)
+        for i in v.present:
+            shown_in.setdefault(i, v.claim.id)
         claim_sections.append({
             "id": v.claim.id, "anchor": "claim-" + v.claim.id.lower(), "title": v.claim.title,
             "statement": v.claim.statement, "verdict": v.verdict, "reasons": v.reasons,
             "objectives": [trace.objectives[o] for o in v.claim.objectives],
             "checks": [{"name": cv.check.name, "message": cv.sentence, "status": cv.result.status,
                         "severity": cv.check.severity, "source": cv.check.source} for cv in v.checks],
-            "evidence_items": [item_views[i] for i in v.present],
+            "evidence_items": [item_views[i] for i in v.present if shown_in[i] == v.claim.id],
+            # an item an earlier claim also cites is printed there; here it is a link
+            "evidence_elsewhere": [{"item": item_views[i], "claim": shown_in[i],
+                                    "claim_anchor": "claim-" + shown_in[i].lower()}
+                                   for i in v.present if shown_in[i] != v.claim.id],
             "missing": v.missing,
             "defeaters": [d for d in defeaters if d.claim_id == v.claim.id],
             "gsn": diagram(claim_svg(argument, claim_goal_id(v.claim.id))),

@@ -175,7 +175,9 @@ def token_concepts(ctx, cfg: ConceptsConfig, codes, split: str) -> TokenConcepts
     if ds.size != G * P:
         raise ArtifactError(f"codes stage: a {G} x {G} patch grid, but the data stage's crops are {ds.size} px of "
                             f"{P} px patches; re-run the codes stage")
-    names = concept_names_for(legend, with_horizon=legend is not None or any(has_pose(s) for s in samples))
+    # from labels, sky, ground and the horizon need every image's pose: an image without one would count
+    # them absent rather than unknown and lower their IoUs
+    names = concept_names_for(legend, with_horizon=legend is not None or all(has_pose(s) for s in samples))
     groups = [(g, [names.index(m) for m in members if m in names]) for g, members in CONCEPT_GROUPS.items()]
     groups = [(g, cols) for g, cols in groups if len(cols) >= 2]
     cols = np.array([BIT[n] for n in names])

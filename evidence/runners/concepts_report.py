@@ -16,7 +16,7 @@ from .image_resampling import resample_description
 #: the metrics the item may carry (per-concept names by pattern)
 METRICS = ("n_tokens", "n_images", "n_concepts", "n_grounded", "n_grounded_contentful", "n_grounded_stylistic",
            "runway_reliance_share", "runway_reliance_share_null", "*_reliance_share", "*_reliance_share_null",
-           "n_style_in_top_causal", "top_causal_n", "contentful_iou_*", "stylistic_iou_*", "iou_null_*")
+           "n_style_in_top_causal", "n_style_concepts", "top_causal_n", "contentful_iou_*", "stylistic_iou_*", "iou_null_*")
 #: concept families, in the order their shares are reported
 FAMILIES = ("runway", "background", "style", "artifact")
 #: families whose concepts are appearance, not runway structure
@@ -49,6 +49,10 @@ def emit_labels(ctx, cfg, labels, classes, scores: np.ndarray, effects, tc) -> N
     share, null = shares["runway"], nulls["runway"]
     top = effects.top_by_effect(cfg.top_causal)
     top_style = [int(j) for j in top if labels.grounded[j] and fam[j] in _STYLE_FAMILIES]
+    # an atom can be grounded in a style or artifact concept only where the data shows one: without any,
+    # the count is 0 by construction and says nothing, so it has no value
+    n_style_concepts = int(sum(1 for c, f in enumerate(labels.family)
+                               if str(f) in _STYLE_FAMILIES and labels.n_present[c] > 0))
     c_iou, s_iou = _max_over(labels.iou, content), _max_over(labels.iou, style)
     chance = _max_over(chance_iou(labels.n_fires, labels.n_present, labels.n_tokens), content)
     n_g = int(labels.grounded.sum())
@@ -60,9 +64,15 @@ def emit_labels(ctx, cfg, labels, classes, scores: np.ndarray, effects, tc) -> N
         "n_grounded": metric(n_g, "atoms", description=f"atoms whose best IoU is >= min_iou {labels.min_iou:g}"),
         "n_grounded_contentful": metric(n_gc, "atoms"),
         "n_grounded_stylistic": metric(n_gs, "atoms"),
-        "n_style_in_top_causal": metric(len(top_style), "atoms", description=(
-            "atoms grounded in a style or artifact concept among the top_causal_n atoms by removal effect")),
-        "top_causal_n": metric(int(top.size), "atoms", description="atoms ranked by removal effect (ablation.atoms)"),
+        "n_style_in_top_causal": metric(len(top_style) if n_style_concepts else None, "atoms", description=(
+            "atoms grounded in a style or artifact concept among the top_causal_n atoms by removal effect"
+            + ("" if n_style_concepts else "; no value: no token of the split shows a style or artifact concept, "
+               "so no atom could be grounded in one"))),
+        "n_style_concepts": metric(n_style_concepts, "concepts", description=(
+            "style and artifact concepts (clouds, the shared artifact) that some token of the split shows")),
+        "top_causal_n": metric(int(top.size), "atoms", description=(
+            f"atoms ranked by removal effect, of the {int(effects.atoms.size)} the ablation stage measured (the most "
+            f"relied-on atoms and random controls: ablation.atoms)")),
     }
     for f in FAMILIES:
         metrics[f"{f}_reliance_share"] = metric(shares[f], "", description=(

@@ -83,12 +83,22 @@ class DataRunner(Runner):
         path = config.resolve_path(cfg.path)
         root, _ = _lard_root(path)
         out = {f"csv:{_csv_name(root, p)}": p for p, _ in find_csvs(path, cfg.split)}
+        # a dataset's concept maps come with their legend: adding, removing or changing it re-runs the stage
+        # and so the concepts stage (the maps themselves, like the images, only with hash_images)
+        from ..data.concept_maps import LEGEND_NAME, concept_map_path
+
+        if (root / LEGEND_NAME).is_file():
+            out[f"legend:{LEGEND_NAME}"] = root / LEGEND_NAME
         if cfg.hash_images:
             ds = load_lard(path, default_split=cfg.split, verify="none", type_map=cfg.type_map,
                            on_error="collect")
             for s in ds.samples:
                 if isinstance(s.image, Path):
                     out[f"image:{_csv_name(root, s.image)}"] = s.image
+                if (root / LEGEND_NAME).is_file():
+                    m = concept_map_path(root, s)
+                    if m.is_file():
+                        out[f"concepts:{_csv_name(root, m)}"] = m
         return out
 
     # ------------------------------------------------------------------ run

@@ -152,7 +152,9 @@ def concept_shares(root: Path, chosen: list[Sample], legend, n_max: int = CONCEP
     pool = sorted(pool, key=lambda s: s.sample_id)
     picked = [pool[int(i)] for i in np.unique(np.linspace(0, len(pool) - 1, min(n_max, len(pool))).round())] \
         if pool else []
-    names = list(concept_names_for(legend, with_horizon=all(has_pose(s) for s in picked) if picked else False))
+    # sky, ground and the horizon only where every image's pose gives them (as the concepts stage decides): an
+    # image without one would count them absent, not unknown
+    names = list(concept_names_for(legend, with_horizon=bool(chosen) and all(has_pose(s) for s in chosen)))
     counts = np.zeros(len(names))
     total = 0
     for s in picked:
