@@ -242,12 +242,49 @@ def parse_json_bytes(raw: bytes, name: str, error: type[Exception] = UserError) 
         raise error(f"{name}: invalid JSON: {e}") from None
 
 
-def safe_join(root: str | Path, rel: str) -> Path:
-    """``root / rel``, refusing absolute paths and anything that escapes ``root``."""
-    root_r = Path(root).resolve()
+class DirCache:
+    """The resolved form of each directory met during one batch of :func:`safe_join` calls
+    (one dataset load: thousands of images in a dozen folders), so each folder's symlinks are
+    resolved once instead of once per file. Use one per batch, not for a process's lifetime:
+    a folder replaced by a symlink later in the process would not be seen."""
+
+    def __init__(self) -> None:
+        self._dirs: dict[str, str] = {}
+
+    def realpath(self, path: str) -> str:
+        """``os.path.realpath(path)`` of a directory path, computed once per batch."""
+        got = self._dirs.get(path)
+        if got is None:
+            got = self._dirs[path] = os.path.realpath(path)
+        return got
+
+    def resolve(self, path: str | Path) -> str:
+        """``os.path.realpath(path)`` of any path, its folder through the cache (the name itself is
+        resolved in full when it is a link, ``.`` or ``..``)."""
+        p = os.fspath(path)
+        parts = p.split(os.sep)
+        if not os.path.isabs(p) or "." in parts or ".." in parts or "" in parts[1:]:
+            return os.path.realpath(p)  # a link before a ".." changes what ".." means: resolve it all
+        head, name = os.path.split(p)
+        joined = os.path.join(self.realpath(head), name)
+        return os.path.realpath(joined) if os.path.islink(joined) else joined
+
+
+def safe_join(root: str | Path, rel: str, dirs: DirCache | None = None) -> Path:
+    """``root / rel``, refusing absolute paths and anything that escapes ``root``.
+
+    ``dirs``: resolve the folders through this batch's cache (same result: a path's real
+    path is its folder's real path plus its name, unless the name itself is a link, ``.``
+    or ``..``, which are resolved in full).
+    """
     if os.path.isabs(rel):
         raise UserError(f"path {rel!r} is absolute; expected a path relative to {root}")
-    target = (root_r / rel).resolve()
+    if dirs is None:
+        root_r = Path(root).resolve()
+        target = (root_r / rel).resolve()
+    else:
+        root_r = Path(dirs.realpath(os.fspath(root)))
+        target = Path(dirs.resolve(os.path.join(os.fspath(root_r), rel)))
     if target != root_r and root_r not in target.parents:
         raise UserError(f"path {rel!r} escapes {root}")
     return target

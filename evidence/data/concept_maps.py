@@ -16,6 +16,8 @@ the families and every threshold: docs/concept-maps.md. No torch here (data laye
 
 from __future__ import annotations
 
+import os
+
 import math
 import struct
 import zlib
@@ -25,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserError
-from ..fsutil import safe_join
+from ..fsutil import DirCache, safe_join
 from .camera import Pose, lard_intrinsics, pixel_ray_matrix
 from .concept_geometry import (CORNER_MIN_PX, CORNER_WIDTH_FRACTION, HORIZON_MIN_PX, HORIZON_WIDTH_FRACTION,
                                corner_radius_px, disc_mask, horizon_distance, horizon_half_width_px,
@@ -211,19 +213,24 @@ def concept_names_for(legend: ConceptLegend | None, with_horizon: bool = True) -
     return tuple(n for n in CONCEPTS if n in have)
 
 
-def concept_map_path(root: str | Path, sample: Sample) -> Path:
-    """Where the concept map of ``sample`` lies (checked to stay inside ``root``); UserError otherwise."""
+def concept_map_path(root: str | Path, sample: Sample, dirs: DirCache | None = None) -> Path:
+    """Where the concept map of ``sample`` lies (checked to stay inside ``root``); UserError otherwise.
+
+    ``dirs``: a :class:`~evidence.fsutil.DirCache` shared by the calls of one pass over a dataset.
+    """
     if not isinstance(sample.image, Path):
         raise UserError(f"{sample.image_name}: the image is inline bytes in the CSV; no concept map file pairs "
                         f"with it")
-    root_r = Path(root).resolve()
+    if dirs is None:
+        dirs = DirCache()
+    root_r = Path(dirs.realpath(os.fspath(root)))
     try:
-        rel = Path(sample.image).resolve().relative_to(root_r)
+        rel = Path(dirs.resolve(sample.image)).relative_to(root_r)
     except ValueError:
         raise UserError(f"{sample.image_name}: image lies outside the dataset root {root}") from None
     parts = rel.parts
     rel_map = Path("concepts", *parts[1:]) if parts and parts[0] == "images" else Path("concepts", *parts)
-    return safe_join(root_r, rel_map.with_suffix(".png").as_posix())
+    return safe_join(root_r, rel_map.with_suffix(".png").as_posix(), dirs)
 
 
 def _to_concept_order(bits: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
@@ -237,16 +244,17 @@ def _to_concept_order(bits: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
     return out[inv].reshape(bits.shape)
 
 
-def concept_map_for(root: str | Path, sample: Sample, legend: ConceptLegend | None) -> np.ndarray:
+def concept_map_for(root: str | Path, sample: Sample, legend: ConceptLegend | None,
+                    dirs: DirCache | None = None) -> np.ndarray:
     """uint32 ``[H, W]`` concept bits (:data:`CONCEPTS` order) of ``sample`` at the image's resolution.
 
     The dataset's map file when it has a legend (``legend`` from :func:`read_legend`), else
     derived from the labels (:func:`label_concept_map`). UserError naming the file when
-    the map is missing or refused.
+    the map is missing or refused. ``dirs``: as for :func:`concept_map_path`.
     """
     if legend is None:
         return label_concept_map(sample)
-    path = concept_map_path(root, sample)
+    path = concept_map_path(root, sample, dirs)
     if not path.is_file():
         raise UserError(f"{path}: concept map missing (the dataset's {LEGEND_NAME} says every image has one)")
     shape = (sample.height, sample.width) if sample.width and sample.height else None

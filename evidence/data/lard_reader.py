@@ -17,6 +17,7 @@ from __future__ import annotations
 import base64
 import binascii
 import math
+import os
 import re
 from collections import OrderedDict
 from pathlib import Path
@@ -25,7 +26,7 @@ from typing import Any, Literal, Mapping
 import numpy as np
 
 from ..errors import UserError
-from ..fsutil import safe_join
+from ..fsutil import DirCache, safe_join
 from .imageio import ImageError, check_image_bytes, check_image_file, decode_image_bytes, read_image_bytes
 from .lard import (IMAGE_LEVEL_COLUMNS, SPLIT_ALIASES, SPLITS, TYPE_TO_DOMAIN, V1_CORNER_COLUMNS,
                    V2_CORNER_COLUMNS, LardDataset, LardFormatError, ProblemCollector, Runway, Sample, VerifyMode,
@@ -133,6 +134,7 @@ def _build_samples(recs, header, version, csv_path: Path, base: Path, root: Path
     corner_cols = V2_CORNER_COLUMNS if version == "v2" else V1_CORNER_COLUMNS
     groups: "OrderedDict[Any, dict]" = OrderedDict()
     bad_images: set = set()
+    dirs = DirCache()  # the images of one CSV lie in a few folders: resolve each once
     for line, rec in recs:
         ok = True
         # --- corners
@@ -163,7 +165,7 @@ def _build_samples(recs, header, version, csv_path: Path, base: Path, root: Path
                 sizes[c] = iv
         # --- image reference
         cell = rec.get("image", "")
-        key, image, img_err = _image_ref(cell, base, root)
+        key, image, img_err = _image_ref(cell, base, root, dirs)
         if img_err:
             col.add(fname, line, "image", img_err)
             ok = False
@@ -220,8 +222,9 @@ def _build_samples(recs, header, version, csv_path: Path, base: Path, root: Path
     return samples
 
 
-def _image_ref(cell: Any, base: Path, root: Path):
-    """``(group key, Path | bytes, error message | None)`` of an ``image`` cell."""
+def _image_ref(cell: Any, base: Path, root: Path, dirs: DirCache | None = None):
+    """``(group key, Path | bytes, error message | None)`` of an ``image`` cell (``dirs``: the load's
+    folder cache, :class:`~evidence.fsutil.DirCache`)."""
     if isinstance(cell, (bytes, bytearray, memoryview)):
         data = bytes(cell)
         return ("bytes", data), data, (None if data else "empty image bytes")
@@ -238,14 +241,14 @@ def _image_ref(cell: Any, base: Path, root: Path):
             return None, None, "data: image cell is not valid base64"
         return ("bytes", data), data, None
     try:
-        p = safe_join(base, s)
+        p = safe_join(base, s, dirs)
     except UserError:
         if Path(s).is_absolute() or re.match(r"^[A-Za-z]:[\\/]", s):
             return s, None, f"path {s!r} is absolute; expected a path relative to the CSV's folder"
         return s, None, f"path {s!r} escapes the dataset root {root}"
     try:
         # the CSV's folder may itself lie below the dataset root: check that too
-        p.relative_to(Path(root).resolve())
+        p.relative_to(Path(dirs.realpath(os.fspath(root))) if dirs is not None else Path(root).resolve())
     except ValueError:
         return s, None, f"path {s!r} escapes the dataset root {root}"
     return p, p, None

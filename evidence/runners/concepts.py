@@ -25,6 +25,7 @@ import numpy as np
 from ..artifacts.codes import read_codes
 from ..artifacts.concept_labels import ConceptLabels, write_concept_labels
 from ..errors import ArtifactError, UserError
+from ..fsutil import DirCache
 from ..sections import config_section
 from .base import Runner, register
 from .concepts_report import METRICS, emit_labels
@@ -146,6 +147,31 @@ def _causal_effects(ctx, K: int):
     return effects
 
 
+#: maps decoded ahead of the coverage loop, on two threads (PNG decoding releases the GIL: measured on the
+#: demo's 4800 maps, 9-10 s for the stage against 14-15 s decoding in line); a bounded window keeps memory to
+#: a few maps
+_PREFETCH = 32
+
+
+def _maps(root, samples, legend, dirs):
+    """(index, uint32 [H, W] concept bits) of every sample, in order, decoded on worker threads."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..data.concept_maps import concept_map_for
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pending: deque = deque()
+        for r, s in enumerate(samples):
+            pending.append((r, pool.submit(concept_map_for, root, s, legend, dirs)))
+            if len(pending) >= _PREFETCH:
+                k, f = pending.popleft()
+                yield k, f.result()
+        while pending:
+            k, f = pending.popleft()
+            yield k, f.result()
+
+
 def token_concepts(ctx, cfg: ConceptsConfig, codes, split: str) -> TokenConcepts:
     """Which concepts every coded token of ``split`` shows, from the concept maps through the codes' crops.
 
@@ -183,11 +209,11 @@ def token_concepts(ctx, cfg: ConceptsConfig, codes, split: str) -> TokenConcepts
     cols = np.array([BIT[n] for n in names])
     thresholds = presence_thresholds(names, cfg.presence_area, cfg.presence_thin, cfg.presence_region)
     per_patch = np.zeros((images.size, G * G, len(names) + len(groups)), dtype=bool)
-    for r in ctx.progress(range(images.size), total=images.size, desc="concept coverage"):
+    dirs = DirCache()  # the maps of one split lie in a few folders: resolve each once
+    for r, bits in ctx.progress(_maps(root, samples, legend, dirs), total=images.size, desc="concept coverage"):
         s = samples[r]
         plan = ds.plan(index_of[s.sample_id])
         geom = plan.geometry
-        bits = concept_map_for(root, s, legend)
         if bits.shape != (geom.orig_height, geom.orig_width):
             raise ArtifactError(f"{s.image_name}: concept map is {bits.shape[1]} x {bits.shape[0]} px, the image "
                                 f"{geom.orig_width} x {geom.orig_height} px")

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.lard import CORNER_NAMES, SPLITS, LardDataset, Sample
+from ..fsutil import DirCache
 from .base import metric, pyplot, table
 from .data_config import DataConfig, synth_counts
 
@@ -157,8 +158,9 @@ def concept_shares(root: Path, chosen: list[Sample], legend, n_max: int = CONCEP
     names = list(concept_names_for(legend, with_horizon=bool(chosen) and all(has_pose(s) for s in chosen)))
     counts = np.zeros(len(names))
     total = 0
+    dirs = DirCache()
     for s in picked:
-        bits = concept_map_for(root, s, legend)
+        bits = concept_map_for(root, s, legend, dirs)
         total += bits.size
         for k, n in enumerate(names):
             counts[k] += np.count_nonzero(bits & np.uint32(1 << BIT[n]))
