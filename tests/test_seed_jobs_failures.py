@@ -46,7 +46,9 @@ def test_interrupt_stops_every_seed_and_keeps_finished_stages(tmp_path):
     from evidence.pipeline.runlock import pid_alive
 
     cfg = tmp_path / "long.yaml"
-    cfg.write_text(SMALL.replace("epochs: 1,", "epochs: 400,"))  # long enough to be interrupted in training
+    # far longer than the test waits: the seeds are surely still training when the signal comes (400 epochs
+    # of this tiny set could finish first on a fast or lightly loaded machine, and the run then exits 0)
+    cfg.write_text(SMALL.replace("epochs: 1,", "epochs: 100000,"))
     out = tmp_path / "study"
     cmd = [sys.executable, "-m", "evidence", "run", str(cfg), "--seeds", "0", "1", "--out", str(out), "--no-render",
            "--jobs", "2", "--quiet"]
