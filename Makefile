@@ -28,8 +28,9 @@ demo-seeds: $(STAMP)
 	$(BIN)/evidence run configs/demo_seeds.yaml --seeds 0 1 2 --out runs/demo-seeds --force
 	@echo "open runs/demo-seeds/aggregate/dossier.html (each seed: runs/demo-seeds/seed-N/bundle)"
 
+# every core (pytest-xdist); one process: $(BIN)/python -m pytest
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/render.py
