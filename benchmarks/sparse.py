@@ -32,6 +32,7 @@ import time
 import warnings
 
 import numpy as np
+from _table import print_table
 
 from evidence.sparse import (KSVD, StreamingEncoder, atom_recovery, matching_pursuit, omp,
                              planted_problem, random_dictionary, variance_explained)
@@ -229,13 +230,7 @@ def main() -> None:
         print(f"  [{p} done in {time.perf_counter() - t:.0f}s]", flush=True)
     cols = ["figure", "ours", "target", "scikit-learn", "ratio", "pass", "load 1/5/15m"]
     fmt = {True: "yes", False: "NO", None: ""}
-    table = [cols] + [[fmt[c] if c is None or isinstance(c, bool) else str(c) for c in r] for r in rows]
-    widths = [max(len(r[i]) for r in table) for i in range(len(cols))]
-    for i, r in enumerate(table):
-        print("  ".join(c.ljust(w) for c, w in zip(r, widths)))
-        if i == 0:
-            print("  ".join("-" * w for w in widths))
-    print("Timings were measured on a shared machine (see load averages); treat them as noisy.")
+    print_table(cols, [[fmt[c] if c is None or isinstance(c, bool) else str(c) for c in r] for r in rows])
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 import torch
+from _table import print_table
 
 from evidence.sparse import KSVD, matching_pursuit, planted_problem
 
@@ -82,13 +83,7 @@ def main() -> None:
              ["  last batch VE numpy / torch", f"{m_np.history_[-1]['ve']:.6f}", f"{m_th.history_[-1]['ve']:.6f}",
               "", ""]]
     cols = ["figure", "numpy+numba (CPU)", f"torch ({dev})", "numpy time / torch time", "load 1/5/15m"]
-    table = [cols] + rows
-    widths = [max(len(r[i]) for r in table) for i in range(len(cols))]
-    for i, r in enumerate(table):
-        print("  ".join(c.ljust(w) for c, w in zip(r, widths)))
-        if i == 0:
-            print("  ".join("-" * w for w in widths))
-    print("Timings were measured on a shared machine (see load averages); treat them as noisy.")
+    print_table(cols, rows)
 
 
 if __name__ == "__main__":

@@ -13,8 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import UserError
-from .common import add_trust_args, check_output_path, refuse_inside_bundle, trust_of
+from .common import add_trust_args, check_file_output, trust_of
 
 DEFAULT_OUT = "argument.gsn.yaml"
 
@@ -42,10 +41,7 @@ def _cmd_argument(a) -> int:
     from ..render.context import assess
     from ..render.gsn import gsn2x_yaml
 
-    check_output_path(a.out, "--out", want_dir=False)
-    refuse_inside_bundle(a.out, a.bundle)
-    if a.out.exists() and not a.force:
-        raise UserError(f"{a.out}: exists; pass --force to overwrite")
+    check_file_output(a.out, a.bundle, a.force)
     checked = open_bundle(a.bundle, action="export the argument of", no_verify=a.no_verify, trust=trust_of(a))
     bundle, problems = checked.bundle, checked.problems
     _, _, defeaters, arg = assess(bundle)

@@ -43,3 +43,12 @@ def refuse_inside_bundle(out: str | Path, bundle: str | Path, flag: str = "--out
     if p == f or f in p.parents:
         raise UserError(f"{flag} {out}: inside the bundle {bundle} (an extra file there would make the bundle "
                         f"fail verify and break its signature's scope); write it outside the bundle")
+
+
+def check_file_output(out: Path, bundle: str | Path, force: bool) -> None:
+    """The checks of a command that writes one file from a bundle: ``--out`` is a writable file
+    path, outside the bundle, and not an existing file unless ``force``."""
+    check_output_path(out, "--out", want_dir=False)
+    refuse_inside_bundle(out, bundle)
+    if Path(out).exists() and not force:
+        raise UserError(f"--out {out}: exists; pass --force to overwrite it")

@@ -32,7 +32,6 @@ import json
 import sys
 from pathlib import Path
 
-from ..errors import UserError
 from .common import add_trust_args
 
 
@@ -82,12 +81,9 @@ def cmd_export(a) -> int:
     from ..artifacts.monitor import write_monitor
     from ..bundle.trust import open_bundle
     from ..monitoring import export_monitor
-    from .common import check_output_path, refuse_inside_bundle, trust_of
+    from .common import check_file_output, trust_of
 
-    check_output_path(a.out, "--out", want_dir=False)
-    refuse_inside_bundle(a.out, a.bundle)
-    if a.out.exists() and not a.force:
-        raise UserError(f"--out {a.out}: exists; pass --force to overwrite it")
+    check_file_output(a.out, a.bundle, a.force)
     checked = open_bundle(a.bundle, action="export a monitor from", no_verify=a.no_verify, trust=trust_of(a))
     mon = export_monitor(checked, a.bundle, a.retention, allow_empty=a.allow_empty)
     write_monitor(a.out, mon)

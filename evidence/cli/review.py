@@ -11,8 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import UserError
-from .common import add_trust_args, check_output_path, refuse_inside_bundle, trust_of
+from .common import add_trust_args, check_file_output, trust_of
 
 DEFAULT_OUT = "review.html"
 
@@ -37,10 +36,7 @@ def _cmd_review(a) -> int:
     from ..fsutil import write_text_atomic
     from ..render.review_page import review_page_html
 
-    check_output_path(a.out, "--out", want_dir=False)
-    refuse_inside_bundle(a.out, a.bundle)
-    if a.out.exists() and not a.force:
-        raise UserError(f"{a.out}: exists; pass --force to overwrite")
+    check_file_output(a.out, a.bundle, a.force)
     checked = open_bundle(a.bundle, action="write the review page of", no_verify=a.no_verify, trust=trust_of(a))
     write_text_atomic(a.out, review_page_html(checked))
     print(a.out)
