@@ -52,7 +52,10 @@ def test_interrupt_stops_every_seed_and_keeps_finished_stages(tmp_path):
     out = tmp_path / "study"
     cmd = [sys.executable, "-m", "evidence", "run", str(cfg), "--seeds", "0", "1", "--out", str(out), "--no-render",
            "--jobs", "2", "--quiet"]
-    parent = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # as a terminal's ctrl-c would find it: a shell's background job (CI run with `&`) starts with SIGINT
+    # ignored, and a Python started so never turns SIGINT into KeyboardInterrupt
+    parent = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     locks = [out / f"seed-{s}" / ".lock" for s in (0, 1)]
     deadline = time.monotonic() + 120
     pids: set[int] = set()

@@ -28,6 +28,11 @@ def _keep_to_cpus() -> int | None:
 
 def main() -> int:
     """Run the seed job read from stdin; returns the exit code."""
+    import signal
+
+    # the parent stops its seeds with SIGINT: honour it even where this process was started with SIGINT
+    # ignored (a shell's background job is), which would leave the seed running until it is killed
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     n_cpus = _keep_to_cpus()
     job = pickle.loads(sys.stdin.buffer.read())  # written by our own parent process, never by a user
     from ..errors import UserError
