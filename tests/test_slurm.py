@@ -94,6 +94,50 @@ def test_slurm_submits_one_array_and_an_aggregate_after_it(tmp_path, fake_slurm,
     assert json.loads((bundle / "manifest.json").read_text())["aggregate"]["seeds"] == [3, 5, 7]
 
 
+DATA = """\
+run:
+  seed: 0
+  stages: [provenance, data]
+  device: cpu
+  threads: 1
+data: {source: synth, images_per_domain: 3, synth_size: [64, 48], crop_size: 32, patch: 8, margin: 4,
+       samples_per_domain: 1}
+"""
+
+
+def test_seed_independent_stages_run_once_in_a_job_ahead_of_the_array(tmp_path, fake_slurm, capsys):
+    from submitit.core.utils import DelayedSubmission
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(DATA)
+    out = tmp_path / "study"
+    assert main(["run", str(cfg), "--seeds", "3", "5", "--out", str(out), "--no-render", "--executor", "slurm",
+                 "--gpus-per-task", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert (fake_slurm / "count").read_text().strip() == "3"  # the shared stages, the array, the aggregate
+    shared, array, agg = (str(FIRST_JOB + i) for i in range(3))
+    assert f"shared stages: job {shared} (data, once, in {out}/seed-3" in printed
+    assert f"squeue -j {shared},{array},{agg}" in printed
+    sh_flags = _sbatch_flags((fake_slurm / "script-1").read_text())
+    assert sh_flags["job-name"] == "evidence-shared" and "gpus-per-task" not in sh_flags
+    assert "array" not in sh_flags and "dependency" not in sh_flags
+    seeds_flags = _sbatch_flags((fake_slurm / "script-2").read_text())
+    assert seeds_flags["dependency"] == f"afterok:{shared}" and seeds_flags["array"] == "0-1%2"
+    assert _sbatch_flags((fake_slurm / "script-3").read_text())["dependency"] == f"afterok:{array}"
+
+    # the nodes, in the order the dependencies allow: the data once, then the seeds link it
+    assert DelayedSubmission.load(out / "slurm" / shared / f"{shared}_submitted.pkl").result() == ["data"]
+    data3 = out / "seed-3" / "stages" / "data" / "dataset.json"
+    assert data3.is_file() and not (out / "seed-5").exists()
+    for i in range(2):
+        DelayedSubmission.load(out / "slurm" / f"{array}_{i}" / f"{array}_{i}_submitted.pkl").result()
+    assert "seed 5: stage 'data' shared with seed 3" in capsys.readouterr().err
+    data5 = out / "seed-5" / "stages" / "data" / "dataset.json"
+    assert data5.read_bytes() == data3.read_bytes() and data5.stat().st_ino == data3.stat().st_ino  # linked
+    bundle = Path(DelayedSubmission.load(out / "slurm" / agg / f"{agg}_submitted.pkl").result())
+    assert json.loads((bundle / "manifest.json").read_text())["aggregate"]["seeds"] == [3, 5]
+
+
 def test_slurm_refusals_are_reported(tmp_path, fake_slurm, monkeypatch, capsys):
     cfg = tmp_path / "c.yaml"
     cfg.write_text(PROVENANCE_ONLY)
@@ -117,7 +161,7 @@ def test_slurm_refusals_are_reported(tmp_path, fake_slurm, monkeypatch, capsys):
 
 def test_local_executor_runs_the_same_jobs_here(tmp_path, capsys):
     cfg = tmp_path / "c.yaml"
-    cfg.write_text(PROVENANCE_ONLY)
+    cfg.write_text(DATA)
     out = tmp_path / "study"
     assert main(["run", str(cfg), "--seeds", "0", "1", "--out", str(out), "--no-render", "--executor", "local",
                  "--quiet"]) == 0
@@ -125,3 +169,5 @@ def test_local_executor_runs_the_same_jobs_here(tmp_path, capsys):
     man = json.loads((out / "aggregate" / "manifest.json").read_text())
     assert man["aggregate"]["seeds"] == [0, 1]
     assert all((out / f"seed-{s}" / "bundle" / "manifest.json").is_file() for s in (0, 1))
+    d0, d1 = (out / f"seed-{s}" / "stages" / "data" / "dataset.json" for s in (0, 1))
+    assert d0.stat().st_ino == d1.stat().st_ino  # generated once, by the job ahead of the seeds

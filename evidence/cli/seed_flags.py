@@ -69,10 +69,14 @@ def submit_from_args(cfg, a) -> int:
                        render=not a.no_render, pdf=not a.no_pdf,
                        log=(lambda m: None) if a.quiet else None)
     if sub.executor == "slurm":
+        if sub.shared_job:
+            print(f"shared stages: job {sub.shared_job} ({', '.join(sub.shared_stages)}, once, in "
+                  f"{a.out}/seed-{a.seeds[0]}; the seeds start after it succeeded)")
         print(f"seeds: job array {sub.array_id} ({len(sub.seed_jobs)} tasks: seed "
               + ", ".join(f"{s} = {j}" for s, j in zip(a.seeds, sub.seed_jobs)) + ")")
         print(f"aggregate: job {sub.aggregate_job} (starts after every seed succeeded; writes {a.out}/aggregate)")
-        print(f"follow: squeue -j {sub.array_id},{sub.aggregate_job}; logs in {sub.folder}/<job id>/; "
+        ids = ([sub.shared_job] if sub.shared_job else []) + [sub.array_id, sub.aggregate_job]
+        print(f"follow: squeue -j {','.join(ids)}; logs in {sub.folder}/<job id>/; "
               f"a failed seed leaves the aggregate pending: run the same command again (finished seeds are "
               f"kept), or `evidence aggregate {a.out}/seed-* --out {a.out}/aggregate`")
     else:

@@ -1,13 +1,15 @@
 """Seeds on a cluster: one Slurm job array over the seeds, then the aggregate (submitit).
 
 :func:`submit_seeds` hands the seeds of ``evidence run --seeds ... --executor slurm`` to
-submitit's ``SlurmExecutor`` as one job array (``map_array``: one task per seed, each a
-:func:`run_one_seed` on its node) and the aggregate as a second job that starts only after
-every task succeeded (``--dependency=afterok:<array id>``), then returns without waiting:
-the login node that submitted them keeps nothing running. ``--executor local`` goes through
-the same code with submitit's ``LocalExecutor`` (processes on this machine); that executor
-knows no dependencies, so there the call waits for the seeds before it submits the
-aggregate, and then for the aggregate.
+submitit's ``SlurmExecutor``: first, where the plan has seed-independent stages (``data``),
+one job that runs them in the first seed's folder (no GPU); then the seeds as one job array
+(``map_array``: one task per seed, each a :func:`run_one_seed` on its node, starting only
+after that job succeeded, so no task generates the data again); then the aggregate as a job
+that starts only after every task succeeded (``--dependency=afterok:<array id>``). It
+returns without waiting: the login node that submitted them keeps nothing running.
+``--executor local`` goes through the same code with submitit's ``LocalExecutor``
+(processes on this machine); that executor knows no dependencies, so there the call waits
+for each job before it submits the next.
 
 submitit's folder (``OUT/slurm``: the pickled jobs, their results and logs) and ``OUT``
 itself must be on a file system the nodes share, as for any submitit job.
@@ -74,6 +76,8 @@ class Submission:
     array_id: str | None  #: the Slurm array's job id (None for the local executor)
     aggregate_job: str
     aggregate: Path | None = None  #: the aggregate bundle, when the call waited for it (local)
+    shared_job: str | None = None  #: the job running the seed-independent stages first (None: the plan has none)
+    shared_stages: tuple[str, ...] = ()  #: the stages that job runs
 
 
 def seed_task(config: Config, seed: int, out: str, first_seed: int, force: bool, render: bool, pdf: bool) -> dict:
@@ -82,6 +86,22 @@ def seed_task(config: Config, seed: int, out: str, first_seed: int, force: bool,
 
     r = run_one_seed(config, seed, out, first_seed, force=force, render=render, pdf=pdf)
     return {"seed": r.seed, "run_dir": str(r.run_dir), "skipped": r.skipped}
+
+
+def shared_task(config: Config, first_seed: int, out: str, force: bool) -> list[str]:
+    """The job ahead of the array: the plan's seed-independent stages in ``OUT/seed-<first_seed>``.
+
+    Returns the names of the stages it ran (or found finished). The array's tasks then link
+    them into their own folders (:func:`evidence.pipeline.seed_runs.share_stages`).
+    """
+    from .seed_runs import shared_stage_names, with_seed
+    from .stages import run_pipeline
+    from .stage_keys import plan
+
+    names = shared_stage_names(plan(config))
+    run_pipeline(with_seed(config, first_seed), Path(out) / f"seed-{first_seed}", force=force, render=False,
+                 quiet=False, stages=names)
+    return names
 
 
 def aggregate_task(seeds: list[int], out: str, force: bool, render: bool, pdf: bool) -> str:
@@ -125,7 +145,7 @@ def submit_seeds(config: Config, seeds: list[int], out: str | Path, executor: st
     only with ``force``). Raises UserError for a bad executor, resource or seed list,
     and when the scheduler refuses a submission (its message included).
     """
-    from .seed_runs import check_seeds
+    from .seed_runs import check_seeds, shared_stage_names
     from .stage_keys import plan
     from ..bundle.store import check_bundle_replaceable
 
@@ -135,7 +155,7 @@ def submit_seeds(config: Config, seeds: list[int], out: str | Path, executor: st
     out = Path(out).absolute()
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     check_seeds(config, seeds, out)
-    plan(config)  # unknown or misordered stages now, not on the nodes
+    shared = shared_stage_names(plan(config))  # unknown or misordered stages now, not on the nodes
     check_bundle_replaceable(out / "aggregate", force)  # now, not when the array has finished
     import submitit
 
@@ -146,7 +166,17 @@ def submit_seeds(config: Config, seeds: list[int], out: str | Path, executor: st
 
         gpus = min(gpus, torch.cuda.device_count() if torch.cuda.is_available() else 0)
     try:
+        shared_job = None
+        if shared:  # computed once, on a CPU node, before any seed's task starts
+            sh_ex = _executor(executor, folder, res, 1, "evidence-shared", 0)
+            sh = sh_ex.submit(shared_task, config, seeds[0], str(out), force)
+            shared_job = sh.job_id
+            log(f"submitted the shared stages ({', '.join(shared)}) as job {shared_job}")
+            if executor == "local":
+                _result(sh, f"the shared stages ({', '.join(shared)})")
         ex = _executor(executor, folder, res, len(seeds), "evidence-seeds", gpus)
+        if shared_job is not None and executor == "slurm":
+            ex.update_parameters(dependency=f"afterok:{shared_job}")
         # Slurm runs at most res.parallel tasks of the array at once (--array=0-N%P); submitit's
         # local executor has no such limit, so there the seeds go in waves of res.parallel
         wave = len(seeds) if executor == "slurm" else (res.parallel or len(seeds))
@@ -172,13 +202,18 @@ def submit_seeds(config: Config, seeds: list[int], out: str | Path, executor: st
                                 f"aggregate: {str(e).strip()}; once the array has finished: evidence aggregate "
                                 f"{out}/seed-* --out {out}/aggregate") from None
             log(f"submitted the aggregate as job {agg.job_id} (after every task of {array_id} succeeded)")
-            return Submission(executor, out / JOBS_DIR, [j.job_id for j in jobs], array_id, agg.job_id)
+            return Submission(executor, out / JOBS_DIR, [j.job_id for j in jobs], array_id, agg.job_id,
+                              shared_job=shared_job, shared_stages=tuple(shared))
         agg = _executor("local", folder, res, 1, "evidence-aggregate", 0).submit(aggregate_task, *agg_args)
         path = Path(_result(agg, "the aggregate"))
-        return Submission(executor, out / JOBS_DIR, [j.job_id for j in jobs], None, agg.job_id, path)
+        return Submission(executor, out / JOBS_DIR, [j.job_id for j in jobs], None, agg.job_id, path,
+                          shared_job=shared_job, shared_stages=tuple(shared))
     except (submitit.core.utils.FailedSubmissionError, submitit.core.utils.FailedJobError) as e:
         # sbatch's own message (a partition or account it does not know, a limit) or its output
-        raise UserError(f"--executor {executor}: sbatch refused the submission: {str(e).strip()}") from None
+        raise UserError(f"--executor {executor}: sbatch refused the submission: {str(e).strip()}"
+                        + (f" (job {shared_job}, the shared stages, was submitted before: scancel {shared_job} "
+                           f"or let it finish, the same command reuses what it wrote)"
+                           if executor == "slurm" and shared_job else "")) from None
     except RuntimeError as e:  # SlurmExecutor: no srun on PATH
         raise UserError(f"--executor {executor}: {e} (submit from a Slurm login node, or use --executor local "
                         f"or --jobs N on this machine)") from None
