@@ -193,7 +193,9 @@ class AblationRunner(Runner):
                 patches = model(x).patches.float().cpu().numpy()
             N, d = patches.shape[1:]
             Z = patches[:, non_cue_patches(N, CUE_PATCH)].reshape(-1, d)
-            idx, val = sparse_encode(Z, D, k, ctx.config.ksvd.coder)  # the coder of the codes stage
+            # the coder and backend of the codes stage (torch MP on a CUDA device, numpy on the CPU)
+            idx, val = sparse_encode(Z, D, k, ctx.config.ksvd.coder, backend=ctx.config.ksvd.backend,
+                                     device=ctx.device)
             a = np.abs(val.astype(np.float64))
             coef += [a[masks["content"][idx]].sum(), a[masks["style"][idx]].sum(), a.sum()]
             n_tokens += Z.shape[0]

@@ -105,8 +105,9 @@ def coverage_table(ctx, model, D, k, coder, plan, ds, kept, domains) -> dict:
     R, P, dim = Z_in.shape
     Z_in, Z_out = Z_in.reshape(R * P, dim), Z_out.reshape(R * P, dim)
     # the stream kept no per-token residuals: these few tokens are coded again, same coder and k
-    r_in = residual_sq_norms(Z_in, D, sparse_encode(Z_in, D, k, coder))
-    r_out = residual_sq_norms(Z_out, D, sparse_encode(Z_out, D, k, coder))
+    kw = {"backend": ctx.config.ksvd.backend, "device": ctx.device}  # as the stream coded them
+    r_in = residual_sq_norms(Z_in, D, sparse_encode(Z_in, D, k, coder, **kw))
+    r_out = residual_sq_norms(Z_out, D, sparse_encode(Z_out, D, k, coder, **kw))
     samples = [ds.samples[i] for i in plan["bogo"]]
     dom_index = {d: j for j, d in enumerate(domains)}
     bands, band_names = odd_bands([s.meta for s in samples])
