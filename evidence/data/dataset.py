@@ -35,6 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import UserError
+from . import crop_cache
 from . import crops as C
 from .lard import CUE_CODES, DOMAINS, LardDataset, Sample, read_image
 
@@ -140,14 +141,24 @@ class RunwayCropDataset(_TorchDataset):
         return p
 
     def crop_uint8(self, index: int) -> tuple[np.ndarray, C.CropPlan]:
-        """RGB uint8 ``[S, S, 3]`` crop with the cue, and its plan (for figures)."""
+        """RGB uint8 ``[S, S, 3]`` crop with the cue, and its plan (for figures).
+
+        Epoch-0 crops are kept for the later stages of the same process
+        (:mod:`evidence.data.crop_cache`): the same bytes, decoded once.
+        """
         s = self.samples[index]
         plan = self.plan(index)
+        key = crop_cache.crop_key(s.image, s.target.corners, plan, s.cue, self.patch) if self.epoch == 0 else None
+        crop = crop_cache.get(key)
+        if crop is not None:
+            return crop, plan
         img = read_image(s)
         if img.shape[1] != s.width or img.shape[0] != s.height:
             raise UserError(f"{s.image_name}: image is {img.shape[1]}x{img.shape[0]}, "
                              f"the dataset says {s.width}x{s.height}")
-        return C.render_crop(img, s.target.corners, plan, s.cue, self.patch), plan
+        crop = C.render_crop(img, s.target.corners, plan, s.cue, self.patch)
+        crop_cache.put(key, crop)
+        return crop, plan
 
     def __getitem__(self, index: int) -> dict:
         import torch
