@@ -98,3 +98,20 @@ def test_in_memory_images_are_not_kept(samples):
     d.crop_uint8(0)
     assert crop_cache.stats() == (0, 0)
     assert lard.Sample is type(raw[0])
+
+
+class _StatsAfterCrop(RunwayCropDataset):
+    """Each item: the cache's count of crops right after rendering it (where the item was made)."""
+
+    def __getitem__(self, index):
+        self.crop_uint8(index)
+        return crop_cache.stats()[0]
+
+
+def test_a_dataloader_worker_keeps_nothing(samples):
+    import torch
+
+    d = _StatsAfterCrop(samples, "test", size=32, patch=8, margin=2, seed=3)
+    in_worker = list(torch.utils.data.DataLoader(d, batch_size=None, num_workers=1))
+    assert [int(n) for n in in_worker] == [0, 0, 0, 0]
+    assert [d[i] for i in range(len(d))] == [1, 2, 3, 4]  # the main process keeps them

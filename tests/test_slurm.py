@@ -119,7 +119,7 @@ def test_seed_independent_stages_run_once_in_a_job_ahead_of_the_array(tmp_path, 
     assert f"shared stages: job {shared} (data, once, in {out}/seed-3" in printed
     assert f"squeue -j {shared},{array},{agg}" in printed
     sh_flags = _sbatch_flags((fake_slurm / "script-1").read_text())
-    assert sh_flags["job-name"] == "evidence-shared" and "gpus-per-task" not in sh_flags
+    assert sh_flags["job-name"] == "evidence-shared" and "gpus-per-task" not in sh_flags  # device: cpu
     assert "array" not in sh_flags and "dependency" not in sh_flags
     seeds_flags = _sbatch_flags((fake_slurm / "script-2").read_text())
     assert seeds_flags["dependency"] == f"afterok:{shared}" and seeds_flags["array"] == "0-1%2"
@@ -136,6 +136,23 @@ def test_seed_independent_stages_run_once_in_a_job_ahead_of_the_array(tmp_path, 
     assert data5.read_bytes() == data3.read_bytes() and data5.stat().st_ino == data3.stat().st_ino  # linked
     bundle = Path(DelayedSubmission.load(out / "slurm" / agg / f"{agg}_submitted.pkl").result())
     assert json.loads((bundle / "manifest.json").read_text())["aggregate"]["seeds"] == [3, 5]
+
+
+def test_the_shared_job_runs_where_the_seeds_run(tmp_path, fake_slurm, monkeypatch, capsys):
+    # a stage's key holds the device it resolved: with device auto (cuda on the GPU nodes) the data
+    # must be generated on a GPU node too, or the seeds would not find it under their keys
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(DATA.replace("device: cpu", "device: auto"))
+    assert main(["run", str(cfg), "--seeds", "0", "1", "--out", str(tmp_path / "s"), "--no-render",
+                 "--executor", "slurm", "--gpus-per-task", "2"]) == 0
+    flags = [_sbatch_flags((fake_slurm / f"script-{n}").read_text()) for n in (1, 2)]
+    assert flags[0]["job-name"] == "evidence-shared" and flags[0]["gpus-per-task"] == "2" == flags[1]["gpus-per-task"]
+    assert "scancel what is pending" in capsys.readouterr().out
+
+    monkeypatch.setenv("FAKE_SBATCH_REFUSE", "5")  # submission 4 (the shared job) goes in, 5 (the array) not
+    assert main(["run", str(cfg), "--seeds", "0", "1", "--out", str(tmp_path / "t"), "--executor", "slurm"]) == 2
+    err = capsys.readouterr().err
+    assert f"job {FIRST_JOB + 3}, the shared stages, was submitted before: scancel {FIRST_JOB + 3}" in err
 
 
 def test_slurm_refusals_are_reported(tmp_path, fake_slurm, monkeypatch, capsys):

@@ -9,11 +9,14 @@ everything that decides their pixels (the image file's path, inode, size, modifi
 change times, the runway's corners, the crop plan, the cue and the patch size), and a later stage of
 the same run gets the same bytes without decoding again.
 
-Only epoch 0 is kept: the training epochs' random crops are never asked for twice. The
-cache holds at most :data:`MAX_BYTES`; past that, crops are rendered and not kept. A
-changed image file is a new key, and in-memory images
-(bytes) are not kept. Nothing is shared between processes (a DataLoader worker starts
-with a copy and keeps what it adds to itself).
+Only epoch-0 crops rendered in the main process are kept: a training epoch's random crops
+past epoch 0 are not asked for twice, and a DataLoader worker (a forked copy) would only
+hold its own share until it exits. The cache holds at most :data:`MAX_BYTES`, first come
+first kept (a stage reads its split in one pass, which an LRU would evict before the next
+stage asks); past that, crops are rendered and not kept. In-memory images (bytes) are not
+kept. A replaced image file is a new key (a new inode, size or modification or change
+time); the one case the key cannot see is a file rewritten in place, at the same size,
+within one tick of the file system's clock of the earlier read, which no stage does.
 """
 
 from __future__ import annotations
@@ -44,8 +47,17 @@ def crop_key(image: Path | bytes, corners: np.ndarray, plan, cue: str, patch: in
     except OSError:
         return None  # the render raises the error that names the image
     # a file replaced by a rename has a new inode; one rewritten in place, a new size or change time
-    return (os.fspath(image), st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns,
+    return (os.fspath(image), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns,
             np.asarray(corners, np.float64).tobytes(), plan, str(cue), int(patch))
+
+
+def in_main_process() -> bool:
+    """Whether this is not a DataLoader worker (whose additions would die with it)."""
+    try:
+        from torch.utils.data import get_worker_info
+    except ImportError:  # pragma: no cover
+        return True
+    return get_worker_info() is None
 
 
 def get(key: tuple | None) -> np.ndarray | None:

@@ -148,7 +148,8 @@ class RunwayCropDataset(_TorchDataset):
         """
         s = self.samples[index]
         plan = self.plan(index)
-        key = crop_cache.crop_key(s.image, s.target.corners, plan, s.cue, self.patch) if self.epoch == 0 else None
+        key = (crop_cache.crop_key(s.image, s.target.corners, plan, s.cue, self.patch)
+               if self.epoch == 0 and crop_cache.in_main_process() else None)
         crop = crop_cache.get(key)
         if crop is not None:
             return crop, plan

@@ -2,7 +2,8 @@
 
 :func:`submit_seeds` hands the seeds of ``evidence run --seeds ... --executor slurm`` to
 submitit's ``SlurmExecutor``: first, where the plan has seed-independent stages (``data``),
-one job that runs them in the first seed's folder (no GPU); then the seeds as one job array
+one job that runs them in the first seed's folder (with a seed's resources, GPUs included
+unless ``run.device`` is cpu: the stage keys hold the device); then the seeds as one job array
 (``map_array``: one task per seed, each a :func:`run_one_seed` on its node, starting only
 after that job succeeded, so no task generates the data again); then the aggregate as a job
 that starts only after every task succeeded (``--dependency=afterok:<array id>``). It
@@ -167,8 +168,12 @@ def submit_seeds(config: Config, seeds: list[int], out: str | Path, executor: st
         gpus = min(gpus, torch.cuda.device_count() if torch.cuda.is_available() else 0)
     try:
         shared_job = None
-        if shared:  # computed once, on a CPU node, before any seed's task starts
-            sh_ex = _executor(executor, folder, res, 1, "evidence-shared", 0)
+        if shared:  # computed once, before any seed's task starts
+            # on the seeds' kind of node: a stage's key holds the device it resolved, so data generated
+            # where `auto` means cpu would not be the data of a seed where it means cuda (and
+            # `device: cuda` would fail there)
+            sh_gpus = gpus if config.run.device != "cpu" else 0
+            sh_ex = _executor(executor, folder, res, 1, "evidence-shared", sh_gpus)
             sh = sh_ex.submit(shared_task, config, seeds[0], str(out), force)
             shared_job = sh.job_id
             log(f"submitted the shared stages ({', '.join(shared)}) as job {shared_job}")
