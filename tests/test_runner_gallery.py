@@ -254,6 +254,32 @@ def test_figures_show_the_quantile_tokens_of_the_stored_codes(tmp_path, pipeline
     assert [f["sha256"] for f in again["figures"]] == [f["sha256"] for f in item["figures"]]
 
 
+def test_the_gallery_fingerprint_covers_every_example_shown(tmp_path, pipeline, one_thread):
+    from evidence.artifacts.codes import read_codes
+    from evidence.artifacts.reviews import dictionary_fingerprint, gallery_fingerprint
+
+    dirs = pipeline["dirs"]
+    codes, stats = read_codes(dirs["codes"]), read_atom_stats(dirs["codes"])
+    mask = codes.for_split(stats.topk_split)
+    dense = codes.dense(mask)
+    atoms = [int(a) for a in np.argsort(-(dense != 0).sum(0), kind="stable")[:2]]  # two active atoms
+    rows_of = {}
+    for name, quantiles in (("top", []), ("quantiles", [50, 90])):
+        _, item = _run(tmp_path / name, dirs, {"atoms": atoms, "n_patches": 2, "quantiles": quantiles})
+        (t,) = [t for t in item["tables"] if t["title"] == "Atom fingerprints"]
+        rows_of[name] = {r[0]: r for r in t["rows"]}
+    for j in atoms:
+        # the oracle: the stored top entries, then the nearest-rank tokens of the dense codes
+        top = [(str(codes.row_ids[stats.top_image[j, r]]), int(stats.top_patch[j, r]), float(stats.top_val[j, r]))
+               for r in range(min(2, stats.n_viz)) if stats.top_image[j, r] >= 0]
+        quant = [(str(codes.row_ids[codes.image[mask][t]]), int(codes.patch[mask][t]), float(dense[t, j]))
+                 for t in (_nearest_rank(dense[:, j], q) for q in (50, 90)) if t >= 0]
+        assert len(quant) == 2
+        assert rows_of["top"][j][1] == rows_of["quantiles"][j][1] == dictionary_fingerprint(pipeline["D"], j)
+        assert rows_of["top"][j][2] == gallery_fingerprint(top)
+        assert rows_of["quantiles"][j][2] == gallery_fingerprint(top + quant) != rows_of["top"][j][2]
+
+
 def test_views_are_the_crop_the_model_saw_and_its_original(pipeline):
     from evidence.data.dataset import stage_crop_dataset
     from evidence.data.lard import read_image

@@ -45,7 +45,7 @@ from ..artifacts.reviews import (DEFAULT_REVIEWS, DISPOSITIONS, ReviewsError, at
 from ..errors import ArtifactError, UserError
 from ..sections import config_section
 from .base import Runner, metric, register, table
-from .gallery_figures import atom_figure, caption, concept_labels_of, concept_phrase, split_tokens
+from .gallery_figures import atom_examples, atom_figure, caption, concept_labels_of, concept_phrase, split_tokens
 from .reliance_inputs import read_reliance_inputs
 
 
@@ -116,14 +116,14 @@ class GalleryRunner(Runner):
         for j in atoms:
             # the review is bound to what it judged: the atom's vector and the panels shown (docs/method.md,
             # Galleries); a suspect one is shown as awaiting review, with why in the caption
-            panels = _panels(j, stats, codes, cfg.n_patches)
+            panels, n_top = _panels(j, stats, codes, tokens, cfg)
             prints[j] = atom_fingerprint(D, j, panels)
             states[j] = review_state(reviews.get(j), prints[j])
             current = None if states[j].awaiting else states[j].review
             concept = concept_phrase(concepts, j)
             fig, shown = atom_figure(j, labels[j], scores[j], rank[j], current, concept, stats, tokens, codes, ds,
                                      index_of, cfg)
-            if [(row_id, p) for row_id, _, p, _ in shown] != [(row_id, p) for row_id, p, _ in panels]:
+            if [(row_id, p) for row_id, _, p, _ in shown] != [(row_id, p) for row_id, p, _ in panels[:n_top]]:
                 raise RuntimeError(f"gallery: atom {j}: the figure's panels are not the fingerprinted ones")
             figures.append(ctx.save_figure(fig, ATOM_FIGURE.format(j), caption(
                 j, labels[j], scores[j], rank[j], current, concept, cfg, stats.topk_split) + _suspect_note(states[j])))
@@ -230,10 +230,15 @@ def _method(cfg: GalleryConfig, split: str) -> str:
             f"atom ids do not carry over to another fit. See docs/method.md, Galleries.")
 
 
-def _panels(j, stats, codes, n: int) -> list[tuple[str, int, float]]:
-    """(image row id, patch, coefficient) of the top patches :func:`.gallery_figures.atom_figure` shows for ``j``."""
-    return [(str(codes.row_ids[img]), int(stats.top_patch[j, r]), float(stats.top_val[j, r]))
-            for r in range(min(n, stats.n_viz)) for img in [int(stats.top_image[j, r])] if img >= 0]
+def _panels(j, stats, codes, tokens, cfg) -> tuple[list[tuple[str, int, float]], int]:
+    """(image row id, patch, coefficient) of every example :func:`.gallery_figures.atom_figure` shows for ``j``.
+
+    The top patches first, then the activation-quantile examples: what a reviewer saw, so a
+    change in either makes the review suspect. Also returns how many are top patches.
+    """
+    examples, _ = atom_examples(j, stats, tokens, cfg.n_patches, cfg.quantiles)
+    panels = [(str(codes.row_ids[e.image]), int(e.patch), float(e.value)) for e in examples if e is not None]
+    return panels, sum(e is not None for e in examples[:cfg.n_patches])
 
 
 def _suspect_note(state) -> str:
