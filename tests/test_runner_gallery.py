@@ -266,8 +266,13 @@ def test_the_gallery_fingerprint_covers_every_example_shown(tmp_path, pipeline, 
     rows_of = {}
     for name, quantiles in (("top", []), ("quantiles", [50, 90])):
         _, item = _run(tmp_path / name, dirs, {"atoms": atoms, "n_patches": 2, "quantiles": quantiles})
-        (t,) = [t for t in item["tables"] if t["title"] == "Atom fingerprints"]
-        rows_of[name] = {r[0]: r for r in t["rows"]}
+        tables = {t["title"]: t["rows"] for t in item["tables"]}
+        rows_of[name] = {r[0]: r for r in tables["Atom fingerprints"]}
+        for j in atoms:  # the bundle alone reproduces the hash: its rows of the two tables, in order
+            shown = ([(r[3], r[5], r[6]) for r in tables["Patches shown"] if r[0] == j]
+                     + [(r[3], r[5], r[6]) for r in tables["Quantile examples shown"] if r[0] == j])
+            assert rows_of[name][j][2] == gallery_fingerprint(shown)
+            assert [r[2] for r in tables["Quantile examples shown"] if r[0] == j] == [f"p{q}" for q in quantiles]
     for j in atoms:
         # the oracle: the stored top entries, then the nearest-rank tokens of the dense codes
         top = [(str(codes.row_ids[stats.top_image[j, r]]), int(stats.top_patch[j, r]), float(stats.top_val[j, r]))

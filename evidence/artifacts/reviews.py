@@ -24,9 +24,11 @@ Fingerprints (reproducible with numpy, hashlib and json alone):
 * dictionary: sha256 of the atom's column ``D[:, j]`` of the ``ksvd`` stage's
   ``dictionary.npy`` as float32 little-endian bytes (d * 4 bytes, nothing else);
 * gallery: sha256 of the UTF-8 JSON ``[[image row id, patch, coefficient], ...]``
-  of the panels shown, in panel order, written with ``separators=(",", ":")``,
-  ``ensure_ascii=True``, the coefficient as the float64 value of the stored float32
-  in Python's shortest repr.
+  of the panels shown, in panel order (the top patches, then the activation-quantile
+  examples: docs/method.md, Galleries), written with ``separators=(",", ":")``,
+  ``ensure_ascii=True``, the coefficient as the float64 value of a float32 in Python's
+  shortest repr (a top patch's stored value; a quantile example's coefficient in its
+  token's code, an atom picked twice there summed, then rounded to float32).
 """
 
 from __future__ import annotations

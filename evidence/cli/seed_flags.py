@@ -78,9 +78,10 @@ def submit_from_args(cfg, a) -> int:
         ids = ([sub.shared_job] if sub.shared_job else []) + [sub.array_id, sub.aggregate_job]
         print(f"follow: squeue -j {','.join(ids)}; logs in {sub.folder}/<job id>/; "
               f"a failed seed leaves the aggregate pending"
-              + (" (a failed shared-stages job, the array and the aggregate)" if sub.shared_job else "")
+              + (", a failed shared-stages job the array and the aggregate" if sub.shared_job else "")
               + f": scancel what is pending and run the same command again (finished stages and seeds are "
-              f"kept), or `evidence aggregate {a.out}/seed-* --out {a.out}/aggregate`")
+              f"kept); once every seed has finished, `evidence aggregate {a.out}/seed-* --out {a.out}/aggregate` "
+              f"also works")
     else:
         print(f"{sub.aggregate}  (aggregate of {len(a.seeds)} seeds, local jobs {', '.join(sub.seed_jobs)})")
     return 0

@@ -148,9 +148,8 @@ class RunwayCropDataset(_TorchDataset):
         """
         s = self.samples[index]
         plan = self.plan(index)
-        key = (crop_cache.crop_key(s.image, s.target.corners, plan, s.cue, self.patch)
-               if self.epoch == 0 and crop_cache.in_main_process() else None)
-        crop = crop_cache.get(key)
+        key = crop_cache.crop_key(s.image, s.target.corners, plan, s.cue, self.patch) if self.epoch == 0 else None
+        crop = crop_cache.get(key)  # a DataLoader worker reads what the main process kept before the fork
         if crop is not None:
             return crop, plan
         img = read_image(s)
@@ -158,7 +157,8 @@ class RunwayCropDataset(_TorchDataset):
             raise UserError(f"{s.image_name}: image is {img.shape[1]}x{img.shape[0]}, "
                              f"the dataset says {s.width}x{s.height}")
         crop = C.render_crop(img, s.target.corners, plan, s.cue, self.patch)
-        crop_cache.put(key, crop)
+        if crop_cache.in_main_process():  # a worker's additions would die with it
+            crop_cache.put(key, crop)
         return crop, plan
 
     def __getitem__(self, index: int) -> dict:

@@ -112,7 +112,7 @@ class GalleryRunner(Runner):
         concepts = concept_labels_of(ctx, stats.n_atoms)
         rank = np.empty(scores.size, np.int64)
         rank[np.lexsort((np.arange(scores.size), -scores))] = np.arange(1, scores.size + 1)
-        figures, patch_rows, images, prints, states = [], [], set(), {}, {}
+        figures, patch_rows, quantile_rows, images, prints, states = [], [], [], set(), {}, {}
         for j in atoms:
             # the review is bound to what it judged: the atom's vector and the panels shown (docs/method.md,
             # Galleries); a suspect one is shown as awaiting review, with why in the caption
@@ -123,14 +123,16 @@ class GalleryRunner(Runner):
             concept = concept_phrase(concepts, j)
             fig, shown = atom_figure(j, labels[j], scores[j], rank[j], current, concept, stats, tokens, codes, ds,
                                      index_of, cfg)
-            if [(row_id, p) for row_id, _, p, _ in shown] != [(row_id, p) for row_id, p, _ in panels[:n_top]]:
+            if [(row_id, p, v) for _, row_id, _, p, v in shown] != panels:
                 raise RuntimeError(f"gallery: atom {j}: the figure's panels are not the fingerprinted ones")
             figures.append(ctx.save_figure(fig, ATOM_FIGURE.format(j), caption(
                 j, labels[j], scores[j], rank[j], current, concept, cfg, stats.topk_split) + _suspect_note(states[j])))
-            for r, (row_id, dom, p, v) in enumerate(shown, 1):
+            for r, (_, row_id, dom, p, v) in enumerate(shown[:n_top], 1):
                 patch_rows.append([j, labels[j], r, row_id, dom, p, v])
                 images.add(row_id)
-        self._emit(ctx, cfg, atoms, labels, scores, rank, states, prints, path, figures, patch_rows, len(images),
+            quantile_rows += [[j, labels[j], tag, row_id, dom, p, v] for tag, row_id, dom, p, v in shown[n_top:]]
+        self._emit(ctx, cfg, atoms, labels, scores, rank, states, prints, path, figures, patch_rows, quantile_rows,
+                   len(images),
                    int(codes.image_mask(stats.topk_split).sum()), stats.topk_split)
 
     @staticmethod
@@ -150,8 +152,8 @@ class GalleryRunner(Runner):
         ds = stage_crop_dataset(ctx.upstream("data"), split, mode="bogo")
         return ds, {s.sample_id: i for i, s in enumerate(ds.samples)}
 
-    def _emit(self, ctx, cfg, atoms, labels, scores, rank, states, prints, path, figures, patch_rows, n_images,
-              n_split, split) -> None:
+    def _emit(self, ctx, cfg, atoms, labels, scores, rank, states, prints, path, figures, patch_rows, quantile_rows,
+              n_images, n_split, split) -> None:
         current = {j: st.review for j, st in states.items() if not st.awaiting}
         counts = {d: sum(r.disposition == d for r in current.values()) for d in DISPOSITIONS}
         awaiting = [j for j in atoms if states[j].awaiting]
@@ -203,10 +205,14 @@ class GalleryRunner(Runner):
                            "awaits review again."),
                 table("Patches shown", ["atom", "class", "entry", "image", "domain", "patch", "coefficient"],
                       patch_rows),
+                table("Quantile examples shown", ["atom", "class", "percentile", "image", "domain", "patch",
+                                                  "coefficient"], quantile_rows,
+                      note="the token at each gallery.quantiles percentile of the atom's nonzero |x_j| on the split "
+                           "(nearest rank); none for an atom never active there."),
                 table(FINGERPRINT_TABLE, FINGERPRINT_COLUMNS, fingerprint_rows(atoms, prints, states),
                       note="sha256 of the atom's dictionary column (float32 little-endian) and of its panels "
-                           "(image, patch, coefficient), now and as the review recorded them (docs/method.md, "
-                           "Galleries)."),
+                           "(image, patch, coefficient: its rows of Patches shown, then of Quantile examples "
+                           "shown), now and as the review recorded them (docs/method.md, Galleries)."),
             ],
             figures=figures,
             method=_method(cfg, split),

@@ -206,7 +206,11 @@ def caption(j, label, score, rank, review, concept: str, cfg, split: str) -> str
 
 def atom_figure(j, label, score, rank, review, concept: str, stats, tokens: SplitTokens, codes, ds, index_of,
                 cfg) -> tuple[Any, list]:
-    """The figure of atom ``j``; returns it and (row id, domain, patch, value) of each top patch shown."""
+    """The figure of atom ``j``; returns it and (tag, row id, domain, patch, value) of each example drawn.
+
+    The top patches first, then the quantile examples (tags "top 1", ..., "p50", ...); an
+    empty slot ("no further patch", "atom never active") is not listed.
+    """
     plt = pyplot()
     examples, coef = atom_examples(j, stats, tokens, cfg.n_patches, cfg.quantiles)
     P, G = ds.patch, codes.grid
@@ -234,8 +238,7 @@ def atom_figure(j, label, score, rank, review, concept: str, stats, tokens: Spli
             mosaic[side + _BAND_PX:, x:x + side] = _outline(tile, box)
             dom = str(codes.domains[codes.image_domain[ex.image]])
             labels.append((x, f"{ex.tag}: x = {ex.value:.3g}\n{dom}, patch {ex.patch} ({ppx:.3g} px)\n{row_id}"))
-            if r < cfg.n_patches:
-                shown.append((row_id, dom, ex.patch, ex.value))
+            shown.append((ex.tag, row_id, dom, ex.patch, ex.value))
         x += side + _GAP_PX
     # inches: title, example labels, the mosaic (about its own pixel size), gap, histogram, its axis label
     fw = max(width / PNG_DPI + 0.4, 6.0)  # the mosaic at about one pixel per pixel of the PNG
