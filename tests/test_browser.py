@@ -82,6 +82,16 @@ class Pipe:
                 return m.get("result", {})
             self.events.append(m)
 
+    def open(self, url: str) -> str:
+        """A new tab showing ``url``, loaded; returns its session id (Page, Runtime, Log, Network enabled)."""
+        target = self.send("Target.createTarget", {"url": "about:blank"})["targetId"]
+        session = self.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
+        for domain in ("Page", "Runtime", "Log", "Network"):
+            self.send(f"{domain}.enable", session=session)
+        self.send("Page.navigate", {"url": url}, session=session)
+        self.wait_event("Page.loadEventFired")
+        return session
+
     def wait_event(self, method: str) -> dict:
         for i, e in enumerate(self.events):
             if e.get("method") == method:
@@ -179,12 +189,7 @@ def test_dossier_in_headless_chromium(dossier, tmp_path):
     with open(log_path, "wb") as log:
         cdp = Pipe(exe, tmp_path / "profile", log)
         try:
-            target = cdp.send("Target.createTarget", {"url": "about:blank"})["targetId"]
-            session = cdp.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-            for domain in ("Page", "Runtime", "Log", "Network"):
-                cdp.send(f"{domain}.enable", session=session)
-            cdp.send("Page.navigate", {"url": url}, session=session)
-            cdp.wait_event("Page.loadEventFired")
+            session = cdp.open(url)
             result = cdp.send("Runtime.evaluate", {"expression": CHECKS_JS, "returnByValue": True},
                               session=session)["result"]["value"]
             shots = {}

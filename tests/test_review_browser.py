@@ -56,12 +56,7 @@ def test_review_page_round_trip_in_chromium(tmp_path):
         try:
             cdp.send("Browser.setDownloadBehavior", {"behavior": "allow", "downloadPath": str(downloads),
                                                     "eventsEnabled": True})
-            target = cdp.send("Target.createTarget", {"url": "about:blank"})["targetId"]
-            session = cdp.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-            for domain in ("Page", "Runtime", "Log", "Network"):
-                cdp.send(f"{domain}.enable", session=session)
-            cdp.send("Page.navigate", {"url": url}, session=session)
-            cdp.wait_event("Page.loadEventFired")
+            session = cdp.open(url)
             js = SET_JS % {"name": json.dumps(NAME), "comment": json.dumps(COMMENT)}
             state = cdp.send("Runtime.evaluate", {"expression": js, "returnByValue": True},
                              session=session)["result"]["value"]
