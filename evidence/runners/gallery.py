@@ -116,15 +116,16 @@ class GalleryRunner(Runner):
         for j in atoms:
             # the review is bound to what it judged: the atom's vector and the panels shown (docs/method.md,
             # Galleries); a suspect one is shown as awaiting review, with why in the caption
-            panels, n_top = _panels(j, stats, codes, tokens, cfg)
+            # every example the figure shows, top patches then quantile examples: what a reviewer saw
+            examples, coef = atom_examples(j, stats, tokens, cfg.n_patches, cfg.quantiles)
+            panels = [(str(codes.row_ids[e.image]), int(e.patch), float(e.value)) for e in examples if e is not None]
+            n_top = sum(e is not None for e in examples[:cfg.n_patches])
             prints[j] = atom_fingerprint(D, j, panels)
             states[j] = review_state(reviews.get(j), prints[j])
             current = None if states[j].awaiting else states[j].review
             concept = concept_phrase(concepts, j)
-            fig, shown = atom_figure(j, labels[j], scores[j], rank[j], current, concept, stats, tokens, codes, ds,
-                                     index_of, cfg)
-            if [(row_id, p, v) for _, row_id, _, p, v in shown] != panels:
-                raise RuntimeError(f"gallery: atom {j}: the figure's panels are not the fingerprinted ones")
+            fig, shown = atom_figure(j, labels[j], scores[j], rank[j], current, concept, examples, coef, tokens, codes,
+                                     ds, index_of, cfg)
             figures.append(ctx.save_figure(fig, ATOM_FIGURE.format(j), caption(
                 j, labels[j], scores[j], rank[j], current, concept, cfg, stats.topk_split) + _suspect_note(states[j])))
             for r, (_, row_id, dom, p, v) in enumerate(shown[:n_top], 1):
@@ -234,17 +235,6 @@ def _method(cfg: GalleryConfig, split: str) -> str:
             f"domain appearance for stylistic); it records the fingerprint (sha256 of the atom's dictionary column and "
             f"of its panels) of what was judged, and is suspect once either differs from the atom's now, since "
             f"atom ids do not carry over to another fit. See docs/method.md, Galleries.")
-
-
-def _panels(j, stats, codes, tokens, cfg) -> tuple[list[tuple[str, int, float]], int]:
-    """(image row id, patch, coefficient) of every example :func:`.gallery_figures.atom_figure` shows for ``j``.
-
-    The top patches first, then the activation-quantile examples: what a reviewer saw, so a
-    change in either makes the review suspect. Also returns how many are top patches.
-    """
-    examples, _ = atom_examples(j, stats, tokens, cfg.n_patches, cfg.quantiles)
-    panels = [(str(codes.row_ids[e.image]), int(e.patch), float(e.value)) for e in examples if e is not None]
-    return panels, sum(e is not None for e in examples[:cfg.n_patches])
 
 
 def _suspect_note(state) -> str:

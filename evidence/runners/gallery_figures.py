@@ -204,15 +204,15 @@ def caption(j, label, score, rank, review, concept: str, cfg, split: str) -> str
             f"coefficients per domain (shared bins). {status}.")
 
 
-def atom_figure(j, label, score, rank, review, concept: str, stats, tokens: SplitTokens, codes, ds, index_of,
-                cfg) -> tuple[Any, list]:
-    """The figure of atom ``j``; returns it and (tag, row id, domain, patch, value) of each example drawn.
+def atom_figure(j, label, score, rank, review, concept: str, examples, coef, tokens: SplitTokens, codes, ds,
+                index_of, cfg) -> tuple[Any, list]:
+    """The figure of atom ``j`` showing ``examples`` (from :func:`atom_examples`, with ``coef``).
 
-    The top patches first, then the quantile examples (tags "top 1", ..., "p50", ...); an
-    empty slot ("no further patch", "atom never active") is not listed.
+    Returns it and (tag, row id, domain, patch, value) of each example drawn: the top
+    patches first, then the quantile examples (tags "top 1", ..., "p50", ...); an empty
+    slot ("no further patch", "atom never active") is not listed.
     """
     plt = pyplot()
-    examples, coef = atom_examples(j, stats, tokens, cfg.n_patches, cfg.quantiles)
     P, G = ds.patch, codes.grid
     full = (2 * cfg.context + 1) * P
     side = full * max(1, math.ceil(_TILE_PX / full))
