@@ -31,7 +31,7 @@ from ..config import Config
 from ..devices import resolve_device
 from ..errors import UserError
 from ..fsutil import load_json, replace_dir, write_json_atomic
-from .assembly import assemble, bundle_is_current
+from .assembly import assemble, bundle_is_current, stability_attachments
 from .provenance import code_version, software_versions
 from .runlock import LOCK_FILE, run_lock
 from .stage_keys import STAGE_FILE, hash_inputs, plan, seed_independent, stage_key
@@ -148,13 +148,15 @@ def _run_locked(config: Config, out: Path, force: bool, render: bool, pdf: bool,
         # a subset (``evidence train``) never replaces the full run's bundle with a partial one
         return out / "bundle", statuses
     names = [r.name for r in runners]
-    if all(st.cached for st in statuses) and bundle_is_current(out / "bundle", config, trace, names):
-        # nothing changed: keep the bundle as it is, with its junit.xml and signature
-        bundle = out / "bundle"
-        log(f"bundle: {bundle} (unchanged)")
-    else:
-        bundle = assemble(config, trace, out, names, force=force, timings=timings)
-        log(f"bundle: {bundle}")
+    with stability_attachments(out, names) as attachments:  # built once: compared, or attached
+        if all(st.cached for st in statuses) and bundle_is_current(out / "bundle", config, trace, names,
+                                                                    attachments):
+            # nothing changed: keep the bundle as it is, with its junit.xml and signature
+            bundle = out / "bundle"
+            log(f"bundle: {bundle} (unchanged)")
+        else:
+            bundle = assemble(config, trace, out, names, force=force, timings=timings, attachments=attachments)
+            log(f"bundle: {bundle}")
     if render:
         from ..render import render_bundle
 
