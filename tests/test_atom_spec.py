@@ -133,7 +133,7 @@ def test_a_bundle_carries_its_specification(tmp_path):
     shutil.copytree(root, copy)
     (copy / "trace" / "atom_spec.yaml").unlink()
     with pytest.raises(BundleError, match="atom_spec.yaml: missing"):
-        read_bundle(copy, verify=False) if "verify" in read_bundle.__code__.co_varnames else read_bundle(copy)
+        read_bundle(copy)
 
 
 def test_an_item_two_claims_cite_is_printed_once(tmp_path):

@@ -13,9 +13,9 @@ import cv2
 import numpy as np
 import pytest
 
-from evidence.data import crop_cache, lard
+from evidence.data import crop_cache
 from evidence.data.dataset import RunwayCropDataset
-from tests.test_dataset import _corners, _make
+from test_dataset import _corners, _make
 
 
 @pytest.fixture
@@ -97,7 +97,6 @@ def test_in_memory_images_are_not_kept(samples):
     d = RunwayCropDataset(raw, "test", size=32, patch=8, margin=2, seed=3)
     d.crop_uint8(0)
     assert crop_cache.stats() == (0, 0)
-    assert lard.Sample is type(raw[0])
 
 
 class _StatsAfterCrop(RunwayCropDataset):
@@ -115,3 +114,29 @@ def test_a_dataloader_worker_keeps_nothing(samples):
     in_worker = list(torch.utils.data.DataLoader(d, batch_size=None, num_workers=1))
     assert [int(n) for n in in_worker] == [0, 0, 0, 0]
     assert [d[i] for i in range(len(d))] == [1, 2, 3, 4]  # the main process keeps them
+
+
+class _DecodedInWorker(RunwayCropDataset):
+    """Each item: its crop, and whether rendering it decoded the image (in the process that made the item)."""
+
+    def __getitem__(self, index):
+        from evidence.data import dataset
+
+        seen = []
+        real = dataset.read_image
+        dataset.read_image = lambda s: seen.append(s) or real(s)
+        try:
+            crop, _ = self.crop_uint8(index)
+        finally:
+            dataset.read_image = real
+        return crop, bool(seen)
+
+
+def test_a_dataloader_worker_reads_the_crops_kept_before_its_fork(samples):
+    import torch
+
+    d = _DecodedInWorker(samples, "test", size=32, patch=8, margin=2, seed=3)
+    kept = [d[i][0] for i in range(2)]  # kept in the main process, before the worker starts
+    got = list(torch.utils.data.DataLoader(d, batch_size=None, num_workers=1))
+    assert [bool(decoded) for _, decoded in got] == [False, False, True, True]
+    assert all(np.array_equal(np.asarray(c), k) for (c, _), k in zip(got, kept))

@@ -26,7 +26,8 @@ NASTY = ['plain', 'quote " and \\ backslash', "colon: hash # dash - [x] {y}", "l
 
 
 def _fp(c: str) -> Fingerprint:
-    return Fingerprint("sha256:" + c * 64, "sha256:" + c.upper().lower() * 64)
+    # the gallery digest another hex digit than the dictionary one, so that a swap of the two shows
+    return Fingerprint("sha256:" + c * 64, "sha256:" + format(15 - int(c, 16), "x") * 64)
 
 
 # ----------------------------------------------------------------------------- format and writer

@@ -309,7 +309,7 @@ def test_views_are_the_crop_the_model_saw_and_its_original(pipeline):
 
 
 def _labels(K, grounded_atom, other_atom):
-    cl = pytest.importorskip("evidence.artifacts.concept_labels")
+    from evidence.artifacts import concept_labels as cl
     names = np.array(["runway_surface", "threshold_bars", "sky"])
     iou = np.zeros((K, 3))
     iou[grounded_atom, 1], iou[other_atom, 2] = 0.31, 0.05
