@@ -22,10 +22,10 @@
 #                  estimate 2-6 min per such epoch, 1-3 h for 30 epochs, plus evaluating train
 #                  and test once
 #   embeddings     one forward over the test crops: compute ~10 s, loader-bound 2-5 min (estimate)
-#   ksvd           ~6 s, CPU (numba; 237,000 tokens, 3 epochs; measured, benchmarks/sparse.py)
-#   codes          forward over the test crops (as embeddings) + matching pursuit of 12.1 M tokens on
-#                  the CPU at ~200,000 tokens/s on 2 cores (measured: ~1 min; less with more cores);
-#                  codes.npz ~0.4 GB
+#   ksvd           torch on the GPU; on the CPU 2.3 min (237,360 tokens, 3 epochs; docs/paper-scale.md)
+#   codes          forward over the test crops (as embeddings) + matching pursuit of 12.1 M tokens
+#                  (torch on the GPU; on 2 loaded CPU cores ~22,800 tokens/s, 9 min: docs/paper-scale.md);
+#                  codes.npz ~0.44 GB
 #   content_style  seconds to a minute, CPU (bootstrap of the per-atom statistics; estimate)
 #   reliance       seconds to a minute, CPU (bootstrap + 9999 permutations; estimate)
 #   ablation       one more forward over the test crops + coding as in codes (estimate 3-6 min),
@@ -75,15 +75,15 @@ embeddings:
   pool_patches: 4
   batch_size: 256
 ksvd:
-  # K = 512, k = 8, batch 8192, 3 epochs (paper). CPU (numba): ~6 s for 237,000 tokens on 2 cores
-  # (measured, benchmarks/sparse.py); the GPU is not used.
+  # K = 512, k = 8, batch 8192, 3 epochs (paper). ksvd.backend auto: torch on a CUDA device, numpy +
+  # numba on the CPU (2.3 min for 237,360 tokens on 2 loaded cores: docs/paper-scale.md).
   n_atoms: 512
   nnz: 8
   batch_size: 8192
   epochs: 3
 codes:
   # the codes of the test split: every non-cue token of 47,472 crops, 47,472 x 255 = 12.1 M tokens
-  # x k = 8 (uint16 index + float16 value: ~0.2 GB, plus image / patch ids). LARDv2 has no val
+  # x k = 8 (uint16 index + float16 value: ~0.39 GB, 0.44 GB with the image / patch ids). LARDv2 has no val
   # split, so the galleries' top coefficients come from the test split too.
   splits: [test]
   stats_split: test

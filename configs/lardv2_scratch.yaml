@@ -54,15 +54,15 @@ embeddings:
   pool_patches: 4
   batch_size: 256
 ksvd:
-  # K = 512, k = 8, batch 8192, 3 epochs (paper). CPU (numba): ~6 s for 237,000 tokens on 2 cores
-  # (measured, benchmarks/sparse.py); the GPU is not used.
+  # K = 512, k = 8, batch 8192, 3 epochs (paper). ksvd.backend auto: torch on a CUDA device, numpy +
+  # numba on the CPU (2.3 min for 237,360 tokens on 2 loaded cores: docs/paper-scale.md).
   n_atoms: 512
   nnz: 8
   batch_size: 8192
   epochs: 3
 codes:
   # the codes of the test split: every non-cue token of 47,472 crops, 47,472 x 255 = 12.1 M tokens
-  # x k = 8 (uint16 index + float16 value: ~0.2 GB, plus image / patch ids). LARDv2 has no val
+  # x k = 8 (uint16 index + float16 value: ~0.39 GB, 0.44 GB with the image / patch ids). LARDv2 has no val
   # split, so the galleries' top coefficients come from the test split too.
   splits: [test]
   stats_split: test
