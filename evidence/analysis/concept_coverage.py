@@ -19,7 +19,7 @@ import functools
 
 import numpy as np
 
-import numba
+from ..jit import jit
 
 from ..validation import ANALYSIS as check
 from ..validation import AnalysisInputError
@@ -183,15 +183,8 @@ def _coverage_kernel(bits, cum_y, cum_x, y0, x0, G, P, n_concepts, out):
     return seen
 
 
-def _jit(fn):
-    try:
-        return numba.njit(nogil=True, cache=True)(fn)
-    except RuntimeError:  # pragma: no cover - no writable cache location: compile per process
-        return numba.njit(nogil=True)(fn)
-
-
-_axis_weights = _jit(_axis_weights)
-_coverage = _jit(_coverage_kernel)
+_axis_weights = jit(_axis_weights)
+_coverage = jit(_coverage_kernel)
 
 
 def patch_coverage(bits, n_concepts: int, resized_wh: tuple[int, int], x0: int, y0: int, size: int,

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-import numba
+from ..jit import jit
 
 
 def _mp_block(C, G, k, idx, val):
@@ -81,13 +81,6 @@ def _code_products(idx, val, Z, ZtX, off, colsum):
                 off[j, idx[i, s]] += v64 * val[i, s]
 
 
-def _jit(fn):
-    try:
-        return numba.njit(nogil=True, cache=True)(fn)
-    except RuntimeError:  # pragma: no cover - no writable cache location: compile per process
-        return numba.njit(nogil=True)(fn)
-
-
 #: the compiled kernels
-mp_block = _jit(_mp_block)
-code_products = _jit(_code_products)
+mp_block = jit(_mp_block)
+code_products = jit(_code_products)
