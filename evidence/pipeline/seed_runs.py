@@ -136,6 +136,21 @@ def shared_stage_names(runners: list[Runner]) -> list[str]:
     return names
 
 
+def run_shared_stages(config: Config, first_seed: int, out: str | Path, force: bool = False, quiet: bool = False,
+                      log: Callable[[str], None] | None = None) -> list[str]:
+    """Run the plan's :func:`shared_stage_names` once, in ``OUT/seed-<first_seed>``; returns their names.
+
+    The seeds started after it link them (:func:`share_stages`) instead of computing them.
+    """
+    names = shared_stage_names(plan(config))
+    if names:
+        if log:
+            log(f"== shared stages {', '.join(names)} in {Path(out) / f'seed-{first_seed}'}")
+        run_pipeline(with_seed(config, first_seed), Path(out) / f"seed-{first_seed}", force=force, render=False,
+                     quiet=quiet, stages=names)
+    return names
+
+
 def run_one_seed(config: Config, seed: int, out: str | Path, first_seed: int, force: bool = False,
                  render: bool = True, pdf: bool = True, quiet: bool = False,
                  log: Callable[[str], None] | None = None, position: str = "") -> SeedRun:
@@ -199,11 +214,7 @@ def run_seeds(config: Config, seeds: list[int], out: str | Path, force: bool = F
     else:
         from .parallel import run_seed_processes
 
-        first = with_seed(config, seeds[0])
-        shared = shared_stage_names(plan(config))
-        if shared:  # once, before the seeds start, so that none of them computes it again
-            log(f"== shared stages {', '.join(shared)} in {out / f'seed-{seeds[0]}'}")
-            run_pipeline(first, out / f"seed-{seeds[0]}", force=force, render=False, quiet=quiet, stages=shared)
+        run_shared_stages(config, seeds[0], out, force, quiet, log)  # before the seeds: none computes them again
         procs = run_seed_processes(config, seeds, out, min(jobs, len(seeds)), force=force, render=render, pdf=pdf,
                                    quiet=quiet, log=log)
         failed = [p for p in procs if p.returncode != 0]

@@ -18,7 +18,9 @@ import traceback
 
 def _keep_to_cpus() -> int | None:
     """Pin this process to the parent's CPU share; returns the share's size (None: not given)."""
-    cpus = [int(c) for c in os.environ.get("EVIDENCE_SEED_CPUS", "").split(",") if c.strip()]
+    from .parallel import CPUS_ENV
+
+    cpus = [int(c) for c in os.environ.get(CPUS_ENV, "").split(",") if c.strip()]
     if not cpus:
         return None
     if hasattr(os, "sched_setaffinity"):

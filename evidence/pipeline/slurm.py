@@ -95,14 +95,9 @@ def shared_task(config: Config, first_seed: int, out: str, force: bool) -> list[
     Returns the names of the stages it ran (or found finished). The array's tasks then link
     them into their own folders (:func:`evidence.pipeline.seed_runs.share_stages`).
     """
-    from .seed_runs import shared_stage_names, with_seed
-    from .stages import run_pipeline
-    from .stage_keys import plan
+    from .seed_runs import run_shared_stages
 
-    names = shared_stage_names(plan(config))
-    run_pipeline(with_seed(config, first_seed), Path(out) / f"seed-{first_seed}", force=force, render=False,
-                 quiet=False, stages=names)
-    return names
+    return run_shared_stages(config, first_seed, out, force, log=lambda m: print(m, file=sys.stderr, flush=True))
 
 
 def aggregate_task(seeds: list[int], out: str, force: bool, render: bool, pdf: bool) -> str:

@@ -86,17 +86,20 @@ class DataRunner(Runner):
         # a dataset's concept maps come with their legend: adding, removing or changing it re-runs the stage
         # and so the concepts stage (the maps themselves, like the images, only with hash_images)
         from ..data.concept_maps import LEGEND_NAME, concept_map_path
+        from ..fsutil import DirCache
 
-        if (root / LEGEND_NAME).is_file():
+        has_maps = (root / LEGEND_NAME).is_file()
+        if has_maps:
             out[f"legend:{LEGEND_NAME}"] = root / LEGEND_NAME
         if cfg.hash_images:
             ds = load_lard(path, default_split=cfg.split, verify="none", type_map=cfg.type_map,
                            on_error="collect")
+            dirs = DirCache()  # the maps lie in a few folders: resolve each once
             for s in ds.samples:
                 if isinstance(s.image, Path):
                     out[f"image:{_csv_name(root, s.image)}"] = s.image
-                if (root / LEGEND_NAME).is_file():
-                    m = concept_map_path(root, s)
+                if has_maps:
+                    m = concept_map_path(root, s, dirs)
                     if m.is_file():
                         out[f"concepts:{_csv_name(root, m)}"] = m
         return out
