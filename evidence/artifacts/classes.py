@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ArtifactError
-from .npzio import artifact_path, check_array, read_npz, write_npz
+from .npzio import artifact_path, check_array, first_bad_atom, read_npz, write_npz
 
 FILENAME = "classes.npz"
 #: the stage whose folder holds the file (evidence.artifacts.layout.stage_dir)
@@ -190,14 +190,14 @@ def _validate(path: Path, d: dict[str, np.ndarray]) -> None:
     if thr < 0 or not 0 < float(d["min_agreement"]) <= 1 or int(d["n_resamples"]) < 1:
         raise ArtifactError(f"{path}: threshold >= 0, min_agreement in (0, 1] and n_resamples >= 1 expected, got "
                             f"{thr}, {float(d['min_agreement'])}, {int(d['n_resamples'])}")
-    _first_bad(path, "active", active != (r.max(1) > 0), "expected True exactly where a rate is positive")
-    _first_bad(path, "cv", np.isfinite(cv) != active, "expected a finite CV exactly on active atoms")
+    first_bad_atom(path, "active", active != (r.max(1) > 0), "expected True exactly where a rate is positive")
+    first_bad_atom(path, "cv", np.isfinite(cv) != active, "expected a finite CV exactly on active atoms")
     with np.errstate(invalid="ignore"):
-        _first_bad(path, "contentful", content != (active & (cv < thr)),
-                   f"expected exactly the active atoms with cv < threshold ({thr:.6g})")
-        _first_bad(path, "agreement", active & ~((agree >= 0) & (agree <= 1)),
-                   "expected a share in [0, 1] on every active atom")
-    _first_bad(path, "agreement", ~active & ~np.isnan(agree), "expected NaN on inactive atoms")
+        first_bad_atom(path, "contentful", content != (active & (cv < thr)),
+                       f"expected exactly the active atoms with cv < threshold ({thr:.6g})")
+        first_bad_atom(path, "agreement", active & ~((agree >= 0) & (agree <= 1)),
+                       "expected a share in [0, 1] on every active atom")
+    first_bad_atom(path, "agreement", ~active & ~np.isnan(agree), "expected NaN on inactive atoms")
     if "lodo_cv" in d:
         _validate_lodo(path, d, K, S)
 
@@ -214,18 +214,12 @@ def _validate_lodo(path: Path, d: dict[str, np.ndarray], K: int, S: int) -> None
     active = np.isfinite(cv)
     for s in range(S):
         where = f"lodo_cv[:, {s}] (domain {str(d['domains'][s])!r} left out)"
-        _first_bad(path, where, active[:, s] != others[:, s],
-                   "expected a finite CV exactly on the atoms with a positive rate on another domain")
+        first_bad_atom(path, where, active[:, s] != others[:, s],
+                       "expected a finite CV exactly on the atoms with a positive rate on another domain")
         if active[:, s].any() != bool(np.isfinite(thr[s])) or (np.isfinite(thr[s]) and thr[s] < 0):
             raise ArtifactError(f"{path}: lodo_threshold[{s}]: expected a CV >= 0 when an atom is active without "
                                 f"domain {s}, NaN otherwise; got {float(thr[s])}")
         with np.errstate(invalid="ignore"):
-            _first_bad(path, f"lodo_contentful[:, {s}]", content[:, s] != (active[:, s] & (cv[:, s] < thr[s])),
-                       f"expected exactly the atoms active without domain {s} with lodo_cv < "
-                       f"lodo_threshold ({float(thr[s]):.6g})")
-
-
-def _first_bad(path: Path, name: str, bad: np.ndarray, what: str) -> None:
-    if bad.any():
-        j = int(np.argmax(bad))
-        raise ArtifactError(f"{path}: {name}: {what}; atom {j} disagrees ({int(bad.sum())} atom(s) in all)")
+            first_bad_atom(path, f"lodo_contentful[:, {s}]", content[:, s] != (active[:, s] & (cv[:, s] < thr[s])),
+                           f"expected exactly the atoms active without domain {s} with lodo_cv < "
+                           f"lodo_threshold ({float(thr[s]):.6g})")

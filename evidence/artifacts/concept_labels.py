@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ArtifactError
-from .npzio import artifact_path, check_array, read_npz, write_npz
+from .npzio import artifact_path, check_array, first_bad_atom, read_npz, write_npz
 
 FILENAME = "atom_concepts.npz"
 #: the stage whose folder holds the file
@@ -145,9 +145,9 @@ def _validate(path: Path, d: dict[str, np.ndarray]) -> None:
         raise ArtifactError(f"{path}: best: expected columns -1..{C - 1}")
     rows = np.arange(K)
     want = np.where(best >= 0, iou[rows, np.maximum(best, 0)], 0.0)
-    _first_bad(path, "best_iou", best_iou != want, "expected the IoU of the best column (0 where best is -1)")
-    _first_bad(path, "best", (best >= 0) != (iou.max(axis=1) > 0), "expected -1 exactly where every IoU is 0")
-    _first_bad(path, "best", best_iou < iou.max(axis=1), "expected the column of the largest IoU")
+    first_bad_atom(path, "best_iou", best_iou != want, "expected the IoU of the best column (0 where best is -1)")
+    first_bad_atom(path, "best", (best >= 0) != (iou.max(axis=1) > 0), "expected -1 exactly where every IoU is 0")
+    first_bad_atom(path, "best", best_iou < iou.max(axis=1), "expected the column of the largest IoU")
     ci = d["best_iou_ci"]
     check_array(path, "best_iou_ci", ci, "f", (K, 2), finite=True)
     if (ci < 0).any() or (ci > 1).any() or (ci[:, 0] > ci[:, 1]).any():
@@ -155,18 +155,13 @@ def _validate(path: Path, d: dict[str, np.ndarray]) -> None:
     for k in ("best_agreement", "precision"):
         check_array(path, k, d[k], "f", (K,))
         with np.errstate(invalid="ignore"):
-            _first_bad(path, k, ~(np.isnan(d[k]) | ((d[k] >= 0) & (d[k] <= 1))), "expected a share in [0, 1] or NaN")
-    _first_bad(path, "best_agreement", np.isnan(d["best_agreement"]) != (best < 0),
-               "expected NaN exactly where the atom has no best concept")
-    _first_bad(path, "precision", np.isnan(d["precision"]) != (d["n_fires"] == 0),
-               "expected NaN exactly where the atom never fires")
-    _first_bad(path, "best", (best >= 0) & (d["n_fires"] == 0), "expected -1 where the atom never fires")
+            first_bad_atom(path, k, ~(np.isnan(d[k]) | ((d[k] >= 0) & (d[k] <= 1))),
+                           "expected a share in [0, 1] or NaN")
+    first_bad_atom(path, "best_agreement", np.isnan(d["best_agreement"]) != (best < 0),
+                   "expected NaN exactly where the atom has no best concept")
+    first_bad_atom(path, "precision", np.isnan(d["precision"]) != (d["n_fires"] == 0),
+                   "expected NaN exactly where the atom never fires")
+    first_bad_atom(path, "best", (best >= 0) & (d["n_fires"] == 0), "expected -1 where the atom never fires")
     check_array(path, "grounded", d["grounded"], "b", (K,))
-    _first_bad(path, "grounded", d["grounded"] != ((best >= 0) & (best_iou >= min_iou)),
-               f"expected True exactly where best_iou >= min_iou ({min_iou:g})")
-
-
-def _first_bad(path: Path, name: str, bad: np.ndarray, what: str) -> None:
-    if bad.any():
-        j = int(np.argmax(bad))
-        raise ArtifactError(f"{path}: {name}: {what}; atom {j} disagrees ({int(bad.sum())} atom(s) in all)")
+    first_bad_atom(path, "grounded", d["grounded"] != ((best >= 0) & (best_iou >= min_iou)),
+                   f"expected True exactly where best_iou >= min_iou ({min_iou:g})")

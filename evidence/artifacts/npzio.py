@@ -146,6 +146,13 @@ def read_npz(path: str | Path, what: str, required: tuple[str, ...], stage: str)
     return data
 
 
+def first_bad_atom(path: Path, name: str, bad: np.ndarray, what: str) -> None:
+    """ArtifactError naming the first atom where ``bad`` [K] bool is True, and how many are (nothing if none)."""
+    if bad.any():
+        j = int(np.argmax(bad))
+        raise ArtifactError(f"{path}: {name}: {what}; atom {j} disagrees ({int(bad.sum())} atom(s) in all)")
+
+
 def check_array(path: Path, name: str, a: np.ndarray, kinds: str, shape: tuple[int | None, ...],
                 finite: bool = False) -> None:
     """Check dtype kind (``numpy.dtype.kind`` letters), shape (None = any) and finiteness of one array."""

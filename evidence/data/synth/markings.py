@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..concept_maps import MARKINGS
+
 
 def _box_cov(s, h, a, b):
     """Fraction of the interval [s - h, s + h] inside [a, b] (arrays broadcast)."""
@@ -137,9 +139,8 @@ class _Marking:
         return out
 
 
-#: the marking types of :func:`_marking_coverages`, in the order they are painted
-MARKING_TYPES: tuple[str, ...] = ("edge_lines", "threshold_bars", "centreline", "aiming_point", "touchdown_zone",
-                                  "designators")
+#: the marking types of :func:`_marking_coverages`, in the order they are painted: the concept maps' markings
+MARKING_TYPES: tuple[str, ...] = MARKINGS
 
 
 def _marking_coverages(x, y, hx, hy, mk: _Marking) -> dict[str, np.ndarray]:
