@@ -17,7 +17,7 @@ from ..escape import shown
 from .gate import with_policy_trust
 from .policy import CheckResult, load_policy_file
 from .verdicts import (MET, NOT_EVALUATED, NOT_MET, CheckVerdict, ClaimVerdict, RequirementVerdict, claim_verdicts,
-                       overall_verdict, requirement_verdicts)
+                       overall_verdict, spec_verdicts)
 
 _ICON = {"pass": "PASS", "fail": "FAIL", "warning": "WARN", "not evidenced": "NOT EVIDENCED"}
 
@@ -76,10 +76,8 @@ def summarise(root: str | Path, policy: str | Path | None = None, no_verify: boo
 
 
 def _spec(trace, verdicts: list[ClaimVerdict]) -> list[RequirementVerdict] | None:
-    if trace.spec is None:
-        return None
-    owner = next((v for v in verdicts if v.claim.spec is not None), None)
-    return requirement_verdicts(trace.spec, owner.checks if owner else [])
+    found = spec_verdicts(trace.spec, verdicts)
+    return None if found is None else found[1]
 
 
 def _value(r: CheckResult) -> str:
@@ -115,7 +113,8 @@ def to_markdown(s: BundleSummary, dossier: str = "dossier.html") -> str:
     lines += ["", f"{s.n_checks - len(s.failing) - len(s.warnings)} of {s.n_checks} checks pass, "
               f"{len(s.failing)} fail, {len(s.warnings)} warn."]
     if s.spec is not None:
-        lines.append(f"{_md(s.spec_line()[0].upper() + s.spec_line()[1:])}.")
+        line = s.spec_line()
+        lines.append(f"{_md(line[0].upper() + line[1:])}.")
     return "\n".join(lines) + "\n"
 
 

@@ -226,3 +226,13 @@ def requirement_verdicts(spec: AtomSpec, verdicts: Iterable[CheckVerdict]) -> li
             verdict = MET
         out.append(RequirementVerdict(r, verdict, mine))
     return out
+
+
+def spec_verdicts(spec: AtomSpec | None, claims: Iterable[ClaimVerdict]
+                  ) -> tuple[ClaimVerdict | None, list[RequirementVerdict]] | None:
+    """The claim that names ``spec`` (None if none does) and the spec's :func:`requirement_verdicts`
+    from that claim's checks; None without a spec."""
+    if spec is None:
+        return None
+    owner = next((v for v in claims if v.claim.spec is not None), None)
+    return owner, requirement_verdicts(spec, owner.checks if owner else [])

@@ -19,7 +19,7 @@ from ..assurance.defeaters import margin as margin_of
 from ..fsutil import safe_join
 from ..assurance.policy import CheckResult
 from ..assurance.verdicts import (CheckVerdict, ClaimVerdict, by_item, claim_verdicts, explain, overall_verdict,
-                                  requirement_verdicts)
+                                  spec_verdicts)
 from .gsn import Argument, build_argument, claim_goal_id
 from .gsn_print import print_overlay
 from .gsn_svg import claim_svg, overview_svg
@@ -361,10 +361,10 @@ def spec_view(trace, verdicts: list[ClaimVerdict]) -> dict | None:
     Each requirement's checks are those of the claim that names the specification, as the
     policy evaluated them; a requirement is met when all its checks are.
     """
-    if trace.spec is None:
+    found = spec_verdicts(trace.spec, verdicts)
+    if found is None:
         return None
-    owner = next((v for v in verdicts if v.claim.spec is not None), None)
-    reqs = requirement_verdicts(trace.spec, owner.checks if owner else [])
+    owner, reqs = found
     rows = [{"id": r.requirement.id, "statement": r.requirement.statement, "verdict": r.verdict,
              "checks": [{"sentence": cv.sentence, "status": cv.result.status,
                          "measured": fmt_value(cv.result.value) if cv.result.value is not None else "-",
