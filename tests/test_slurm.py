@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 from evidence.cli import main
+from test_seed_jobs import PROVENANCE_ONLY
 
-PROVENANCE_ONLY = "run:\n  seed: 0\n  stages: [provenance]\n  device: cpu\n"
 FIRST_JOB = 4100
 
 SBATCH = f"""#!/bin/sh

@@ -140,6 +140,15 @@ class RunwayCropDataset(_TorchDataset):
         assert p is not None  # feasibility was established in __init__ from the same geometry
         return p
 
+    def image(self, index: int) -> np.ndarray:
+        """The original image of item ``index``, RGB uint8 ``[H, W, 3]``; UserError if its size is not the dataset's."""
+        s = self.samples[index]
+        img = read_image(s)
+        if img.shape[1] != s.width or img.shape[0] != s.height:
+            raise UserError(f"{s.image_name}: image is {img.shape[1]}x{img.shape[0]}, "
+                             f"the dataset says {s.width}x{s.height}")
+        return img
+
     def crop_uint8(self, index: int) -> tuple[np.ndarray, C.CropPlan]:
         """RGB uint8 ``[S, S, 3]`` crop with the cue, and its plan (for figures).
 
@@ -152,11 +161,7 @@ class RunwayCropDataset(_TorchDataset):
         crop = crop_cache.get(key)  # a DataLoader worker reads what the main process kept before the fork
         if crop is not None:
             return crop, plan
-        img = read_image(s)
-        if img.shape[1] != s.width or img.shape[0] != s.height:
-            raise UserError(f"{s.image_name}: image is {img.shape[1]}x{img.shape[0]}, "
-                             f"the dataset says {s.width}x{s.height}")
-        crop = C.render_crop(img, s.target.corners, plan, s.cue, self.patch)
+        crop = C.render_crop(self.image(index), s.target.corners, plan, s.cue, self.patch)
         if crop_cache.in_main_process():  # a worker's additions would die with it
             crop_cache.put(key, crop)
         return crop, plan

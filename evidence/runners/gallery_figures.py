@@ -29,7 +29,7 @@ import numpy as np
 from ..analysis.gallery import (atom_coefficients, context_window, cut_padded, domain_histograms, image_context,
                                 patch_box_in_image, quantile_tokens, target_box, upsample_nearest, window_offset,
                                 window_pixels)
-from ..errors import ArtifactError, UserError
+from ..errors import ArtifactError
 from ..artifacts.figures import PNG_DPI
 from .base import pyplot
 
@@ -177,14 +177,10 @@ def _outline(tile: np.ndarray, box) -> np.ndarray:
 def read_views(ds, index: int):
     """The crop the model saw, its plan and the original image of dataset item ``index`` (one read)."""
     from ..data import crops as C
-    from ..data.lard import read_image
 
     s = ds.samples[index]
     plan = ds.plan(index)
-    img = read_image(s)
-    if img.shape[1] != s.width or img.shape[0] != s.height:
-        raise UserError(f"{s.image_name}: image is {img.shape[1]}x{img.shape[0]}, the dataset says "
-                        f"{s.width}x{s.height}")
+    img = ds.image(index)
     return C.render_crop(img, s.target.corners, plan, s.cue, ds.patch), plan, img
 
 
