@@ -205,7 +205,7 @@ class KSVD:
         """
         m = Zb.shape[0]
         K = D.shape[1]
-        backend = self.backend_  # resolved once, in fit
+        backend = resolve_backend(self.backend, self.device, self.coder, np.float32)
         coder = make_coder(D, k, self.coder, np.float32, backend, self.device)
         idx, val, energy = coder.encode(Zb, int(self.chunk_size), energy=True)
         n_groups = int(self.atom_groups)
